@@ -1,0 +1,282 @@
+"""Anny as monocap's embedded body model, with a fitting skeleton and a fast joints-and-keypoints path.
+
+Anny (Apache-2.0, data CC0) has 104 bones, 13,718 vertices and 6 phenotype shape parameters in [0, 1]
+(gender, age, muscle, weight, height, proportions; 0.5 is average). Its own frame is Z up, -Y facing; this
+module converts to monocap's canonical frame (+Y up, +Z facing, +X left) with the fixed rotation
+``ANNY_TO_CANONICAL``.
+
+Fitting skeleton: the 22 joints below, in SMPL's order and with SMPL's names and parents (SMPL's joints 0-21;
+Anny has no single "hand" joint). Each fitting joint *drives* one or more Anny bones, whose local-ref deltas
+(rotations in world-aligned rest axes, see ``anny.utils.kinematics.forward_kinematic``) are set to the
+joint's rotation; every other Anny bone (the twist bones upperarm02/lowerarm02/upperleg02/lowerleg02,
+spine05, spine03, neck02-03, pelvis.L/R, shoulder01, the eyes, the fingers and the toe tips) stays at rest.
+A joint's *position* is the head of its position bone.
+
+==  ===============  ====================  =========================================
+#   joint            position bone         driven bones
+==  ===============  ====================  =========================================
+0   pelvis           root                  (global orientation, applied outside)
+1   left_hip         upperleg01.L          upperleg01.L
+2   right_hip        upperleg01.R          upperleg01.R
+3   spine1           spine04               spine04
+4   left_knee        lowerleg01.L          lowerleg01.L
+5   right_knee       lowerleg01.R          lowerleg01.R
+6   spine2           spine02               spine02
+7   left_ankle       foot.L                foot.L
+8   right_ankle      foot.R                foot.R
+9   spine3           spine01               spine01
+10  left_foot        toe3-1.L              toe1-1.L .. toe5-1.L (the ball of the foot)
+11  right_foot       toe3-1.R              toe1-1.R .. toe5-1.R
+12  neck             neck01                neck01
+13  left_collar      clavicle.L            clavicle.L
+14  right_collar     clavicle.R            clavicle.R
+15  head             head                  head
+16  left_shoulder    upperarm01.L          upperarm01.L
+17  right_shoulder   upperarm01.R          upperarm01.R
+18  left_elbow       lowerarm01.L          lowerarm01.L
+19  right_elbow      lowerarm01.R          lowerarm01.R
+20  left_wrist       wrist.L               wrist.L
+21  right_wrist      wrist.R               wrist.R
+==  ===============  ====================  =========================================
+
+Fast path: Anny's COCO keypoints are a linear regression ``x_k = sum_v w_kv v_v`` of the skinned vertices, and
+linear blend skinning is ``v_v = sum_b a_vb T_b [r_v; 1]`` with rest vertices ``r_v`` linear in the blendshape
+coefficients. Hence ``x_k = sum_b T_b c_kb`` with ``c_kb = sum_v w_kv a_vb [r_v; 1]`` linear in the
+coefficients: precomputed once, it gives the keypoints from the bone transforms alone, exactly (to round-off),
+without skinning the mesh.
+"""
+
+import copy
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import roma
+import torch
+
+from monocap.body.base import BodyModel
+from monocap.errors import BodyModelError
+from monocap.geometry import rigid_to_homogeneous
+from monocap.layout import COCO23_NAMES
+from monocap.paths import cache_dir
+from monocap.validate import check_range
+
+#: Rotation taking Anny's frame (X left, Z up, -Y facing) to the canonical frame (X left, Y up, Z facing).
+ANNY_TO_CANONICAL = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]], dtype=torch.float64)
+
+
+@dataclass(frozen=True)
+class FittingJoint:
+    """One joint of the fitting skeleton: its position bone and the Anny bones its rotation drives."""
+
+    name: str
+    parent: int
+    position_bone: str
+    driven_bones: tuple[str, ...]
+
+
+def _toes(side: str) -> tuple[str, ...]:
+    return tuple(f"toe{i}-1.{side}" for i in range(1, 6))
+
+
+ANNY_FITTING_SKELETON: tuple[FittingJoint, ...] = (
+    FittingJoint("pelvis", -1, "root", ()),
+    FittingJoint("left_hip", 0, "upperleg01.L", ("upperleg01.L",)),
+    FittingJoint("right_hip", 0, "upperleg01.R", ("upperleg01.R",)),
+    FittingJoint("spine1", 0, "spine04", ("spine04",)),
+    FittingJoint("left_knee", 1, "lowerleg01.L", ("lowerleg01.L",)),
+    FittingJoint("right_knee", 2, "lowerleg01.R", ("lowerleg01.R",)),
+    FittingJoint("spine2", 3, "spine02", ("spine02",)),
+    FittingJoint("left_ankle", 4, "foot.L", ("foot.L",)),
+    FittingJoint("right_ankle", 5, "foot.R", ("foot.R",)),
+    FittingJoint("spine3", 6, "spine01", ("spine01",)),
+    FittingJoint("left_foot", 7, "toe3-1.L", _toes("L")),
+    FittingJoint("right_foot", 8, "toe3-1.R", _toes("R")),
+    FittingJoint("neck", 9, "neck01", ("neck01",)),
+    FittingJoint("left_collar", 9, "clavicle.L", ("clavicle.L",)),
+    FittingJoint("right_collar", 9, "clavicle.R", ("clavicle.R",)),
+    FittingJoint("head", 12, "head", ("head",)),
+    FittingJoint("left_shoulder", 13, "upperarm01.L", ("upperarm01.L",)),
+    FittingJoint("right_shoulder", 14, "upperarm01.R", ("upperarm01.R",)),
+    FittingJoint("left_elbow", 16, "lowerarm01.L", ("lowerarm01.L",)),
+    FittingJoint("right_elbow", 17, "lowerarm01.R", ("lowerarm01.R",)),
+    FittingJoint("left_wrist", 18, "wrist.L", ("wrist.L",)),
+    FittingJoint("right_wrist", 19, "wrist.R", ("wrist.R",)),
+)
+
+
+def anny_cache_dir():
+    """Where Anny's built model data lives: ``<monocap cache>/anny``."""
+    return cache_dir() / "anny"
+
+
+@dataclass(frozen=True)
+class AnnyBuildInfo:
+    """What loading Anny cost: seconds, and whether its cache had to be built."""
+
+    seconds: float
+    built_cache: bool
+
+
+def build_anny_model(dtype: torch.dtype = torch.float32):
+    """Build (or load from the cache) the raw ``anny.Anny`` model: default rig and topology, the 6 default
+    phenotypes, local-ref pose parameterization. The first build takes about a minute and writes ~800 MB.
+    Returns ``(model, AnnyBuildInfo)``."""
+    import warp
+
+    warp.config.log_level = warp.LOG_ERROR  # keep Warp's start-up banner off the terminal
+    import anny
+    import anny.paths
+
+    target = anny_cache_dir()
+    target.mkdir(parents=True, exist_ok=True)
+    anny.paths.set_anny_cache_path(target)
+    had_cache = any(target.iterdir())
+    start = time.perf_counter()
+    try:
+        model = anny.Anny(pose_parameterization="local-ref")
+    except OSError as err:
+        raise BodyModelError(f"cannot build the Anny model in {target}: {err}") from err
+    model = model.to(dtype)
+    return model, AnnyBuildInfo(seconds=time.perf_counter() - start, built_cache=not had_cache)
+
+
+class AnnyBody(BodyModel):
+    """Anny behind the :class:`BodyModel` interface. Shape: (B, 6) phenotypes in [0, 1], 0.5 average."""
+
+    name = "anny"
+
+    def __init__(self, model, dtype: torch.dtype = torch.float32) -> None:
+        import anny
+
+        if model.bone_orientation != "cached" or model.rest_orientation_refiner is not None:
+            raise BodyModelError("unsupported Anny build: expected cached bone orientations without refiner")
+        self._model = model.to(dtype)
+        self._dtype = dtype
+        self.joint_names = tuple(j.name for j in ANNY_FITTING_SKELETON)
+        self.joint_parents = tuple(j.parent for j in ANNY_FITTING_SKELETON)
+        self.shape_names = tuple(model.phenotype_labels)
+        labels = list(model.bone_labels)
+        try:
+            self._position_bones = torch.tensor([labels.index(j.position_bone) for j in ANNY_FITTING_SKELETON])
+            driven = [(labels.index(b), j) for j, fj in enumerate(ANNY_FITTING_SKELETON) for b in fj.driven_bones]
+        except ValueError as err:
+            raise BodyModelError(f"Anny rig lacks a fitting-skeleton bone: {err}") from err
+        self._driven_bones = torch.tensor([b for b, _ in driven])
+        # Index into pose[:, 1:], i.e. joint j -> j - 1.
+        self._driven_by = torch.tensor([j - 1 for _, j in driven])
+        self._c = ANNY_TO_CANONICAL.to(dtype)
+        self._chain = (model.kinematic_chain_levels, model.kinematic_chain_indices)
+        regressor = anny.KeypointsRegressor.coco(model, labels=list(COCO23_NAMES))
+        self._regressor = regressor.regression_weights.to(dtype)  # (K, V)
+        bones, const, blend, wsum = self._keypoint_bone_terms(model, regressor.regression_weights)
+        self._kp_bones = bones
+        self._kp_const, self._kp_blend, self._kp_wsum = const.to(dtype), blend.to(dtype), wsum.to(dtype)
+
+    # ------------------------------------------------------------------ model data
+    @staticmethod
+    def _keypoint_bone_terms(model, regression: torch.Tensor):
+        """Precompute, in float64, ``c_kb = c0_kb + sum_s coeff_s c_kbs`` and ``w_kb = sum_v w_kv a_vb``
+        for the bones that influence some keypoint. Returns (bones (N,), c0 (K,N,3), c (K,N,S,3), w (K,N))."""
+        reg = regression.to(torch.float64)
+        n_vert, n_bones = model.template_vertices.shape[0], len(model.bone_labels)
+        dense = torch.zeros(n_vert, n_bones, dtype=torch.float64)
+        dense.scatter_add_(1, model.vertex_bone_indices.long(), model.vertex_bone_weights.to(torch.float64))
+        template = model.template_vertices.to(torch.float64)
+        blend = model.blendshapes.to(torch.float64)  # (S, V, 3)
+        n_shapes = blend.shape[0]
+        k = reg.shape[0]
+        const = torch.zeros(k, n_bones, 3, dtype=torch.float64)
+        lin = torch.zeros(k, n_bones, n_shapes, 3, dtype=torch.float64)
+        wsum = torch.zeros(k, n_bones, dtype=torch.float64)
+        for i in range(k):
+            nz = torch.nonzero(reg[i]).squeeze(1)
+            p = reg[i, nz, None] * dense[nz]  # (n, bones)
+            wsum[i] = p.sum(0)
+            const[i] = p.T @ template[nz]
+            lin[i] = (p.T @ blend[:, nz].permute(1, 0, 2).reshape(len(nz), -1)).reshape(n_bones, n_shapes, 3)
+        used = torch.nonzero(wsum.abs().sum(0) > 0).squeeze(1)
+        return used, const[:, used], lin[:, used], wsum[:, used]
+
+    @property
+    def faces(self) -> np.ndarray:
+        return self._model.get_triangular_faces().cpu().numpy().astype(np.int64)
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self._dtype
+
+    @property
+    def num_vertices(self) -> int:
+        return int(self._model.template_vertices.shape[0])
+
+    def to(self, dtype: torch.dtype) -> "AnnyBody":
+        """A copy of this model in another floating dtype (e.g. float64 for gradcheck)."""
+        return AnnyBody(copy.deepcopy(self._model), dtype)
+
+    def neutral_shape(self, batch: int = 1) -> torch.Tensor:
+        return torch.full((batch, self.shape_dim), 0.5, dtype=self._dtype)
+
+    def check_shape_values(self, shape: torch.Tensor) -> None:
+        check_range("shape (Anny phenotypes)", shape, 0.0, 1.0)
+
+    # ------------------------------------------------------------------ forward
+    def blendshape_coefficients(self, shape: torch.Tensor) -> torch.Tensor:
+        """(B, 6) phenotypes -> (B, S) Anny blendshape coefficients."""
+        empty = shape.new_zeros(shape.shape[0], 0)
+        return self._model._get_phenotype_blendshape_coefficients(shape, empty, empty)
+
+    def _rest_bone_poses(self, coeffs: torch.Tensor) -> torch.Tensor:
+        """(B, S) coefficients -> (B, 104, 4, 4) rest bone poses, without touching the mesh."""
+        m = self._model
+        heads = m.template_bone_heads[None] + torch.einsum("bs,snd->bnd", coeffs, m.bone_heads_blendshapes)
+        cross = m.bone_template_orientation_matrices[None] + torch.einsum(
+            "bs,snij->bnij", coeffs, m.bone_orientation_blendshapes
+        )
+        poses = rigid_to_homogeneous(roma.special_procrustes(cross), heads)
+        if m.root_identity_orientation:
+            poses = poses.clone()
+            poses[:, 0, :3, :3] = torch.eye(3, dtype=poses.dtype)
+        return poses
+
+    def _delta_transforms(self, local_rotmats: torch.Tensor) -> torch.Tensor:
+        """(B, J-1, 3, 3) canonical-axes joint rotations -> (B, 104, 4, 4) Anny local-ref deltas."""
+        b = local_rotmats.shape[0]
+        anny_rot = self._c.T @ local_rotmats @ self._c  # same rotation, in Anny's axes
+        delta = torch.eye(4, dtype=self._dtype).repeat(b, len(self._model.bone_labels), 1, 1)
+        delta[:, self._driven_bones, :3, :3] = anny_rot[:, self._driven_by]
+        return delta
+
+    def _forward_canonical(self, local_rotmats, shape, with_vertices):
+        from anny.utils.kinematics import forward_kinematic
+
+        batch = local_rotmats.shape[0]
+        delta = self._delta_transforms(local_rotmats)
+        coeffs = self.blendshape_coefficients(shape)
+        if with_vertices:
+            out = self._model(pose_parameters=delta, phenotype_kwargs=shape)
+            bone_poses, vertices = out["bone_poses"], out["vertices"]
+            keypoints = torch.einsum("kv,bvd->bkd", self._regressor, vertices)
+        else:
+            rest = self._rest_bone_poses(coeffs).expand(batch, -1, -1, -1)
+            transforms, bone_poses = forward_kinematic(
+                self._chain, rest, delta, "local-ref", self._model.reference_bone_orientations
+            )
+            c = self._kp_const[None] + torch.einsum("bs,knsd->bknd", coeffs, self._kp_blend)
+            t = transforms[:, self._kp_bones]
+            keypoints = torch.einsum("bnij,bknj->bki", t[..., :3, :3], c.expand(batch, -1, -1, -1))
+            keypoints = keypoints + torch.einsum("bni,kn->bki", t[..., :3, 3], self._kp_wsum)
+            vertices = None
+        joints = bone_poses[:, self._position_bones, :3, 3]
+        to_canon = self._c.T  # row vectors: x_canon = C x  <=>  x_canon^T = x^T C^T
+
+        def canon(points):
+            return points @ to_canon
+
+        return canon(joints), canon(keypoints), canon(vertices) if vertices is not None else None
+
+
+def load_anny(dtype: torch.dtype = torch.float32) -> AnnyBody:
+    """Build or load Anny (see :func:`build_anny_model`) and wrap it as a :class:`BodyModel`."""
+    model, _ = build_anny_model(dtype)
+    return AnnyBody(model, dtype)

@@ -1,0 +1,253 @@
+"""The ``monocap`` command line. It only composes the stages; each command's options are typed function
+arguments (parsed by tyro, documented by their docstrings).
+
+Global options, accepted anywhere: ``-v`` / ``--verbose`` (log what happens), ``-h`` / ``--help``.
+"""
+
+import json
+import logging
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+from monocap.errors import MonocapError
+
+log = logging.getLogger("monocap")
+Pos = tyro.conf.Positional
+
+
+def body_info(
+    body_model: Literal["anny", "smpl"] = "anny",
+    model_path: Path | None = None,
+    gender: Literal["neutral", "male", "female"] = "neutral",
+    quiet: bool = False,
+) -> None:
+    """Build (first time only) and load a body model, then print what it is.
+
+    Args:
+        body_model: Which body model: the embedded Anny, or SMPL from user-supplied files.
+        model_path: SMPL model file or folder (required for smpl).
+        gender: SMPL model gender.
+        quiet: Print one summary line only.
+    """
+    from monocap.body import load_body_model
+    from monocap.paths import dir_size_bytes
+
+    start = time.perf_counter()
+    if body_model == "anny":
+        from monocap.body.anny_body import AnnyBody, anny_cache_dir, build_anny_model
+
+        raw, info = build_anny_model()
+        model = AnnyBody(raw)
+        built = info.built_cache
+        cache = anny_cache_dir()
+    else:
+        model = load_body_model(body_model, model_path, gender=gender)
+        built, cache = False, None
+    seconds = time.perf_counter() - start
+    rest = model(model.zero_pose(1), with_vertices=True)
+    verts = rest.vertices[0]
+    height = float(verts[:, 1].max() - verts[:, 1].min())
+    summary = {
+        "body_model": model.name,
+        "load_seconds": round(seconds, 2),
+        "built_cache": built,
+        "cache_dir": str(cache) if cache else None,
+        "cache_mb": round(dir_size_bytes(cache) / 2**20, 1) if cache else None,
+        "vertices": int(verts.shape[0]),
+        "faces": int(model.faces.shape[0]),
+        "fitting_joints": list(model.joint_names),
+        "shape_parameters": list(model.shape_names),
+        "rest_height_m": round(height, 3),
+        "dtype": str(model.dtype),
+    }
+    if quiet:
+        print(
+            f"body model {model.name}: ready in {seconds:.1f} s"
+            + (" (built its cache)" if built else "")
+            + (f", cache {summary['cache_mb']} MB in {cache}" if cache else "")
+            + f", {summary['vertices']} vertices, rest height {height:.2f} m"
+        )
+    else:
+        print(json.dumps(summary, indent=2))
+
+
+def video_info(
+    video: Pos[Path],
+    start: int = 0,
+    stop: int | None = None,
+    stride: int = 1,
+    fps: float | None = None,
+    out: Path | None = None,
+) -> None:
+    """Probe a video (file, image folder or image) and print its frame selection.
+
+    Args:
+        video: Video file, folder of images, or one image.
+        start: First source frame to take.
+        stop: Source frame to stop before (default: the end).
+        stride: Take every stride-th frame.
+        fps: Image folders: their frame rate (default 30). Video files: a target rate (sets the stride).
+        out: Also save the selection as a Video record (OUT.npz + OUT.json).
+    """
+    from monocap.video import open_video
+
+    v = open_video(video, start=start, stop=stop, stride=stride, fps=fps)
+    print(
+        f"{v.source}: {v.kind}, {v.width}x{v.height}, source {v.source_fps:.3f} fps; "
+        f"selected {v.num_frames} frames [{v.start}:{v.stop}:{v.stride}] at {v.fps:.3f} fps "
+        f"({v.num_frames / v.fps:.1f} s)"
+    )
+    if out is not None:
+        print(f"wrote {v.save(out)}")
+
+
+def transcode(
+    video: Pos[Path],
+    output: Pos[Path],
+    start: int = 0,
+    stop: int | None = None,
+    stride: int = 1,
+    fps: float | None = None,
+    crf: int = 20,
+) -> None:
+    """Re-encode a selection of a video (file, image folder or image) as H.264 mp4.
+
+    Args:
+        video: Source video file, image folder or image.
+        output: The mp4 to write.
+        start: First source frame to take.
+        stop: Source frame to stop before (default: the end).
+        stride: Take every stride-th frame.
+        fps: Image folders: their frame rate (default 30). Video files: a target rate (sets the stride).
+        crf: x264 quality (lower is better; 18-28 is usual).
+    """
+    from tqdm import tqdm
+
+    from monocap.video import iter_frames, open_video, write_video
+
+    v = open_video(video, start=start, stop=stop, stride=stride, fps=fps)
+    frames = tqdm(iter_frames(v), total=v.num_frames, desc="transcode", unit="frame", disable=None)
+    n = write_video(output, frames, v.fps, crf=crf)
+    print(f"wrote {output}: {n} frames at {v.fps:.3f} fps")
+
+
+def bench_body(
+    body_model: Literal["anny", "smpl"] = "anny",
+    model_path: Path | None = None,
+    batches: tuple[int, ...] = (1, 256),
+    repeats: int = 5,
+) -> None:
+    """Time body-model forward passes and print JSON: per batch size, fast path (joints + keypoints) and full
+    mesh, without and with gradient (forward + backward w.r.t. pose and shape).
+
+    Args:
+        body_model: Which body model.
+        model_path: SMPL model file or folder (required for smpl).
+        batches: Batch sizes to time.
+        repeats: Timed repeats per case (the median is reported, after one warm-up run).
+    """
+    import dataclasses
+
+    import torch
+
+    from monocap.body import load_body_model
+    from monocap.body.bench import benchmark_body
+
+    model = load_body_model(body_model, model_path)
+    rows = [dataclasses.asdict(t) for t in benchmark_body(model, tuple(batches), repeats)]
+    for row in rows:
+        row["milliseconds"] = round(row["milliseconds"], 2)
+    print(json.dumps({"body_model": model.name, "threads": torch.get_num_threads(), "timings": rows}, indent=2))
+
+
+def demo(
+    video: Pos[Path],
+    out: Path = Path("out/demo"),
+    seconds: float = 10.0,
+) -> None:
+    """Run what monocap can do so far on a video, and say what was done.
+
+    Today: probe and select the video, save the selection as a Video record, write an H.264 preview of its
+    first seconds, and load the body model. Detection and fitting are later stages and are not run.
+
+    Args:
+        video: Video file, image folder or image.
+        out: Output folder.
+        seconds: Length of the preview, in seconds.
+    """
+    from tqdm import tqdm
+
+    from monocap.body import load_body_model
+    from monocap.video import iter_frames, open_video, write_video
+
+    v = open_video(video)
+    record = v.save(out / "video")
+    preview = open_video(video, stop=max(1, round(seconds * v.source_fps)))
+    frames = tqdm(iter_frames(preview), total=preview.num_frames, desc="preview", unit="frame", disable=None)
+    n = write_video(out / "preview.mp4", frames, preview.fps)
+    model = load_body_model("anny")
+    print(f"monocap demo on {v.source}")
+    print(f"  video: {v.kind}, {v.width}x{v.height}, {v.num_frames} frames at {v.fps:.3f} fps -> {record}")
+    print(f"  preview: {n} frames H.264 -> {out / 'preview.mp4'}")
+    print(f"  body model: {model.name}, {model.num_joints} fitting joints, {len(model.shape_names)} shape parameters")
+    print("  not run: 2D detection and body fitting do not exist yet (see the README's status table)")
+
+
+Command = Callable[..., None]
+COMMANDS: dict[str, Command | dict[str, Command]] = {
+    "demo": demo,
+    "video-info": video_info,
+    "transcode": transcode,
+    "body-info": body_info,
+    "bench": {"body": bench_body},
+}
+
+
+def _usage(table: dict, prefix: str) -> str:
+    lines = [f"usage: {prefix} COMMAND [OPTIONS]   (-v for logs; COMMAND --help for its options)", "", "commands:"]
+    for name, fn in table.items():
+        if isinstance(fn, dict):
+            lines.append(f"  {name:<12} {', '.join(f'{prefix.split()[0]} {name} {k}' for k in fn)}")
+        else:
+            lines.append(f"  {name:<12} {(fn.__doc__ or '').strip().splitlines()[0]}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    verbose = any(a in ("-v", "--verbose") for a in args)
+    args = [a for a in args if a not in ("-v", "--verbose")]
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    table: dict = COMMANDS
+    prog = "monocap"
+    while True:
+        if not args or args[0] in ("-h", "--help"):
+            print(_usage(table, prog))
+            return 0 if args else 2
+        name, args = args[0], args[1:]
+        if name not in table:
+            print(f"{prog}: unknown command {name!r}\n\n{_usage(table, prog)}", file=sys.stderr)
+            return 2
+        entry = table[name]
+        prog = f"{prog} {name}"
+        if isinstance(entry, dict):
+            table = entry
+            continue
+        break
+    try:
+        tyro.cli(entry, args=args, prog=prog)
+    except MonocapError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+if __name__ == "__main__":
+    sys.exit(main())

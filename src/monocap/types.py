@@ -1,0 +1,385 @@
+"""The small data types that flow between stages, each saved as ``NAME.npz`` (arrays) plus ``NAME.json``
+(a sidecar with the format name, format version, scalar fields and the shape of every array).
+
+Conventions: metres, seconds, pixels; OpenCV camera (x right, y down, z forward); rotations as matrices or
+rotation vectors as the field name says; ``world_to_cam`` maps ``x_cam = R @ x_world + t``.
+Frame ``t`` of every per-frame array is source frame ``frame_indices[t]`` of the video.
+
+Saving is atomic: both files are written under temporary names and renamed, the sidecar last, so a folder
+never holds a half-written record that looks complete. Every key is documented in the README.
+"""
+
+import dataclasses
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, Self
+
+import numpy as np
+
+from monocap.errors import FormatError, ShapeError, ValueRangeError
+from monocap.layout import LAYOUTS
+from monocap.validate import check_finite, check_range, check_shape
+
+FORMAT_VERSION = 1
+
+
+def _paths(path: str | Path) -> tuple[Path, Path]:
+    p = Path(path)
+    stem = p.with_suffix("") if p.suffix in (".npz", ".json") else p
+    return stem.with_suffix(".npz"), stem.with_suffix(".json")
+
+
+def _atomic_write(target: Path, write) -> None:
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def save_record(path: str | Path, kind: str, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> Path:
+    """Write ``arrays`` to ``<path>.npz`` and ``meta`` (+ format, version, array shapes) to ``<path>.json``.
+    Returns the ``.npz`` path."""
+    npz, sidecar = _paths(path)
+    arrays = {k: v for k, v in arrays.items() if v is not None}
+    header = {
+        "format": f"monocap.{kind}",
+        "version": FORMAT_VERSION,
+        **meta,
+        "arrays": {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()},
+    }
+
+    def write_npz(tmp: Path) -> None:
+        with tmp.open("wb") as f:
+            np.savez_compressed(f, **arrays)
+
+    def write_json(tmp: Path) -> None:
+        tmp.write_text(json.dumps(header, indent=2) + "\n")
+
+    _atomic_write(npz, write_npz)
+    _atomic_write(sidecar, write_json)
+    return npz
+
+
+def load_record(path: str | Path, kind: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Read a record written by :func:`save_record`; raises :class:`FormatError` naming the file on any
+    mismatch (missing file, wrong format, newer version, array missing or of another shape)."""
+    npz, sidecar = _paths(path)
+    for p in (npz, sidecar):
+        if not p.is_file():
+            raise FormatError(f"{p}: file not found (a monocap {kind} record is a .npz with a .json sidecar)")
+    try:
+        meta = json.loads(sidecar.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise FormatError(f"{sidecar}: not valid JSON: {err}") from err
+    if not isinstance(meta, dict) or meta.get("format") != f"monocap.{kind}":
+        found = meta.get("format") if isinstance(meta, dict) else None
+        raise FormatError(f"{sidecar}: expected format monocap.{kind}, found {found!r}")
+    version = meta.get("version")
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise FormatError(f"{sidecar}: format version {version!r} is not readable (this monocap reads <= 1)")
+    try:
+        with np.load(npz, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError) as err:
+        raise FormatError(f"{npz}: cannot read: {err}") from err
+    for name, spec in meta.get("arrays", {}).items():
+        if name not in arrays:
+            raise FormatError(f"{npz}: array {name!r} listed in the sidecar is missing")
+        if list(arrays[name].shape) != spec["shape"]:
+            raise FormatError(f"{npz}: array {name!r} has shape {arrays[name].shape}, sidecar says {spec['shape']}")
+    meta = {k: v for k, v in meta.items() if k not in ("format", "version", "arrays")}
+    return arrays, meta
+
+
+def _required(arrays: dict[str, np.ndarray], name: str, source: str) -> np.ndarray:
+    if name not in arrays:
+        raise FormatError(f"{source}: required array {name!r} is missing")
+    return arrays[name]
+
+
+def _check_frames(name: str, frame_indices: np.ndarray, length: int) -> None:
+    check_shape(name, frame_indices, (length,))
+    if length > 1 and np.any(np.diff(frame_indices) <= 0):
+        raise ValueRangeError(f"{name}: frame indices must be strictly increasing")
+
+
+def _check_image_size(size: tuple[int, int]) -> tuple[int, int]:
+    if len(size) != 2 or min(size) <= 0:
+        raise ValueRangeError(f"image_size: expected (width, height) > 0, got {size}")
+    return int(size[0]), int(size[1])
+
+
+class _Record:
+    """Shared save/load for the record types: subclasses list their array fields in ``ARRAYS``."""
+
+    KIND: ClassVar[str]
+    ARRAYS: ClassVar[tuple[str, ...]]
+
+    def save(self, path: str | Path) -> Path:
+        """Write ``<path>.npz`` and ``<path>.json``; returns the ``.npz`` path."""
+        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        arrays = {k: values[k] for k in self.ARRAYS}
+        meta = {k: _jsonable(v) for k, v in values.items() if k not in self.ARRAYS}
+        return save_record(path, self.KIND, arrays, meta)
+
+    @classmethod
+    def load(cls, path: str | Path) -> Self:
+        arrays, meta = load_record(path, cls.KIND)
+        source = str(_paths(path)[0])
+        kwargs: dict[str, Any] = {}
+        for f in dataclasses.fields(cls):
+            if f.name in cls.ARRAYS:
+                if f.default is None:
+                    kwargs[f.name] = arrays.get(f.name)
+                else:
+                    kwargs[f.name] = _required(arrays, f.name, source)
+            elif f.name in meta:
+                kwargs[f.name] = _from_json(meta[f.name])
+        try:
+            return cls(**kwargs)
+        except TypeError as err:
+            raise FormatError(f"{source}: {err}") from err
+        except (ShapeError, ValueRangeError) as err:
+            raise FormatError(f"{source}: {err}") from err
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _from_json(v: Any) -> Any:
+    return tuple(_from_json(x) for x in v) if isinstance(v, list) else v
+
+
+@dataclass(frozen=True)
+class Video(_Record):
+    """A video source and the frames taken from it.
+
+    source: path of the video file, image folder or image.
+    kind: ``"file"`` (a container such as mp4/avi/mov), ``"images"`` (a folder of images) or ``"image"``.
+    fps: frame rate of the selected frames (source rate / stride), frames per second.
+    width, height: frame size in pixels.
+    start, stop, stride: the source frames taken are ``range(start, stop, stride)``.
+    source_fps: frame rate of the source itself.
+    frame_indices: (T,) int64 source frame index of each selected frame.
+    timestamps: (T,) float64 seconds of each selected frame from the start of the source.
+    """
+
+    KIND: ClassVar[str] = "video"
+    ARRAYS: ClassVar[tuple[str, ...]] = ("frame_indices", "timestamps")
+
+    source: str
+    kind: str
+    fps: float
+    width: int
+    height: int
+    start: int
+    stop: int
+    stride: int
+    source_fps: float
+    frame_indices: np.ndarray
+    timestamps: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("file", "images", "image"):
+            raise ValueRangeError(f"kind: expected file, images or image, got {self.kind!r}")
+        if self.fps <= 0 or self.source_fps <= 0 or self.stride < 1:
+            raise ValueRangeError("fps, source_fps and stride must be positive")
+        _check_image_size((self.width, self.height))
+        _check_frames("frame_indices", self.frame_indices, len(self.frame_indices))
+        check_shape("timestamps", self.timestamps, (len(self.frame_indices),))
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.frame_indices)
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return self.width, self.height
+
+
+@dataclass(frozen=True)
+class Camera(_Record):
+    """Pinhole camera, OpenCV convention, with one world-to-camera pose per frame.
+
+    K: (3, 3) intrinsics ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` in pixels.
+    rotation: (T, 3, 3) world-to-camera rotation ``R`` of each frame.
+    translation: (T, 3) world-to-camera translation ``t`` (metres): ``x_cam = R @ x_world + t``.
+    image_size: (width, height) in pixels.
+    static: True when the camera does not move (every frame has the same pose).
+    """
+
+    KIND: ClassVar[str] = "camera"
+    ARRAYS: ClassVar[tuple[str, ...]] = ("K", "rotation", "translation")
+
+    K: np.ndarray
+    rotation: np.ndarray
+    translation: np.ndarray
+    image_size: tuple[int, int]
+    static: bool
+
+    def __post_init__(self) -> None:
+        check_shape("K", self.K, (3, 3))
+        check_finite("K", self.K)
+        if self.K[0, 0] <= 0 or self.K[1, 1] <= 0 or not np.allclose(self.K[2], [0, 0, 1]) or self.K[1, 0] != 0:
+            raise ValueRangeError(f"K: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {self.K}")
+        check_shape("rotation", self.rotation, (None, 3, 3))
+        check_shape("translation", self.translation, (len(self.rotation), 3))
+        check_finite("rotation", self.rotation)
+        check_finite("translation", self.translation)
+        eye = np.einsum("tij,tkj->tik", self.rotation, self.rotation)
+        if not np.allclose(eye, np.eye(3), atol=1e-4) or np.any(np.linalg.det(self.rotation) < 0):
+            raise ValueRangeError("rotation: every matrix must be a proper rotation (orthonormal, det +1)")
+        object.__setattr__(self, "image_size", _check_image_size(tuple(self.image_size)))
+        if self.static and not (np.allclose(self.rotation, self.rotation[:1]) and np.allclose(
+            self.translation, self.translation[:1]
+        )):
+            raise ValueRangeError("static camera: every frame must have the same pose")
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.rotation)
+
+    @property
+    def world_to_cam(self) -> np.ndarray:
+        """(T, 4, 4) homogeneous world-to-camera transforms."""
+        out = np.tile(np.eye(4), (self.num_frames, 1, 1))
+        out[:, :3, :3] = self.rotation
+        out[:, :3, 3] = self.translation
+        return out
+
+    @classmethod
+    def static_from_intrinsics(cls, K: np.ndarray, image_size: tuple[int, int], num_frames: int) -> "Camera":
+        """A static camera at the world origin (world frame = camera frame)."""
+        return cls(
+            K=np.asarray(K, dtype=np.float64),
+            rotation=np.tile(np.eye(3), (num_frames, 1, 1)),
+            translation=np.zeros((num_frames, 3)),
+            image_size=image_size,
+            static=True,
+        )
+
+
+@dataclass(frozen=True)
+class Detections(_Record):
+    """2D keypoints (and optionally person masks) of one tracked person per frame.
+
+    keypoints: (T, K, 3) float32 ``(x, y, confidence)``: pixel coordinates and confidence in [0, 1]; a missing
+        keypoint (or a frame with no person) has confidence 0.
+    layout: keypoint layout name (``coco23`` or ``coco17``, see ``monocap.layout``); fixes K and the order.
+    keypoint_names: the K names of the layout, stored for readers without monocap.
+    image_size: (width, height) in pixels of the frames the keypoints refer to.
+    fps: frame rate of the frames, frames per second.
+    frame_indices: (T,) int64 source frame index of each row.
+    masks: optional (T, H, W) bool person mask (H, W = image height, width); absent when not computed.
+    """
+
+    KIND: ClassVar[str] = "detections"
+    ARRAYS: ClassVar[tuple[str, ...]] = ("keypoints", "frame_indices", "masks")
+
+    keypoints: np.ndarray
+    layout: str
+    image_size: tuple[int, int]
+    fps: float
+    frame_indices: np.ndarray
+    keypoint_names: tuple[str, ...] = ()
+    masks: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.layout not in LAYOUTS:
+            raise ValueRangeError(f"layout: unknown {self.layout!r}; known: {sorted(LAYOUTS)}")
+        names = LAYOUTS[self.layout]
+        if self.keypoint_names and tuple(self.keypoint_names) != names:
+            raise ValueRangeError(f"keypoint_names do not match layout {self.layout}")
+        object.__setattr__(self, "keypoint_names", names)
+        check_shape("keypoints", self.keypoints, (None, len(names), 3))
+        check_finite("keypoints", self.keypoints)
+        check_range("keypoints confidence", self.keypoints[..., 2], 0.0, 1.0)
+        if self.fps <= 0:
+            raise ValueRangeError(f"fps must be positive, got {self.fps}")
+        size = _check_image_size(tuple(self.image_size))
+        object.__setattr__(self, "image_size", size)
+        _check_frames("frame_indices", self.frame_indices, len(self.keypoints))
+        if self.masks is not None:
+            check_shape("masks", self.masks, (len(self.keypoints), size[1], size[0]))
+            object.__setattr__(self, "masks", self.masks.astype(bool))
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.keypoints)
+
+
+@dataclass(frozen=True)
+class Motion(_Record):
+    """A body-model motion: per-frame parameters and the resulting 3D joints.
+
+    body_model: ``anny`` or ``smpl``; with ``joint_names`` it fixes J (the fitting joints) and S.
+    fps: frames per second.
+    frame_indices: (T,) int64 source frame index of each frame.
+    pose: (T, J, 3) rotation vectors (radians): ``pose[:, 0]`` the global orientation in the world frame, the
+        rest each fitting joint's rotation relative to its parent (``monocap.body.base``).
+    shape: (T, S) shape parameters (Anny: 6 phenotypes in [0, 1]; SMPL: 10 betas).
+    translation: (T, 3) world position of the root (pelvis) joint, metres.
+    joint_names: names of the N rows of ``joints_world`` / ``joints_cam``.
+    joints_world: (T, N, 3) joints in the world frame, metres.
+    joints_cam: optional (T, N, 3) the same joints in the camera frame, metres.
+    K: optional (3, 3) intrinsics of the camera the motion was fitted in.
+    """
+
+    KIND: ClassVar[str] = "motion"
+    ARRAYS: ClassVar[tuple[str, ...]] = (
+        "frame_indices",
+        "pose",
+        "shape",
+        "translation",
+        "joints_world",
+        "joints_cam",
+        "K",
+    )
+
+    body_model: str
+    fps: float
+    frame_indices: np.ndarray
+    pose: np.ndarray
+    shape: np.ndarray
+    translation: np.ndarray
+    joint_names: tuple[str, ...]
+    joints_world: np.ndarray
+    joints_cam: np.ndarray | None = None
+    K: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        t = len(self.pose)
+        if self.fps <= 0:
+            raise ValueRangeError(f"fps must be positive, got {self.fps}")
+        check_shape("pose", self.pose, (t, None, 3))
+        check_shape("shape", self.shape, (t, None))
+        check_shape("translation", self.translation, (t, 3))
+        n = len(self.joint_names)
+        check_shape("joints_world", self.joints_world, (t, n, 3))
+        if self.joints_cam is not None:
+            check_shape("joints_cam", self.joints_cam, (t, n, 3))
+        if self.K is not None:
+            check_shape("K", self.K, (3, 3))
+        _check_frames("frame_indices", self.frame_indices, t)
+        for name in ("pose", "shape", "translation", "joints_world", "joints_cam", "K"):
+            value = getattr(self, name)
+            if value is not None:
+                check_finite(name, value)
+        object.__setattr__(self, "joint_names", tuple(self.joint_names))
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.pose)

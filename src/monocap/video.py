@@ -1,0 +1,199 @@
+"""Video input and output.
+
+A *video* is any of: a container file (mp4, avi, mov, mkv, webm, ...), a folder of images (png, jpg, jpeg,
+bmp, tif, tiff; frames in natural filename order, so ``img2.png`` comes before ``img10.png``), or a single image
+(a one-frame video). Frames are numpy arrays ``(H, W, 3)`` uint8 RGB.
+
+``open_video`` probes the source and fixes the frame selection (start, stop, stride or a target fps) as a
+:class:`monocap.types.Video`; ``iter_frames`` decodes exactly those frames; ``write_video`` encodes H.264 mp4.
+"""
+
+import re
+from collections.abc import Iterable, Iterator
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from monocap.errors import VideoError
+from monocap.types import Video
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+DEFAULT_IMAGE_FPS = 30.0
+
+
+def _natural_key(path: Path) -> list:
+    return [int(tok) if tok.isdigit() else tok.lower() for tok in re.split(r"(\d+)", path.name)]
+
+
+def list_images(folder: Path) -> list[Path]:
+    """The image files of ``folder`` in natural filename order."""
+    return sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()), key=_natural_key)
+
+
+def _read_image(path: Path) -> np.ndarray:
+    import cv2
+
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise VideoError(f"{path}: cannot read image (unsupported or corrupt file)")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _probe_container(path: Path) -> tuple[float, int, int, int]:
+    """(fps, width, height, frame count) of a container: frames are counted by demuxing packets (the header's
+    count is often missing or wrong) and the first frame is decoded to prove the stream decodes. Raises :class:`VideoError` for unreadable files and files with no video stream."""
+    import av
+
+    try:
+        with av.open(str(path)) as container:
+            if not container.streams.video:
+                raise VideoError(f"{path}: no video stream")
+            stream = container.streams.video[0]
+            rate = stream.average_rate or stream.guessed_rate
+            fps = float(rate) if rate else 0.0
+            width, height = stream.codec_context.width, stream.codec_context.height
+            count, decoded = 0, False
+            for packet in container.demux(stream):
+                if packet.size == 0:
+                    continue
+                count += 1
+                if not decoded:
+                    decoded = bool(packet.decode())
+    except av.error.FFmpegError as err:
+        raise VideoError(f"{path}: cannot decode video: {err}") from err
+    if count and not decoded:
+        raise VideoError(f"{path}: no frame of the video could be decoded")
+    if count == 0:
+        raise VideoError(f"{path}: the video has no frames")
+    if fps <= 0:
+        raise VideoError(f"{path}: the video does not state its frame rate")
+    return fps, width, height, count
+
+
+def open_video(
+    path: str | Path,
+    start: int = 0,
+    stop: int | None = None,
+    stride: int = 1,
+    fps: float | None = None,
+) -> Video:
+    """Probe a video and select its frames ``range(start, stop, stride)``.
+
+    fps: for an image folder or image, the frame rate of its frames (default 30). For a container file, a
+        target rate: the stride becomes ``round(source_fps / fps)`` (give either ``fps`` or ``stride``).
+    Raises :class:`VideoError` naming the source if it is missing, unreadable, empty, or the selection is.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise VideoError(f"{path}: no such file or folder")
+    if start < 0 or stride < 1 or (stop is not None and stop <= start):
+        raise VideoError(f"{path}: invalid frame selection start={start} stop={stop} stride={stride}")
+    if fps is not None and fps <= 0:
+        raise VideoError(f"{path}: fps must be positive, got {fps}")
+    if path.is_dir():
+        images = list_images(path)
+        if not images:
+            raise VideoError(f"{path}: the folder holds no images ({', '.join(IMAGE_SUFFIXES)})")
+        first = _read_image(images[0])
+        kind, count, source_fps = "images", len(images), fps or DEFAULT_IMAGE_FPS
+        height, width = first.shape[:2]
+    elif path.suffix.lower() in IMAGE_SUFFIXES:
+        first = _read_image(path)
+        kind, count, source_fps = "image", 1, fps or DEFAULT_IMAGE_FPS
+        height, width = first.shape[:2]
+    else:
+        source_fps, width, height, count = _probe_container(path)
+        kind = "file"
+        if fps is not None:
+            if stride != 1:
+                raise VideoError(f"{path}: give either fps or stride, not both")
+            if fps > source_fps + 1e-6:
+                raise VideoError(f"{path}: target fps {fps} exceeds the source's {source_fps:.3f}")
+            stride = max(1, round(source_fps / fps))
+    stop = count if stop is None else min(stop, count)
+    indices = np.arange(start, stop, stride, dtype=np.int64)
+    if len(indices) == 0:
+        raise VideoError(f"{path}: no frames selected (the source has {count}, start={start})")
+    return Video(
+        source=str(path),
+        kind=kind,
+        fps=source_fps / stride,
+        width=int(width),
+        height=int(height),
+        start=start,
+        stop=int(stop),
+        stride=stride,
+        source_fps=float(source_fps),
+        frame_indices=indices,
+        timestamps=indices / source_fps,
+    )
+
+
+def iter_frames(video: Video) -> Iterator[np.ndarray]:
+    """Decode the selected frames of ``video`` in order, as (H, W, 3) uint8 RGB arrays."""
+    path = Path(video.source)
+    wanted = set(int(i) for i in video.frame_indices)
+    last = int(video.frame_indices[-1])
+    if video.kind == "image":
+        yield _read_image(path)
+        return
+    if video.kind == "images":
+        images = list_images(path)
+        for i in video.frame_indices:
+            frame = _read_image(images[int(i)])
+            if frame.shape[:2] != (video.height, video.width):
+                raise VideoError(f"{images[int(i)]}: size {frame.shape[1]}x{frame.shape[0]} differs from the first")
+            yield frame
+        return
+    import av
+
+    try:
+        with av.open(str(path)) as container:
+            for index, frame in enumerate(container.decode(video=0)):
+                if index > last:
+                    break
+                if index in wanted:
+                    yield frame.to_ndarray(format="rgb24")
+    except av.error.FFmpegError as err:
+        raise VideoError(f"{path}: decoding failed: {err}") from err
+
+
+def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf: int = 20) -> int:
+    """Encode (H, W, 3) uint8 RGB frames to an H.264 mp4 (yuv420p; odd sizes are padded by one pixel).
+    Written atomically: the file appears only when complete. Returns the number of frames written."""
+    import av
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.part.mp4")
+    count = 0
+    rate = Fraction(fps).limit_denominator(1001)
+    try:
+        with av.open(str(tmp), mode="w") as container:
+            stream = None
+            for frame in frames:
+                if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+                    raise VideoError(f"{path}: frames must be (H, W, 3) uint8, got {frame.shape} {frame.dtype}")
+                h, w = frame.shape[:2]
+                if stream is None:
+                    stream = container.add_stream("libx264", rate=rate)
+                    stream.width, stream.height = w + w % 2, h + h % 2
+                    stream.pix_fmt = "yuv420p"
+                    stream.options = {"crf": str(crf), "preset": "veryfast"}
+                if (h + h % 2, w + w % 2) != (stream.height, stream.width):
+                    raise VideoError(f"{path}: frame {count} is {w}x{h}, the first was {stream.width}x{stream.height}")
+                if h % 2 or w % 2:
+                    frame = np.pad(frame, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+                for packet in stream.encode(av.VideoFrame.from_ndarray(frame, format="rgb24")):
+                    container.mux(packet)
+                count += 1
+            if stream is None:
+                raise VideoError(f"{path}: no frames to write")
+            for packet in stream.encode():
+                container.mux(packet)
+        tmp.replace(path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return count

@@ -1,0 +1,24 @@
+import pytest
+import torch
+
+from fake_smpl import write_fake_smpl
+
+
+@pytest.fixture(scope="session")
+def anny_body():
+    """Anny (float32), built once per machine into the monocap cache and loaded once per test session."""
+    from monocap.body import load_body_model
+
+    return load_body_model("anny")
+
+
+@pytest.fixture(scope="session")
+def anny_body64(anny_body):
+    return anny_body.to(torch.float64)
+
+
+@pytest.fixture(scope="session")
+def fake_smpl_dir(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("smpl")
+    write_fake_smpl(folder)
+    return folder

@@ -1,0 +1,120 @@
+import pytest
+import torch
+
+from monocap.body.anny_body import ANNY_FITTING_SKELETON, ANNY_TO_CANONICAL
+from monocap.errors import ShapeError, ValueRangeError
+from monocap.geometry import rotvec_to_matrix
+from monocap.layout import COCO23_NAMES
+
+
+def _random_inputs(model, batch, seed=0, scale=0.4):
+    gen = torch.Generator().manual_seed(seed)
+    pose = (scale * torch.randn(batch, model.num_joints, 3, generator=gen)).to(model.dtype)
+    # Phenotypes away from the interpolation anchors (0, 0.5, 1), where the blend weights have kinks.
+    shape = (0.1 + 0.8 * torch.rand(batch, model.shape_dim, generator=gen)).to(model.dtype)
+    transl = torch.randn(batch, 3, generator=gen).to(model.dtype)
+    return pose, shape, transl
+
+
+def test_fitting_skeleton_is_a_tree_in_topological_order(anny_body):
+    parents = anny_body.joint_parents
+    assert parents[0] == -1
+    assert all(0 <= p < j for j, p in enumerate(parents) if j > 0)
+    assert len(anny_body.joint_names) == 22 == len(ANNY_FITTING_SKELETON)
+    assert torch.allclose(ANNY_TO_CANONICAL @ ANNY_TO_CANONICAL.T, torch.eye(3, dtype=torch.float64))
+
+
+def test_fast_path_matches_full_mesh_regressor(anny_body):
+    pose, shape, transl = _random_inputs(anny_body, 6)
+    fast = anny_body(pose, shape, transl)
+    full = anny_body(pose, shape, transl, with_vertices=True)
+    assert fast.vertices is None and full.vertices.shape == (6, anny_body.num_vertices, 3)
+    kp_err = (fast.keypoints - full.keypoints).norm(dim=-1).max().item()
+    assert kp_err < 5e-3  # the bound; the derivation is exact, so it is in fact round-off
+    assert kp_err < 1e-4
+    assert (fast.joints - full.joints).norm(dim=-1).max().item() < 1e-5
+
+
+def test_rest_pose_is_upright_human_facing_plus_z(anny_body):
+    out = anny_body(anny_body.zero_pose(1), with_vertices=True)
+    v = out.vertices[0]
+    height = (v[:, 1].max() - v[:, 1].min()).item()
+    assert 1.5 < height < 1.85
+    kp = dict(zip(COCO23_NAMES, out.keypoints[0], strict=True))
+    assert kp["nose"][1] > kp["left_hip"][1] > kp["left_ankle"][1]  # +Y up
+    assert kp["nose"][2] > out.joints[0, 0, 2]  # faces +Z
+    assert kp["left_shoulder"][0] > 0 > kp["right_shoulder"][0]  # +X is the person's left
+    assert torch.allclose(out.joints[0, 0], torch.zeros(3))
+
+
+@pytest.mark.parametrize(("height", "low", "high"), [(0.0, 1.0, 1.6), (1.0, 1.8, 2.3)])
+def test_height_phenotype_spans_human_statures(anny_body, height, low, high):
+    shape = anny_body.neutral_shape(1)
+    shape[0, anny_body.shape_names.index("height")] = height
+    v = anny_body(anny_body.zero_pose(1), shape, with_vertices=True).vertices[0]
+    assert low < (v[:, 1].max() - v[:, 1].min()).item() < high
+
+
+def test_translation_is_root_position_and_global_orientation_rotates_about_it(anny_body):
+    pose, shape, transl = _random_inputs(anny_body, 4)
+    out = anny_body(pose, shape, transl)
+    assert torch.allclose(out.joints[:, 0], transl, atol=1e-6)
+    flat = pose.clone()
+    flat[:, 0] = 0
+    ref = anny_body(flat, shape, torch.zeros_like(transl))
+    rot = rotvec_to_matrix(pose[:, 0])
+    expected = torch.einsum("bij,bnj->bni", rot, ref.keypoints) + transl[:, None]
+    assert torch.allclose(out.keypoints, expected, atol=1e-5)
+
+
+def test_joint_rotation_moves_only_descendants_rigidly(anny_body):
+    names = anny_body.joint_names
+    elbow = names.index("left_elbow")
+    pose = anny_body.zero_pose(1)
+    pose[0, elbow] = torch.tensor([0.0, 1.2, 0.0])
+    bent, rest = anny_body(pose).joints[0], anny_body(anny_body.zero_pose(1)).joints[0]
+    moved = (bent - rest).norm(dim=-1) > 1e-6
+    assert moved.nonzero().flatten().tolist() == [names.index("left_wrist")]
+    wrist = names.index("left_wrist")
+    assert torch.isclose((bent[wrist] - bent[elbow]).norm(), (rest[wrist] - rest[elbow]).norm(), atol=1e-6)
+    # The rotation is about the canonical axis given: +Y here, so the wrist's height is unchanged.
+    assert torch.isclose(bent[wrist, 1], rest[wrist, 1], atol=1e-6)
+
+
+def test_batches_of_1_and_256_agree(anny_body):
+    pose, shape, transl = _random_inputs(anny_body, 256, seed=3)
+    big = anny_body(pose, shape[:1], transl)
+    assert big.joints.shape == (256, 22, 3) and big.keypoints.shape == (256, 23, 3)
+    for i in (0, 117, 255):
+        one = anny_body(pose[i : i + 1], shape[:1], transl[i : i + 1])
+        assert torch.allclose(one.keypoints[0], big.keypoints[i], atol=1e-5)
+        assert torch.allclose(one.joints[0], big.joints[i], atol=1e-5)
+
+
+def test_gradcheck_joints_and_keypoints_float64(anny_body64):
+    model = anny_body64
+    pose, shape, transl = _random_inputs(model, 2, seed=5)
+    pose.requires_grad_(True)
+    shape.requires_grad_(True)
+    transl.requires_grad_(True)
+
+    def fn(p, s, t):
+        out = model(p, s, t)
+        return out.joints, out.keypoints
+
+    assert torch.autograd.gradcheck(fn, (pose, shape, transl), eps=1e-6, atol=1e-5)
+
+
+def test_bad_inputs_raise_typed_errors(anny_body):
+    with pytest.raises(ShapeError, match="pose"):
+        anny_body(torch.zeros(2, 21, 3))
+    bad = anny_body.zero_pose(2)
+    bad[1, 3, 0] = float("nan")
+    with pytest.raises(ValueRangeError, match="pose"):
+        anny_body(bad)
+    with pytest.raises(ValueRangeError, match="phenotypes"):
+        anny_body(anny_body.zero_pose(1), torch.full((1, 6), 1.5))
+    with pytest.raises(ShapeError, match="translation"):
+        anny_body(anny_body.zero_pose(2), translation=torch.zeros(3, 3))
+    with pytest.raises(ShapeError, match="shape"):
+        anny_body(anny_body.zero_pose(2), torch.full((2, 5), 0.5))
