@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 setup: $(STAMP)
-	$(BIN)/monocap body info --quiet
+	$(BIN)/monocap body-info --quiet
 
 demo: setup
 	$(BIN)/monocap demo $(SAMPLE) --out $(DEMO_OUT)

@@ -209,7 +209,11 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
 
 
 def _usage(table: dict, prefix: str) -> str:
-    lines = [f"usage: {prefix} COMMAND [OPTIONS]   (-v for logs; COMMAND --help for its options)", "", "commands:"]
+    lines = [
+        f"usage: {prefix} COMMAND [OPTIONS]   (-v for logs; COMMAND --help for its options)",
+        "",
+        "commands:",
+    ]
     for name, fn in table.items():
         if isinstance(fn, dict):
             lines.append(f"  {name:<12} {', '.join(f'{prefix.split()[0]} {name} {k}' for k in fn)}")
@@ -222,7 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     verbose = any(a in ("-v", "--verbose") for a in args)
     args = [a for a in args if a not in ("-v", "--verbose")]
-    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
+    )
     table: dict = COMMANDS
     prog = "monocap"
     while True:
@@ -248,6 +254,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
     return 0
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -13,6 +13,7 @@ import dataclasses
 import json
 import os
 import tempfile
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Self
@@ -88,7 +89,7 @@ def load_record(path: str | Path, kind: str) -> tuple[dict[str, np.ndarray], dic
     try:
         with np.load(npz, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError) as err:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
         raise FormatError(f"{npz}: cannot read: {err}") from err
     for name, spec in meta.get("arrays", {}).items():
         if name not in arrays:
@@ -243,9 +244,9 @@ class Camera(_Record):
         if not np.allclose(eye, np.eye(3), atol=1e-4) or np.any(np.linalg.det(self.rotation) < 0):
             raise ValueRangeError("rotation: every matrix must be a proper rotation (orthonormal, det +1)")
         object.__setattr__(self, "image_size", _check_image_size(tuple(self.image_size)))
-        if self.static and not (np.allclose(self.rotation, self.rotation[:1]) and np.allclose(
-            self.translation, self.translation[:1]
-        )):
+        if self.static and not (
+            np.allclose(self.rotation, self.rotation[:1]) and np.allclose(self.translation, self.translation[:1])
+        ):
             raise ValueRangeError("static camera: every frame must have the same pose")
 
     @property

@@ -42,7 +42,8 @@ def _read_image(path: Path) -> np.ndarray:
 
 def _probe_container(path: Path) -> tuple[float, int, int, int]:
     """(fps, width, height, frame count) of a container: frames are counted by demuxing packets (the header's
-    count is often missing or wrong) and the first frame is decoded to prove the stream decodes. Raises :class:`VideoError` for unreadable files and files with no video stream."""
+    count is often missing or wrong) and the first frame is decoded to prove the stream decodes.
+    Raises :class:`VideoError` for unreadable files and files with no video stream."""
     import av
 
     try:

@@ -11,6 +11,9 @@ and heels are the mesh vertices ``smplx`` uses for them (its ``vertex_ids['smplh
 SMPL's canonical frame is already monocap's (+Y up, +Z facing, +X left).
 """
 
+import contextlib
+import io
+import logging
 import pickle
 from pathlib import Path
 
@@ -47,7 +50,32 @@ SMPL_JOINT_NAMES: tuple[str, ...] = (
     "left_hand",
     "right_hand",
 )
-SMPL_PARENTS: tuple[int, ...] = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
+SMPL_PARENTS: tuple[int, ...] = (
+    -1,
+    0,
+    0,
+    0,
+    1,
+    2,
+    3,
+    4,
+    5,
+    6,
+    7,
+    8,
+    9,
+    9,
+    9,
+    12,
+    13,
+    14,
+    16,
+    17,
+    18,
+    19,
+    20,
+    21,
+)
 
 #: coco23 keypoint -> ("joint", index) or ("vertex", smplx vertex-id name).
 SMPL_KEYPOINT_SOURCES: dict[str, tuple[str, int | str]] = {
@@ -76,6 +104,7 @@ SMPL_KEYPOINT_SOURCES: dict[str, tuple[str, int | str]] = {
     "right_heel": ("vertex", "RHeel"),
 }
 
+log = logging.getLogger(__name__)
 _REQUIRED_KEYS = ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "kintree_table", "f")
 NUM_BETAS = 10
 
@@ -95,7 +124,7 @@ def read_smpl_file(path: Path) -> dict:
     """Read a chumpy-free SMPL ``.pkl`` and check its keys and shapes; raises :class:`BodyModelError`."""
     try:
         with path.open("rb") as f:
-            data = pickle.load(f, encoding="latin1")  # noqa: S301 - a model file the user chose to load
+            data = pickle.load(f, encoding="latin1")
     except ModuleNotFoundError as err:
         raise BodyModelError(
             f"{path} needs module {err.name!r} to unpickle (official SMPL files hold chumpy objects); "
@@ -137,7 +166,11 @@ class SMPLBody(BodyModel):
 
         self.name = name
         self._dtype = dtype
-        self._smpl = smplx.SMPL(model_path="", data_struct=Struct(**data), num_betas=NUM_BETAS, dtype=dtype)
+        chatter = io.StringIO()
+        with contextlib.redirect_stdout(chatter):  # smplx prints notices on stdout
+            self._smpl = smplx.SMPL(model_path="", data_struct=Struct(**data), num_betas=NUM_BETAS, dtype=dtype)
+        if chatter.getvalue().strip():
+            log.debug("smplx: %s", chatter.getvalue().strip())
         table = vertex_ids["smplh"]
         joint_rows, vertex_rows = [], []
         for k, kp in enumerate(COCO23_NAMES):

@@ -1,0 +1,96 @@
+import av
+import cv2
+import numpy as np
+import pytest
+
+from monocap.errors import VideoError
+from monocap.video import iter_frames, open_video, write_video
+
+
+def _frames(n=12, h=48, w=64):
+    """Frames whose mean brightness encodes their index, so decoding order can be checked after lossy coding."""
+    return [np.full((h, w, 3), 10 + 20 * i, dtype=np.uint8) for i in range(n)]
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    path = tmp_path_factory.mktemp("v") / "clip.mp4"
+    assert write_video(path, _frames(), fps=24.0) == 12
+    return path
+
+
+def test_write_then_read_h264(clip):
+    with av.open(str(clip)) as c:
+        assert c.streams.video[0].codec_context.name == "h264"
+    v = open_video(clip)
+    assert (v.kind, v.num_frames, v.width, v.height) == ("file", 12, 64, 48)
+    assert v.fps == pytest.approx(24.0)
+    means = [f.mean() for f in iter_frames(v)]
+    np.testing.assert_allclose(means, [10 + 20 * i for i in range(12)], atol=3)
+
+
+def test_frame_selection(clip):
+    v = open_video(clip, start=2, stop=11, stride=3)
+    assert v.frame_indices.tolist() == [2, 5, 8]
+    assert v.fps == pytest.approx(8.0)
+    np.testing.assert_allclose(v.timestamps, [2 / 24, 5 / 24, 8 / 24])
+    means = [f.mean() for f in iter_frames(v)]
+    np.testing.assert_allclose(means, [50, 110, 170], atol=3)
+    assert open_video(clip, fps=12).stride == 2
+    with pytest.raises(VideoError, match="exceeds"):
+        open_video(clip, fps=60)
+    with pytest.raises(VideoError, match="no frames selected"):
+        open_video(clip, start=40)
+
+
+def test_odd_sizes_are_padded(tmp_path):
+    write_video(tmp_path / "odd.mp4", _frames(3, h=31, w=45), fps=10)
+    v = open_video(tmp_path / "odd.mp4")
+    assert (v.width, v.height) == (46, 32)
+
+
+def test_image_folder_natural_order_and_single_image(tmp_path):
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    for i in (1, 2, 10):
+        cv2.imwrite(str(folder / f"img{i}.png"), np.full((20, 30, 3), i * 20, np.uint8))
+    (folder / "notes.txt").write_text("ignored")
+    v = open_video(folder, fps=5)
+    assert (v.kind, v.num_frames, v.fps, v.width, v.height) == ("images", 3, 5.0, 30, 20)
+    assert [int(f[0, 0, 0]) for f in iter_frames(v)] == [20, 40, 200]
+    one = open_video(folder / "img2.png")
+    assert (one.kind, one.num_frames) == ("image", 1)
+    assert next(iter_frames(one)).shape == (20, 30, 3)
+
+
+def test_bad_videos_give_clear_errors(tmp_path):
+    with pytest.raises(VideoError, match="no such file"):
+        open_video(tmp_path / "missing.mp4")
+    (tmp_path / "junk.mp4").write_bytes(b"\x00" * 1000)
+    with pytest.raises(VideoError, match="junk.mp4: cannot decode"):
+        open_video(tmp_path / "junk.mp4")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(VideoError, match="holds no images"):
+        open_video(tmp_path / "empty")
+    (tmp_path / "bad.png").write_bytes(b"not a png")
+    with pytest.raises(VideoError, match="cannot read image"):
+        open_video(tmp_path / "bad.png")
+    with av.open(str(tmp_path / "zero.mp4"), mode="w") as c:
+        s = c.add_stream("libx264", rate=24)
+        s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
+    with pytest.raises(VideoError, match="zero.mp4"):
+        open_video(tmp_path / "zero.mp4")
+    with pytest.raises(VideoError, match="no frames to write"):
+        write_video(tmp_path / "none.mp4", [], fps=24)
+    assert not (tmp_path / "none.mp4").exists()
+
+
+def test_truncated_video_fails_clearly(clip, tmp_path):
+    data = clip.read_bytes()
+    (tmp_path / "cut.mp4").write_bytes(data[: len(data) // 3])
+
+    def decode_all():
+        return list(iter_frames(open_video(tmp_path / "cut.mp4")))
+
+    with pytest.raises(VideoError, match="cut.mp4"):
+        decode_all()
