@@ -22,3 +22,10 @@ def fake_smpl_dir(tmp_path_factory):
     folder = tmp_path_factory.mktemp("smpl")
     write_fake_smpl(folder)
     return folder
+
+
+@pytest.fixture(scope="session")
+def fake_smplx_dir(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("smplx")
+    write_fake_smpl(folder, variant="smplx")
+    return folder

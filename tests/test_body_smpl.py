@@ -22,7 +22,7 @@ def test_interface_sizes(smpl):
     assert out.joints.shape == (3, 24, 3)
     assert out.keypoints.shape == (3, 23, 3)
     assert out.vertices.shape == (3, 6890, 3)
-    assert smpl.faces.shape == (13776, 3)
+    assert smpl.faces.shape == (2 * 6890, 3)
 
 
 def test_matches_smplx_own_forward(smpl, fake_smpl_dir):
@@ -67,7 +67,7 @@ def test_missing_and_bad_files_give_clear_errors(tmp_path):
     data = make_fake_smpl()
     del data["weights"]
     (tmp_path / "SMPL_NEUTRAL.pkl").write_bytes(pickle.dumps(data))
-    with pytest.raises(BodyModelError, match="missing SMPL keys"):
+    with pytest.raises(BodyModelError, match="missing keys"):
         load_body_model("smpl", tmp_path)
     data = make_fake_smpl()
     data["J_regressor"] = np.zeros((23, 6890))
@@ -83,3 +83,32 @@ def test_missing_and_bad_files_give_clear_errors(tmp_path):
         load_body_model("smpl", tmp_path, gender="female")
     with pytest.raises(BodyModelError, match="unknown body model"):
         load_body_model("mano")
+
+
+def test_smplx_matches_smplx_own_forward(fake_smplx_dir):
+    model = load_body_model("smplx", fake_smplx_dir)
+    assert model.num_joints == 22 and model.joint_names[21] == "right_wrist"
+    gen = torch.Generator().manual_seed(4)
+    pose = 0.4 * torch.randn(3, 22, 3, generator=gen)
+    betas = torch.randn(3, 10, generator=gen)
+    transl = torch.randn(3, 3, generator=gen)
+    ours = model(pose, betas, transl, with_vertices=True)
+    assert ours.vertices.shape == (3, 10475, 3) and ours.keypoints.shape == (3, 23, 3)
+    ref_model = smplx.SMPLX(
+        model_path=str(fake_smplx_dir / "SMPLX_NEUTRAL.npz"),
+        ext="npz",
+        use_pca=False,
+        flat_hand_mean=True,
+        use_face_contour=False,
+        num_betas=10,
+        batch_size=3,
+    )
+    zeros = torch.zeros(3, 63)
+    pelvis = ref_model(betas=betas, body_pose=zeros, global_orient=torch.zeros(3, 3)).joints[:, 0]
+    ref = ref_model(betas=betas, body_pose=pose[:, 1:].reshape(3, 63), global_orient=pose[:, 0], transl=transl - pelvis)
+    assert torch.allclose(ours.vertices, ref.vertices, atol=1e-5)
+    assert torch.allclose(ours.joints, ref.joints[:, :22], atol=1e-5)
+    # smplx appends nose (vertex 9120 for SMPL-X) right after the 55 joints.
+    assert torch.allclose(ours.keypoints[:, 0], ref.joints[:, 55], atol=1e-5)
+    with pytest.raises(BodyModelError, match="SMPLX_MALE.npz or SMPLX_MALE.pkl"):
+        load_body_model("smplx", fake_smplx_dir, gender="male")

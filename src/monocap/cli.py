@@ -21,7 +21,7 @@ Pos = tyro.conf.Positional
 
 
 def body_info(
-    body_model: Literal["anny", "smpl"] = "anny",
+    body_model: Literal["anny", "smpl", "smplx"] = "anny",
     model_path: Path | None = None,
     gender: Literal["neutral", "male", "female"] = "neutral",
     quiet: bool = False,
@@ -30,8 +30,8 @@ def body_info(
 
     Args:
         body_model: Which body model: the embedded Anny, or SMPL from user-supplied files.
-        model_path: SMPL model file or folder (required for smpl).
-        gender: SMPL model gender.
+        model_path: SMPL or SMPL-X model file or folder (required for smpl, smplx).
+        gender: SMPL / SMPL-X model gender.
         quiet: Print one summary line only.
     """
     from monocap.body import load_body_model
@@ -137,7 +137,7 @@ def transcode(
 
 
 def bench_body(
-    body_model: Literal["anny", "smpl"] = "anny",
+    body_model: Literal["anny", "smpl", "smplx"] = "anny",
     model_path: Path | None = None,
     batches: tuple[int, ...] = (1, 256),
     repeats: int = 5,
@@ -147,7 +147,7 @@ def bench_body(
 
     Args:
         body_model: Which body model.
-        model_path: SMPL model file or folder (required for smpl).
+        model_path: SMPL or SMPL-X model file or folder (required for smpl, smplx).
         batches: Batch sizes to time.
         repeats: Timed repeats per case (the median is reported, after one warm-up run).
     """

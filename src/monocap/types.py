@@ -39,6 +39,9 @@ def _atomic_write(target: Path, write) -> None:
     os.close(fd)
     try:
         write(Path(tmp))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
         os.replace(tmp, target)
     finally:
         if os.path.exists(tmp):
@@ -326,12 +329,12 @@ class Detections(_Record):
 class Motion(_Record):
     """A body-model motion: per-frame parameters and the resulting 3D joints.
 
-    body_model: ``anny`` or ``smpl``; with ``joint_names`` it fixes J (the fitting joints) and S.
+    body_model: ``anny``, ``smpl`` or ``smplx``; with ``joint_names`` it fixes J (the fitting joints) and S.
     fps: frames per second.
     frame_indices: (T,) int64 source frame index of each frame.
     pose: (T, J, 3) rotation vectors (radians): ``pose[:, 0]`` the global orientation in the world frame, the
         rest each fitting joint's rotation relative to its parent (``monocap.body.base``).
-    shape: (T, S) shape parameters (Anny: 6 phenotypes in [0, 1]; SMPL: 10 betas).
+    shape: (T, S) shape parameters (Anny: 6 phenotypes in [0, 1]; SMPL / SMPL-X: 10 betas).
     translation: (T, 3) world position of the root (pelvis) joint, metres.
     joint_names: names of the N rows of ``joints_world`` / ``joints_cam``.
     joints_world: (T, N, 3) joints in the world frame, metres.

@@ -1,7 +1,7 @@
 """Body models behind one stateless interface (:class:`~monocap.body.base.BodyModel`).
 
 ``load_body_model("anny")`` gives the embedded default; ``load_body_model("smpl", model_path=...)`` loads
-user-supplied SMPL files through the ``smplx`` package. SMPL-X is not supported yet.
+user-supplied SMPL files, and ``"smplx"`` SMPL-X files, through the ``smplx`` package.
 """
 
 from pathlib import Path
@@ -11,7 +11,7 @@ import torch
 from monocap.body.base import BodyModel, BodyOutput
 from monocap.errors import BodyModelError
 
-BODY_MODELS = ("anny", "smpl")
+BODY_MODELS = ("anny", "smpl", "smplx")
 
 
 def load_body_model(
@@ -22,12 +22,12 @@ def load_body_model(
     dtype: torch.dtype = torch.float32,
 ) -> BodyModel:
     """Load a body model by name. ``model_path`` (a file or a folder of model files) is required for
-    ``smpl`` and ignored for ``anny``."""
+    ``smpl`` and ``smplx`` and ignored for ``anny``."""
     if name == "anny":
         from monocap.body.anny_body import load_anny
 
         return load_anny(dtype)
-    if name == "smpl":
+    if name in ("smpl", "smplx"):
         from monocap.body.smpl_body import load_smpl
 
         if model_path is None:

@@ -1,20 +1,21 @@
-"""SMPL through the ``smplx`` package, for users who supply the licence-restricted model files.
+"""SMPL and SMPL-X through the ``smplx`` package, for users who supply the licence-restricted model files.
 
-``load_smpl("smpl", path)`` takes a ``SMPL_{NEUTRAL,MALE,FEMALE}.pkl`` file, or a folder holding one. The file
-must be chumpy-free (plain numpy/scipy arrays, as ``smplx``'s ``tools/clean_ch.py`` writes them); keys used:
-``v_template`` (V,3), ``shapedirs`` (V,3,>=10), ``posedirs`` (V,3,207), ``J_regressor`` (24,V), ``weights``
-(V,24), ``kintree_table`` (2,24), ``f`` (F,3).
+``load_smpl("smpl", path)`` takes ``SMPL_{NEUTRAL,MALE,FEMALE}.pkl``; ``load_smpl("smplx", path)`` takes
+``SMPLX_{NEUTRAL,MALE,FEMALE}.npz`` (or ``.pkl``); ``path`` is the file or a folder holding it. A ``.pkl`` must be
+chumpy-free (plain numpy/scipy arrays, as ``smplx``'s ``tools/clean_ch.py`` writes them). Keys used:
+``v_template`` (V,3), ``shapedirs`` (V,3,>=10), ``posedirs`` (V,3,9(J-1)), ``J_regressor`` (J,V), ``weights``
+(V,J), ``kintree_table`` (2,J), ``f`` (F,3), with J = 24 (SMPL) or 55 (SMPL-X).
 
-Fitting joints: SMPL's 24, under their usual names. Shape: the first 10 betas (unbounded, 0 is average).
-Keypoints ``coco23``: shoulders, elbows, wrists, hips, knees and ankles are SMPL joints; nose, eyes, ears, toes
-and heels are the mesh vertices ``smplx`` uses for them (its ``vertex_ids['smplh']`` table).
-SMPL's canonical frame is already monocap's (+Y up, +Z facing, +X left).
+Posing uses ``smplx.lbs.lbs`` on these arrays (shape and pose blendshapes, linear blend skinning).
+Fitting joints: SMPL's 24 for SMPL; the 22 body joints for SMPL-X (jaw, eyes and fingers stay at rest: flat
+hands, neutral face, no expression). Shape: the first 10 betas (unbounded, 0 is average).
+Keypoints ``coco23``: shoulders, elbows, wrists, hips, knees and ankles are model joints; nose, eyes, ears, toes
+and heels are the mesh vertices ``smplx`` uses for them (its ``vertex_ids`` tables).
+The SMPL family's canonical frame is already monocap's (+Y up, +Z facing, +X left).
 """
 
-import contextlib
-import io
-import logging
 import pickle
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -50,35 +51,10 @@ SMPL_JOINT_NAMES: tuple[str, ...] = (
     "left_hand",
     "right_hand",
 )
-SMPL_PARENTS: tuple[int, ...] = (
-    -1,
-    0,
-    0,
-    0,
-    1,
-    2,
-    3,
-    4,
-    5,
-    6,
-    7,
-    8,
-    9,
-    9,
-    9,
-    12,
-    13,
-    14,
-    16,
-    17,
-    18,
-    19,
-    20,
-    21,
-)
+SMPL_PARENTS: tuple[int, ...] = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
 
 #: coco23 keypoint -> ("joint", index) or ("vertex", smplx vertex-id name).
-SMPL_KEYPOINT_SOURCES: dict[str, tuple[str, int | str]] = {
+KEYPOINT_SOURCES: dict[str, tuple[str, int | str]] = {
     "nose": ("vertex", "nose"),
     "left_eye": ("vertex", "leye"),
     "right_eye": ("vertex", "reye"),
@@ -104,45 +80,68 @@ SMPL_KEYPOINT_SOURCES: dict[str, tuple[str, int | str]] = {
     "right_heel": ("vertex", "RHeel"),
 }
 
-log = logging.getLogger(__name__)
-_REQUIRED_KEYS = ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "kintree_table", "f")
 NUM_BETAS = 10
+_REQUIRED_KEYS = ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "kintree_table", "f")
 
 
-def _resolve_model_file(path: Path, gender: str) -> Path:
+@dataclass(frozen=True)
+class SmplVariant:
+    """What distinguishes the members of the SMPL family for monocap."""
+
+    name: str
+    num_joints: int  # joints of the model's kinematic tree
+    num_fitting_joints: int  # the first joints, driven by the pose; the rest stay at rest
+    vertex_table: str  # key of smplx.vertex_ids.vertex_ids
+    file_names: tuple[str, ...]  # in a folder, tried in order; {gender} is NEUTRAL, MALE or FEMALE
+
+
+VARIANTS = {
+    "smpl": SmplVariant("smpl", 24, 24, "smplh", ("SMPL_{gender}.pkl",)),
+    "smplx": SmplVariant("smplx", 55, 22, "smplx", ("SMPLX_{gender}.npz", "SMPLX_{gender}.pkl")),
+}
+
+
+def _resolve_model_file(variant: SmplVariant, path: Path, gender: str) -> Path:
     if path.is_dir():
-        candidate = path / f"SMPL_{gender.upper()}.pkl"
-        if not candidate.is_file():
-            raise BodyModelError(f"no SMPL_{gender.upper()}.pkl in {path}")
-        return candidate
+        names = [n.format(gender=gender.upper()) for n in variant.file_names]
+        for name in names:
+            if (path / name).is_file():
+                return path / name
+        raise BodyModelError(f"no {' or '.join(names)} in {path}")
     if not path.is_file():
-        raise BodyModelError(f"SMPL model file not found: {path}")
+        raise BodyModelError(f"{variant.name} model file not found: {path}")
     return path
 
 
-def read_smpl_file(path: Path) -> dict:
-    """Read a chumpy-free SMPL ``.pkl`` and check its keys and shapes; raises :class:`BodyModelError`."""
+def read_smpl_file(path: Path, num_joints: int) -> dict:
+    """Read a chumpy-free SMPL-family ``.pkl`` or an ``.npz`` and check its keys and shapes; raises
+    :class:`BodyModelError` naming the file."""
     try:
-        with path.open("rb") as f:
-            data = pickle.load(f, encoding="latin1")
+        if path.suffix == ".npz":
+            with np.load(path, allow_pickle=True) as npz:  # a model file the user chose to load
+                data = {k: npz[k] for k in npz.files}
+        else:
+            with path.open("rb") as f:
+                data = pickle.load(f, encoding="latin1")  # a model file the user chose to load
     except ModuleNotFoundError as err:
         raise BodyModelError(
             f"{path} needs module {err.name!r} to unpickle (official SMPL files hold chumpy objects); "
             "convert it with smplx's tools/clean_ch.py first"
         ) from err
-    except (pickle.UnpicklingError, EOFError, OSError) as err:
-        raise BodyModelError(f"cannot read SMPL model file {path}: {err}") from err
+    except (pickle.UnpicklingError, EOFError, OSError, ValueError) as err:
+        raise BodyModelError(f"cannot read model file {path}: {err}") from err
     if not isinstance(data, dict):
         raise BodyModelError(f"{path}: expected a dict of arrays, got {type(data).__name__}")
     missing = [k for k in _REQUIRED_KEYS if k not in data]
     if missing:
-        raise BodyModelError(f"{path}: missing SMPL keys {missing}")
+        raise BodyModelError(f"{path}: missing keys {missing}")
     n_vert = np.asarray(data["v_template"]).shape[0]
     checks = {
         "v_template": (n_vert, 3),
-        "weights": (n_vert, 24),
-        "J_regressor": (24, n_vert),
-        "kintree_table": (2, 24),
+        "weights": (n_vert, num_joints),
+        "J_regressor": (num_joints, n_vert),
+        "kintree_table": (2, num_joints),
+        "posedirs": (n_vert, 3, 9 * (num_joints - 1)),
     }
     for key, shape in checks.items():
         if tuple(data[key].shape) != shape:
@@ -152,46 +151,59 @@ def read_smpl_file(path: Path) -> dict:
     return data
 
 
-class SMPLBody(BodyModel):
-    """SMPL behind the :class:`BodyModel` interface. Shape: (B, 10) betas."""
+def _dense(array) -> np.ndarray:
+    return np.asarray(array.todense() if hasattr(array, "todense") else array, dtype=np.float64)
 
-    joint_names = SMPL_JOINT_NAMES
-    joint_parents = SMPL_PARENTS
+
+class SMPLBody(BodyModel):
+    """An SMPL-family model behind the :class:`BodyModel` interface. Shape: (B, 10) betas."""
+
     shape_names = tuple(f"beta{i}" for i in range(NUM_BETAS))
 
-    def __init__(self, data: dict, name: str = "smpl", dtype: torch.dtype = torch.float32) -> None:
-        import smplx
-        from smplx.utils import Struct
+    def __init__(self, data: dict, variant: SmplVariant, dtype: torch.dtype = torch.float32) -> None:
+        from smplx.joint_names import JOINT_NAMES
         from smplx.vertex_ids import vertex_ids
 
-        self.name = name
+        self.name = variant.name
+        self._variant = variant
         self._dtype = dtype
-        chatter = io.StringIO()
-        with contextlib.redirect_stdout(chatter):  # smplx prints notices on stdout
-            self._smpl = smplx.SMPL(model_path="", data_struct=Struct(**data), num_betas=NUM_BETAS, dtype=dtype)
-        if chatter.getvalue().strip():
-            log.debug("smplx: %s", chatter.getvalue().strip())
-        table = vertex_ids["smplh"]
-        joint_rows, vertex_rows = [], []
+        nj, nf = variant.num_joints, variant.num_fitting_joints
+        names = SMPL_JOINT_NAMES if variant.name == "smpl" else tuple(JOINT_NAMES[:nj])
+        self.joint_names = names[:nf]
+        parents = np.asarray(data["kintree_table"][0], dtype=np.int64)
+        parents[0] = -1
+        self._parents = torch.as_tensor(parents)
+        self.joint_parents = tuple(int(p) for p in parents[:nf])
+
+        def tensor(array) -> torch.Tensor:
+            return torch.as_tensor(_dense(array), dtype=dtype)
+
+        self._v_template = tensor(data["v_template"])
+        self._shapedirs = tensor(np.asarray(data["shapedirs"])[:, :, :NUM_BETAS])
+        posedirs = _dense(data["posedirs"])
+        self._posedirs = torch.as_tensor(posedirs.reshape(-1, posedirs.shape[-1]).T.copy(), dtype=dtype)
+        self._j_regressor = tensor(data["J_regressor"])
+        self._weights = tensor(data["weights"])
+        self._faces = np.asarray(data["f"], dtype=np.int64)
+
+        table = vertex_ids[variant.vertex_table]
+        n_vert = self._v_template.shape[0]
+        selected, order = [], torch.empty(len(COCO23_NAMES), dtype=torch.long)
         for k, kp in enumerate(COCO23_NAMES):
-            kind, ref = SMPL_KEYPOINT_SOURCES[kp]
-            (joint_rows if kind == "joint" else vertex_rows).append((k, ref if kind == "joint" else table[ref]))
-        n_vert = self._smpl.v_template.shape[0]
-        if max(v for _, v in vertex_rows) >= n_vert:
-            raise BodyModelError(f"SMPL mesh has {n_vert} vertices; the keypoint vertex ids need 6890")
-        # Keypoints are gathered from concat([joints (24), selected vertices]).
-        selected = [v for _, v in vertex_rows]
-        order = torch.empty(len(COCO23_NAMES), dtype=torch.long)
-        for k, j in joint_rows:
-            order[k] = j
-        for i, (k, _) in enumerate(vertex_rows):
-            order[k] = 24 + i
+            kind, ref = KEYPOINT_SOURCES[kp]
+            if kind == "joint":
+                order[k] = int(ref)
+            else:
+                order[k] = nf + len(selected)
+                selected.append(table[ref])
+        if max(selected) >= n_vert:
+            raise BodyModelError(f"{variant.name} mesh has {n_vert} vertices, too few for its keypoint vertex ids")
         self._kp_vertices = torch.tensor(selected)
         self._kp_order = order
 
     @property
     def faces(self) -> np.ndarray:
-        return np.asarray(self._smpl.faces, dtype=np.int64)
+        return self._faces
 
     @property
     def dtype(self) -> torch.dtype:
@@ -204,26 +216,30 @@ class SMPLBody(BodyModel):
         from smplx.lbs import lbs
 
         batch = local_rotmats.shape[0]
-        m = self._smpl
-        root = torch.eye(3, dtype=self._dtype).expand(batch, 1, 3, 3)
-        full = torch.cat([root, local_rotmats], dim=1)
+        eye = torch.eye(3, dtype=self._dtype)
+        at_rest = self._variant.num_joints - self._variant.num_fitting_joints
+        full = torch.cat([eye.expand(batch, 1, 3, 3), local_rotmats, eye.expand(batch, at_rest, 3, 3)], dim=1)
         vertices, joints = lbs(
             shape.expand(batch, -1),
             full,
-            m.v_template,
-            m.shapedirs,
-            m.posedirs,
-            m.J_regressor,
-            m.parents,
-            m.lbs_weights,
+            self._v_template,
+            self._shapedirs,
+            self._posedirs,
+            self._j_regressor,
+            self._parents,
+            self._weights,
             pose2rot=False,
         )
+        joints = joints[:, : self._variant.num_fitting_joints]
         keypoints = torch.cat([joints, vertices[:, self._kp_vertices]], dim=1)[:, self._kp_order]
         return joints, keypoints, vertices if with_vertices else None
 
 
 def load_smpl(name: str, path: Path, gender: str = "neutral", dtype: torch.dtype = torch.float32) -> SMPLBody:
-    """Load SMPL from a user-supplied file or folder (see the module docstring)."""
+    """Load SMPL (``name="smpl"``) or SMPL-X (``"smplx"``) from a user-supplied file or folder."""
+    if name not in VARIANTS:
+        raise BodyModelError(f"unknown SMPL-family model {name!r}; choose one of {', '.join(VARIANTS)}")
     if gender not in ("neutral", "male", "female"):
         raise BodyModelError(f"gender must be neutral, male or female, got {gender!r}")
-    return SMPLBody(read_smpl_file(_resolve_model_file(path, gender)), name=name, dtype=dtype)
+    variant = VARIANTS[name]
+    return SMPLBody(read_smpl_file(_resolve_model_file(variant, path, gender), variant.num_joints), variant, dtype)
