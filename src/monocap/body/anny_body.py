@@ -47,6 +47,7 @@ without skinning the mesh.
 """
 
 import copy
+import sys
 import time
 from dataclasses import dataclass
 
@@ -132,6 +133,12 @@ def build_anny_model(dtype: torch.dtype = torch.float32):
     target.mkdir(parents=True, exist_ok=True)
     anny.paths.set_anny_cache_path(target)
     had_cache = any(target.iterdir())
+    if not had_cache:
+        print(
+            f"building the Anny body-model cache in {target} (once per machine: about a minute, ~800 MB)",
+            file=sys.stderr,
+            flush=True,
+        )
     start = time.perf_counter()
     try:
         model = anny.Anny(pose_parameterization="local-ref")
