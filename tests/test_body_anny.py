@@ -35,6 +35,21 @@ def test_fast_path_matches_full_mesh_regressor(anny_body):
     assert (fast.joints - full.joints).norm(dim=-1).max().item() < 1e-5
 
 
+def test_fast_path_gradients_match_full_mesh(anny_body64):
+    """The full mesh (skin, then regress) is the slow reference of the fast path, backward included."""
+    pose, shape, transl = _random_inputs(anny_body64, 3, seed=7)
+    weights = torch.randn(3, 23, 3, generator=torch.Generator().manual_seed(8), dtype=torch.float64)
+    grads = []
+    for with_vertices in (False, True):
+        p, s = pose.clone().requires_grad_(True), shape.clone().requires_grad_(True)
+        out = anny_body64(p, s, transl, with_vertices=with_vertices)
+        ((out.keypoints * weights).sum() + out.joints.square().sum()).backward()
+        grads.append((p.grad, s.grad))
+    (gp_fast, gs_fast), (gp_full, gs_full) = grads
+    assert torch.allclose(gp_fast, gp_full, rtol=1e-6, atol=1e-8)
+    assert torch.allclose(gs_fast, gs_full, rtol=1e-6, atol=1e-8)
+
+
 def test_rest_pose_is_upright_human_facing_plus_z(anny_body):
     out = anny_body(anny_body.zero_pose(1), with_vertices=True)
     v = out.vertices[0]
