@@ -1,0 +1,1 @@
+"""Motion-capture input: BVH reading, writing and forward kinematics."""
