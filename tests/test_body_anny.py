@@ -133,3 +133,7 @@ def test_bad_inputs_raise_typed_errors(anny_body):
         anny_body(anny_body.zero_pose(2), translation=torch.zeros(3, 3))
     with pytest.raises(ShapeError, match="shape"):
         anny_body(anny_body.zero_pose(2), torch.full((2, 5), 0.5))
+    with pytest.raises(ShapeError, match="batch must be 1 or 2"):
+        anny_body(anny_body.zero_pose(2), torch.full((3, 6), 0.5))
+    with pytest.raises(ShapeError, match="empty"):
+        anny_body(anny_body.zero_pose(0))

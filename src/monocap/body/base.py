@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from monocap.errors import ShapeError
 from monocap.geometry import rotvec_to_matrix
 from monocap.layout import COCO23_NAMES
 from monocap.validate import check_finite, check_shape
@@ -105,13 +106,13 @@ class BodyModel(abc.ABC):
         check_finite("pose", pose)
         batch = pose.shape[0]
         if batch == 0:
-            raise ValueError("pose: the batch is empty")
+            raise ShapeError("pose: the batch is empty")
         pose = pose.to(self.dtype)
         if shape is None:
             shape = self.neutral_shape(1)
         check_shape("shape", shape, (None, self.shape_dim))
         if shape.shape[0] not in (1, batch):
-            raise ValueError(f"shape: batch must be 1 or {batch}, got {shape.shape[0]}")
+            raise ShapeError(f"shape: batch must be 1 or {batch}, got {shape.shape[0]}")
         self.check_shape_values(shape)
         shape = shape.to(self.dtype)
         if translation is None:
