@@ -198,12 +198,53 @@ def demo(
     print("  not run: 2D detection and body fitting do not exist yet (see the README's status table)")
 
 
+def synth(
+    suite: Literal["smoke", "static", "moving", "occlusion"] = "smoke",
+    seed: int = 0,
+    out: Path = Path("out/synth"),
+    only: tuple[str, ...] = (),
+    frames: int | None = None,
+) -> None:
+    """Render a synthetic suite with complete ground truth (see the README's "Synthetic benchmark").
+
+    Writes OUT/SUITE/SEQUENCE/ for each sequence, OUT/SUITE/suite.json and OUT/SUITE/contact_sheet.png.
+
+    Args:
+        suite: smoke (2 tiny sequences), static, moving or occlusion (6 sequences of 150 frames, 640x480).
+        seed: Seed; the same seed gives the same suite.
+        out: Output folder.
+        only: Render only the sequences with these names.
+        frames: Override the number of frames per sequence (shorter runs for a look).
+    """
+    import dataclasses
+
+    from monocap.synth.suites import render_suite, suite_specs
+
+    specs = suite_specs(suite, seed)
+    if only:
+        unknown = set(only) - {s.name for s in specs}
+        if unknown:
+            raise MonocapError(f"no sequence {sorted(unknown)} in suite {suite}; it has {[s.name for s in specs]}")
+        specs = [s for s in specs if s.name in only]
+    if frames is not None:
+        if frames < 2:
+            raise MonocapError("--frames must be at least 2")
+        specs = [dataclasses.replace(s, frames=frames) for s in specs]
+    report = render_suite(suite, seed, out, specs)
+    print(
+        f"wrote {len(report['sequences'])} sequences ({report['frames']} frames) to {out / suite} "
+        f"in {report['seconds']:.1f} s ({report['frames_per_second']:.1f} frames/s); "
+        f"contact sheet {out / suite / 'contact_sheet.png'}"
+    )
+
+
 Command = Callable[..., None]
 COMMANDS: dict[str, Command | dict[str, Command]] = {
     "demo": demo,
     "video-info": video_info,
     "transcode": transcode,
     "body-info": body_info,
+    "synth": synth,
     "bench": {"body": bench_body},
 }
 

@@ -48,6 +48,21 @@ def _atomic_write(target: Path, write) -> None:
             os.unlink(tmp)
 
 
+def write_npz(path: Path | str, arrays: dict[str, np.ndarray], compresslevel: int = 6) -> Path:
+    """Write arrays to an ``.npz`` (zip of ``.npy``) with the given deflate level (1 fast ... 9 small),
+    atomically. ``np.load`` reads it like any ``np.savez_compressed`` file."""
+    path = Path(path)
+
+    def write(tmp: Path) -> None:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=compresslevel) as zf:
+            for name, value in arrays.items():
+                with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
+                    np.lib.format.write_array(fh, np.asanyarray(value), allow_pickle=False)
+
+    _atomic_write(path, write)
+    return path
+
+
 def save_record(path: str | Path, kind: str, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> Path:
     """Write ``arrays`` to ``<path>.npz`` and ``meta`` (+ format, version, array shapes) to ``<path>.json``.
     Returns the ``.npz`` path."""
@@ -60,14 +75,10 @@ def save_record(path: str | Path, kind: str, arrays: dict[str, np.ndarray], meta
         "arrays": {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()},
     }
 
-    def write_npz(tmp: Path) -> None:
-        with tmp.open("wb") as f:
-            np.savez_compressed(f, **arrays)
-
     def write_json(tmp: Path) -> None:
         tmp.write_text(json.dumps(header, indent=2) + "\n")
 
-    _atomic_write(npz, write_npz)
+    write_npz(npz, arrays)
     _atomic_write(sidecar, write_json)
     return npz
 

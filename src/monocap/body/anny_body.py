@@ -221,6 +221,12 @@ class AnnyBody(BodyModel):
         """A copy of this model in another floating dtype (e.g. float64 for gradcheck)."""
         return AnnyBody(copy.deepcopy(self._model), dtype)
 
+    def vertex_bone_labels(self) -> np.ndarray:
+        """(V,) name of the Anny bone with the largest skinning weight at each vertex (for body regions)."""
+        m = self._model
+        best = m.vertex_bone_indices[torch.arange(self.num_vertices), m.vertex_bone_weights.argmax(dim=1)]
+        return np.asarray(m.bone_labels, dtype=object)[best.cpu().numpy()]
+
     def neutral_shape(self, batch: int = 1) -> torch.Tensor:
         return torch.full((batch, self.shape_dim), 0.5, dtype=self._dtype)
 
