@@ -43,6 +43,17 @@ def test_channel_order_is_respected():
     np.testing.assert_allclose(pos[0, 1], [0, 1, 0], atol=1e-12)
 
 
+def test_axis_rotations_follow_the_right_hand_rule():
+    # Ry(+90) takes +X to -Z, Rx(+90) takes +Y to +Z, Rz(+90) takes +X to +Y (as scipy says too).
+    from scipy.spatial.transform import Rotation
+
+    for axis, angles in (("Y", [0, 0, 0, 0, 90, 0]), ("X", [0, 0, 0, 0, 0, 90]), ("Z", [0, 0, 0, 90, 0, 0])):
+        clip = _chain([angles + [0] * 6])
+        _, pos, _ = bvh_forward_kinematics(clip)
+        expected = Rotation.from_euler(axis, 90, degrees=True).apply([1.0, 0, 0])
+        np.testing.assert_allclose(pos[0, 1], expected, atol=1e-12)
+
+
 def test_round_trip(tmp_path):
     rng = np.random.default_rng(0)
     clip = _chain(rng.uniform(-90, 90, size=(5, 12)))

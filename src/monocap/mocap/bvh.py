@@ -59,7 +59,7 @@ def _axis_rotation(axis: int, degrees: np.ndarray) -> np.ndarray:
     a = np.deg2rad(degrees)
     c, s = np.cos(a), np.sin(a)
     out = np.zeros((len(a), 3, 3))
-    i, j = [k for k in range(3) if k != axis]
+    i, j = (axis + 1) % 3, (axis + 2) % 3  # cyclic, so that Ry(+a) takes z towards x
     out[:, axis, axis] = 1.0
     out[:, i, i], out[:, i, j], out[:, j, i], out[:, j, j] = c, -s, s, c
     return out
@@ -206,8 +206,19 @@ def write_bvh(path: str | Path, clip: BvhClip) -> Path:
         out.append(pad + "}")
 
     emit(0, 0)
+    # Motion columns follow the order in which the joints appear in the file (depth first).
+    order: list[int] = []
+
+    def visit(j: int) -> None:
+        order.append(j)
+        for c in children.get(j, []):
+            visit(c)
+
+    visit(0)
+    starts = np.cumsum([0] + [len(c) for c in clip.channels])
+    columns = np.concatenate([np.arange(starts[j], starts[j + 1]) for j in order]).astype(int)
     out += ["MOTION", f"Frames: {clip.num_frames}", f"Frame Time: {clip.frame_time:.7f}"]
-    out += [fmt(row) for row in clip.motion]
+    out += [fmt(row) for row in clip.motion[:, columns]]
     path.write_text("\n".join(out) + "\n")
     return path
 

@@ -169,16 +169,19 @@ def retarget_bvh(
     _, r_pos, r_ends = bvh_forward_kinematics(rest_clip)  # the rest pose: every channel zero
     rest_pos, rest_ends = r_pos[0], r_ends[0]
     p = {j: rest_pos[i] for j, i in jmap.items()}
-    up = p["head"] - p["pelvis"]
-    left = p["left_hip"] - p["right_hip"]
-    if np.linalg.norm(up) < 1e-9 or np.linalg.norm(left) < 1e-9:
-        raise RetargetError("degenerate rest skeleton (zero-length hips or spine)")
-    c = _fit_rotation([left, up], [np.array([1.0, 0, 0]), np.array([0, 1.0, 0])])  # BVH axes -> canonical
-
     names = model.joint_names
     parents = model.joint_parents
     rest_j, rest_kp = _rest_model_joints(model, shape)
     jidx = {n: i for i, n in enumerate(names)}
+    up = p["head"] - p["pelvis"]
+    left = p["left_hip"] - p["right_hip"]
+    if np.linalg.norm(up) < 1e-9 or np.linalg.norm(left) < 1e-9:
+        raise RetargetError("degenerate rest skeleton (zero-length hips or spine)")
+    # BVH axes -> canonical: the rotation that best takes the BVH rest skeleton's left and up directions onto
+    # the body model's (so a BVH of the model's own skeleton maps with the identity).
+    model_left = rest_j[jidx["left_hip"]] - rest_j[jidx["right_hip"]]
+    model_up = rest_j[jidx["head"]] - rest_j[0]
+    c = _fit_rotation([left, up], [model_left, model_up])
 
     def child_direction_bvh(joint: str) -> np.ndarray | None:
         """Rest direction (canonical axes) of the bone starting at the BVH joint of ``joint``."""

@@ -1,0 +1,148 @@
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from monocap.mocap.bvh import BvhClip, bvh_forward_kinematics, read_bvh, write_bvh
+from monocap.mocap.retarget import RetargetError, resolve_joint_map, retarget_bvh
+from monocap.mocap.split import MOCAP_DIR, load_split
+from monocap.synth.motions import PROCEDURAL, procedural_motion
+
+# CMU-style names for the fitting joints, used to write test BVH files from the Anny skeleton.
+CMU_NAMES = {
+    "pelvis": "Hips", "left_hip": "LeftUpLeg", "right_hip": "RightUpLeg", "spine1": "LowerBack",
+    "left_knee": "LeftLeg", "right_knee": "RightLeg", "spine2": "Spine", "left_ankle": "LeftFoot",
+    "right_ankle": "RightFoot", "spine3": "Spine1", "left_foot": "LeftToeBase", "right_foot": "RightToeBase",
+    "neck": "Neck", "left_collar": "LeftShoulder", "right_collar": "RightShoulder", "head": "Head",
+    "left_shoulder": "LeftArm", "right_shoulder": "RightArm", "left_elbow": "LeftForeArm",
+    "right_elbow": "RightForeArm", "left_wrist": "LeftHand", "right_wrist": "RightHand",
+}  # fmt: skip
+
+
+def _bvh_from_model(model, pose, translation, units=100.0):
+    """A BVH whose skeleton is the model's rest skeleton (in centimetres) playing ``pose``."""
+    shape = model.neutral_shape(1)
+    rest = model(model.zero_pose(1), shape).joints[0].double().numpy()
+    parents = np.array(model.joint_parents)
+    offsets = np.where(parents[:, None] >= 0, rest - rest[np.maximum(parents, 0)], 0.0) * units
+    channels = [("Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation")] + [
+        ("Zrotation", "Yrotation", "Xrotation")
+    ] * (len(parents) - 1)
+    rows = []
+    for t in range(len(pose)):
+        row = list(translation[t] * units)
+        for j in range(len(parents)):
+            row += list(Rotation.from_rotvec(pose[t, j]).as_euler("ZYX", degrees=True))
+        rows.append(row)
+    leaves = [j for j in range(len(parents)) if j not in parents]
+    kp = model(model.zero_pose(1), shape).keypoints[0].double().numpy()
+    tips = {j: np.array([0.0, -0.05, 0.1]) for j in leaves}  # feet and wrists: any tip will do
+    tips[model.joint_names.index("head")] = (kp[1] + kp[2]) / 2 - rest[model.joint_names.index("head")]
+    return BvhClip(
+        names=tuple(CMU_NAMES[n] for n in model.joint_names),
+        parents=parents,
+        offsets=offsets,
+        channels=tuple(channels),
+        end_sites=np.array([tips[j] for j in leaves]) * units,
+        end_parents=np.array(leaves),
+        frame_time=1 / 60,
+        motion=np.array(rows),
+    )
+
+
+def test_bvh_of_known_poses_round_trips_to_joint_positions(anny_body, tmp_path):
+    """Written with the model's own skeleton (in cm, so the scale is detected from the legs), the poses and
+    the joint positions come back."""
+    rng = np.random.default_rng(0)
+    t = 12
+    pose = 0.35 * rng.standard_normal((t, 22, 3))
+    translation = np.c_[np.linspace(0, 1, t), np.full(t, 0.9), np.linspace(0, -0.5, t)]
+    path = write_bvh(tmp_path / "known.bvh", _bvh_from_model(anny_body, pose, translation))
+    motion = retarget_bvh(read_bvh(path), anny_body, np.full(6, 0.5), fps=60)
+    assert motion.pose.shape == (t, 22, 3)
+    with torch.no_grad():
+        ours = anny_body(torch.as_tensor(motion.pose, dtype=torch.float32), None,
+                         torch.as_tensor(motion.translation, dtype=torch.float32)).joints.double().numpy()  # fmt: skip
+        truth = anny_body(torch.as_tensor(pose, dtype=torch.float32), None,
+                          torch.as_tensor(translation, dtype=torch.float32)).joints.double().numpy()  # fmt: skip
+    # Retargeting grounds the clip: compare after removing the vertical shift (a uniform offset).
+    shift = (truth - ours)[..., 1].mean()
+    ours[..., 1] += shift
+    assert np.abs(truth - ours).max() < 0.01
+    rel = Rotation.from_rotvec(motion.pose.reshape(-1, 3)).inv() * Rotation.from_rotvec(pose.reshape(-1, 3))
+    assert np.degrees(rel.magnitude()).max() < 0.5
+
+
+def test_cmu_bone_directions_are_reproduced(anny_body):
+    clip = read_bvh(MOCAP_DIR / "131_02.bvh")
+    motion = retarget_bvh(clip, anny_body, np.full(6, 0.5), fps=clip.fps)
+    jmap = resolve_joint_map(clip.names)
+    _, pos, _ = bvh_forward_kinematics(clip)
+    with torch.no_grad():
+        joints = anny_body(torch.as_tensor(motion.pose[::10], dtype=torch.float32)).joints.double().numpy()
+    names = anny_body.joint_names
+    pairs = (("left_knee", "left_hip"), ("right_elbow", "right_shoulder"), ("left_ankle", "left_knee"))
+    a = np.concatenate([pos[::10][: len(joints), jmap[c]] - pos[::10][: len(joints), jmap[p]] for c, p in pairs])
+    b = np.concatenate([joints[:, names.index(c)] - joints[:, names.index(p)] for c, p in pairs])
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    # Up to the one fixed rotation between the BVH's axes and the canonical frame, every bone points the same way.
+    rot, _ = Rotation.align_vectors(b, a)
+    cos = (rot.apply(a) * b).sum(-1)
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 1.0
+    assert np.degrees(rot.magnitude()) < 10
+
+
+def test_both_cmu_namings_map():
+    for name in ("01_01", "131_01"):
+        jmap = resolve_joint_map(read_bvh(MOCAP_DIR / f"{name}.bvh").names)
+        assert len(jmap) == 22
+    cmu01 = read_bvh(MOCAP_DIR / "01_01.bvh").names
+    assert cmu01[resolve_joint_map(cmu01)["left_collar"]] == "LeftShoulder"
+    cmu131 = read_bvh(MOCAP_DIR / "131_01.bvh").names
+    assert cmu131[resolve_joint_map(cmu131)["left_shoulder"]] == "LeftShoulder"
+
+
+def test_unmappable_skeleton_fails_clearly():
+    with pytest.raises(RetargetError, match="no BVH joint found for .*left_knee"):
+        resolve_joint_map(("Hips", "LeftUpLeg", "RightUpLeg", "Head"))
+
+
+def test_resampling_to_30_fps(anny_body):
+    clip = read_bvh(MOCAP_DIR / "131_02.bvh")
+    motion = retarget_bvh(clip, anny_body, np.full(6, 0.5), fps=30)
+    assert abs(len(motion.pose) - clip.num_frames / 4) <= 1
+    assert np.isfinite(motion.pose).all() and np.isfinite(motion.translation).all()
+
+
+def test_split_is_written_and_disjoint():
+    split = load_split()
+    assert split.train and split.score
+    assert not set(split.train) & set(split.score)
+    for which in ("train", "score"):
+        assert all(p.is_file() for p in split.paths(which))
+    from monocap.synth.suites import SUITES, suite_specs
+
+    for suite in SUITES:
+        for spec in suite_specs(suite):
+            if spec.motion.startswith("bvh:"):
+                stem = spec.motion[4:].rsplit("@", 1)[0].rsplit("/", 1)[-1].removesuffix(".bvh")
+                assert stem in split.score and stem not in split.train
+
+
+@pytest.mark.parametrize("kind", PROCEDURAL)
+def test_procedural_motions_are_grounded(anny_body, kind):
+    shape = np.full(6, 0.5)
+    pose, translation = procedural_motion(kind, anny_body, shape, 60, 30.0, np.random.default_rng(0))
+    assert pose.shape == (60, 22, 3) and np.isfinite(pose).all()
+    with torch.no_grad():
+        kp = anny_body(torch.as_tensor(pose, dtype=torch.float32), None,
+                       torch.as_tensor(translation, dtype=torch.float32)).keypoints.numpy()  # fmt: skip
+    lowest = kp[:, 15:, 1].min(axis=1)
+    if kind == "jumping_jacks":
+        assert lowest.min() > -1e-3 and lowest.max() > 0.03
+    else:
+        assert np.abs(lowest).max() < 1e-3
+    if kind == "walk":
+        speed = np.linalg.norm(np.diff(translation[:, [0, 2]], axis=0), axis=1) * 30
+        assert 0.8 < speed.mean() < 1.5
