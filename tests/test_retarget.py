@@ -146,3 +146,40 @@ def test_procedural_motions_are_grounded(anny_body, kind):
     if kind == "walk":
         speed = np.linalg.norm(np.diff(translation[:, [0, 2]], axis=0), axis=1) * 30
         assert 0.8 < speed.mean() < 1.5
+
+
+def test_synth_from_a_folder_of_bvh_clips(anny_body, tmp_path, capsys):
+    from monocap.cli import main
+    from monocap.synth.suites import specs_from_motions
+
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    rng = np.random.default_rng(1)
+    t = 24  # at 60 fps: 12 frames at 30 fps
+    pose = 0.2 * rng.standard_normal((t, 22, 3))
+    translation = np.c_[np.linspace(0, 0.5, t), np.full(t, 0.9), np.zeros(t)]
+    good = write_bvh(folder / "good.bvh", _bvh_from_model(anny_body, pose, translation))
+    text = good.read_text()
+    (folder / "truncated.bvh").write_text(text[: len(text) // 2])
+    (folder / "few_joints.bvh").write_text(
+        "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n JOINT Head\n {\n"
+        "  OFFSET 0 50 0\n  CHANNELS 3 Zrotation Yrotation Xrotation\n  End Site\n  {\n   OFFSET 0 10 0\n  }\n }\n}\n"
+        "MOTION\nFrames: 2\nFrame Time: 0.0333333\n0 90 0 0 0 0\n0 90 0 0 0 0\n"
+    )
+    messages = []
+    specs = specs_from_motions(folder, "moving", report=messages.append)
+    assert [s.name for s in specs] == ["00_good"] and specs[0].frames == 12 and specs[0].camera == "shake"
+    assert len(messages) == 2
+    assert any("truncated.bvh" in m and "truncated" in m.split(":", 1)[1] for m in messages)
+    assert any("few_joints.bvh" in m and "no BVH joint found" in m for m in messages)
+
+    out = tmp_path / "out"
+    assert main(["synth", "--suite", "static", "--motions", str(folder), "--frames", "4", "--jobs", "1", "--out", str(out)]) == 0
+    seq = out / "static_clips" / "00_good"
+    assert np.load(seq / "gt.npz")["pose"].shape == (4, 22, 3)
+    assert "skipping" in capsys.readouterr().err
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "bad.bvh").write_text("nonsense")
+    assert main(["synth", "--suite", "static", "--motions", str(empty), "--out", str(out)]) == 1

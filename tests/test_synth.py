@@ -173,3 +173,20 @@ def test_room_geometry_helpers():
     m = look_at(np.array([0, 1.5, -4.0]), np.array([0, 1.0, 0.0]))
     assert np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3))
     assert (m[:3, :3] @ np.array([0, 1.0, 0]) + m[:3, 3])[2] > 0  # the target is in front
+
+
+def test_people_look_dressed_and_differ(anny_body):
+    from monocap.synth.person import sample_person
+
+    labels = anny_body.vertex_bone_labels()
+    thigh = np.array([lab.startswith("upperleg") for lab in labels])
+    face = np.array([lab == "head" for lab in labels])
+    foot = np.array([lab.startswith("foot") for lab in labels])
+    people = [sample_person(anny_body, np.random.default_rng(s)) for s in range(6)]
+    for p in people:
+        assert 0 <= p.shape.min() and p.shape.max() <= 1 and 0.4 <= p.shape[1] <= 0.95  # teens to elders
+        trousers = np.median(p.colors[thigh], axis=0)
+        assert not np.allclose(trousers, np.median(p.colors[face], axis=0), atol=0.05)
+        assert np.allclose(p.colors[foot], p.colors[foot][0])  # shoes are one colour
+    shirts = np.array([np.median(p.colors[~thigh & ~face & ~foot], axis=0) for p in people])
+    assert np.ptp(shirts, axis=0).max() > 0.2

@@ -204,6 +204,9 @@ def synth(
     out: Path = Path("out/synth"),
     only: tuple[str, ...] = (),
     frames: int | None = None,
+    jobs: int = 2,
+    motions: Path | None = None,
+    bvh_scale: float | None = None,
 ) -> None:
     """Render a synthetic suite with complete ground truth (see the README's "Synthetic benchmark").
 
@@ -215,12 +218,29 @@ def synth(
         out: Output folder.
         only: Render only the sequences with these names.
         frames: Override the number of frames per sequence (shorter runs for a look).
+        jobs: Sequences rendered at once, each in its own process (use the number of cores).
+        motions: A folder of BVH clips: render each usable clip as a sequence laid out like --suite (static,
+            moving or occlusion) instead of the built-in suite; unusable clips are skipped with the reason.
+        bvh_scale: With --motions: metres per BVH unit (default: detected from the skeleton's leg length).
     """
     import dataclasses
 
-    from monocap.synth.suites import render_suite, suite_specs
+    from monocap.synth.suites import render_suite, specs_from_motions, suite_specs
 
-    specs = suite_specs(suite, seed)
+    if motions is not None:
+        try:
+            specs = specs_from_motions(
+                motions, suite, seed, bvh_scale=bvh_scale, report=lambda m: print(m, file=sys.stderr)
+            )
+        except ValueError as err:
+            raise MonocapError(str(err)) from err
+        if frames is not None:
+            specs = [dataclasses.replace(s, frames=min(frames, s.frames)) for s in specs]
+            frames = None
+        suite_name = f"{suite}_{motions.name}"
+    else:
+        specs = suite_specs(suite, seed)
+        suite_name = suite
     if only:
         unknown = set(only) - {s.name for s in specs}
         if unknown:
@@ -230,11 +250,13 @@ def synth(
         if frames < 2:
             raise MonocapError("--frames must be at least 2")
         specs = [dataclasses.replace(s, frames=frames) for s in specs]
-    report = render_suite(suite, seed, out, specs)
+    if jobs < 1:
+        raise MonocapError("--jobs must be at least 1")
+    report = render_suite(suite_name, seed, out, specs, jobs=jobs)
     print(
-        f"wrote {len(report['sequences'])} sequences ({report['frames']} frames) to {out / suite} "
+        f"wrote {len(report['sequences'])} sequences ({report['frames']} frames) to {out / suite_name} "
         f"in {report['seconds']:.1f} s ({report['frames_per_second']:.1f} frames/s); "
-        f"contact sheet {out / suite / 'contact_sheet.png'}"
+        f"contact sheet {out / suite_name / 'contact_sheet.png'}"
     )
 
 

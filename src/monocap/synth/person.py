@@ -91,7 +91,7 @@ def sample_person(model: AnnyBody, rng: np.random.Generator) -> Person:
     shoes = rng.choice([np.array([0.9, 0.9, 0.9]), np.array([0.08, 0.08, 0.08]), rng.uniform(0.1, 0.8, 3)])
     colors = np.tile(skin, (len(verts), 1))
     colors[torso | (forearm & long_sleeves)] = shirt * _pattern(rng, verts)[torso | (forearm & long_sleeves), None]
-    legs = hips | (shins & ~shorts)
+    legs = hips | (shins & (not shorts))
     colors[legs] = trousers * _pattern(rng, verts)[legs, None]
     colors[feet] = shoes
     colors[hair] = HAIR_COLOURS[rng.integers(len(HAIR_COLOURS))]

@@ -117,18 +117,24 @@ def make_room(
     camera_position: np.ndarray,
     occluder: str | None = None,
     person_path: np.ndarray | None = None,
+    camera_path: np.ndarray | None = None,
 ) -> Scene:
     """A room around ``region`` = (xmin, xmax, zmin, zmax) seen from ``camera_position``.
 
     occluder: None, ``"table"`` (a table between camera and person, hiding the legs) or ``"pillar"`` (a pillar
     the person passes behind). ``person_path`` (T, 3) places the occluder on the camera-to-path line.
+    The square room is at least 10 m wide and contains the region and every camera position (``camera_path``,
+    (T, 3)) with 1.5 m to spare, so no camera ever looks at a wall from outside.
     """
     xmin, xmax, zmin, zmax = region
-    size = 10.0
-    half = size / 2
+    cams = camera_path if camera_path is not None else camera_position[None]
+    lo = np.minimum([xmin, zmin], cams[:, [0, 2]].min(axis=0))
+    hi = np.maximum([xmax, zmax], cams[:, [0, 2]].max(axis=0))
+    half = max(5.0, float((hi - lo).max()) / 2 + 1.5)
+    size = 2 * half
     floor_tex = rng.choice([TEX["gravel"], TEX["grass"], TEX["brick"]])
     floor_color = _tint(rng, rng.choice([(0.75, 0.6, 0.45), (0.6, 0.6, 0.62), (0.55, 0.65, 0.5)]))
-    cx, cz = (xmin + xmax) / 2, (zmin + zmax) / 2
+    cx, cz = (lo + hi) / 2
     parts = [
         quad([cx - half, 0, cz - half], [0, 0, size], [size, 0, 0], floor_color, floor_tex, (1.5, 1.5)),
     ]
@@ -188,7 +194,7 @@ def make_room(
         elif occluder == "pillar":
             # Off the sight line by about a third of a body width, so it hides part of the person only.
             side = np.array([direction[2], 0.0, -direction[0]]) * rng.choice([-1, 1])
-            spot = camera_position + direction * (dist * 0.6) + side * 0.22
+            spot = camera_position + direction * (dist * 0.6) + side * 0.32
             spot[1] = 0
             parts.append(box(spot, [0.45, 2.8, 0.45], _tint(rng, (0.8, 0.8, 0.78), 0.1), TEX["brick"], yaw=yaw))
         else:

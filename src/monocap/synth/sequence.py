@@ -57,6 +57,7 @@ class SequenceSpec:
     sensor_noise: bool = True
     blur: bool = True
     crf: int = 23
+    bvh_scale: float | None = None  # metres per BVH unit for the root path; None: from the leg length
 
 
 def _person_mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> Mesh:
@@ -89,7 +90,7 @@ def motion_for(spec: SequenceSpec, body: AnnyBody, shape: np.ndarray, rng: np.ra
         from monocap.mocap.retarget import retarget_bvh
 
         path, _, start = arg.partition("@")
-        motion = retarget_bvh(read_bvh(path), body, shape, fps=spec.fps, name=Path(path).stem)
+        motion = retarget_bvh(read_bvh(path), body, shape, fps=spec.fps, scale=spec.bvh_scale, name=Path(path).stem)
         first = int(start or 0)
         if len(motion.pose) < first + spec.frames:
             raise ValueError(f"{path}: {len(motion.pose)} frames at {spec.fps} fps, need {first + spec.frames}")
@@ -141,7 +142,8 @@ def render_sequence(spec: SequenceSpec, body: AnnyBody, out_dir: Path, progress=
             break
     else:
         raise RuntimeError(f"{spec.name}: could not place a camera that keeps the person in view")
-    scene = make_room(rng, _region(translation), eye, spec.occluder, translation)
+    cam_path = np.einsum("tji,tj->ti", w2c[:, :3, :3], -w2c[:, :3, 3])  # camera centres: -R^T t
+    scene = make_room(rng, _region(translation), eye, spec.occluder, translation, cam_path)
     textures = pack_textures(scene.textures)
 
     tmp = out_dir / f".{spec.name}.partial"

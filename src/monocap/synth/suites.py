@@ -56,10 +56,10 @@ def suite_specs(name: str, seed: int = 0) -> list[SequenceSpec]:
         rows = [
             ("walk_table", "procedural:walk", "static", "table"),
             ("walk_pillar", "procedural:walk", "static", "pillar"),
-            ("squat_table", "procedural:squat", "static", "table"),
+            ("squat_pillar", "procedural:squat", "static", "pillar"),
             ("wave_table", "procedural:wave", "shake", "table"),
             ("mocap_pillar", bvh[0], "static", "pillar"),
-            ("crouch_table", "procedural:crouch", "static", "table"),
+            ("crouch_pillar", "procedural:crouch", "shake", "pillar"),
         ]
     else:
         raise ValueError(f"unknown suite {name!r}; choose one of {', '.join(SUITES)}")
@@ -68,31 +68,125 @@ def suite_specs(name: str, seed: int = 0) -> list[SequenceSpec]:
     ]
 
 
-def render_suite(
-    name: str, seed: int, out: Path, specs: list[SequenceSpec] | None = None, progress: bool = True
-) -> dict:
-    """Render a suite (or the given specs) into ``out/<name>``; writes ``suite.json`` and a contact sheet."""
-    from tqdm import tqdm
+#: Per user-suite template: the camera kinds and occluders that the clips cycle through.
+TEMPLATES = {
+    "static": (("static",), (None,)),
+    "moving": (("shake", "pan", "orbit", "walk"), (None,)),
+    "occlusion": (("static", "static", "shake"), ("table", "pillar")),
+}
 
+
+def specs_from_motions(
+    folder: Path,
+    template: str,
+    seed: int = 0,
+    max_frames: int = 300,
+    bvh_scale: float | None = None,
+    report=print,
+) -> list[SequenceSpec]:
+    """One sequence per usable BVH clip of ``folder`` (``*.bvh``, sorted), laid out like suite ``template``.
+
+    A clip that cannot be used (unreadable, truncated, broken hierarchy, too few known joints, shorter than
+    2 frames) is skipped with a message naming the file and the reason. Raises ``ValueError`` if nothing
+    can be used."""
+    from monocap.errors import InputFileError
+    from monocap.mocap.bvh import read_bvh
+    from monocap.mocap.retarget import resolve_joint_map
+
+    if template not in TEMPLATES:
+        raise ValueError(f"--suite must be one of {', '.join(TEMPLATES)} with --motions, got {template!r}")
+    if not folder.is_dir():
+        raise ValueError(f"{folder}: not a folder of BVH files")
+    cameras, occluders = TEMPLATES[template]
+    specs = []
+    files = sorted(folder.glob("*.bvh")) + sorted(folder.glob("*.BVH"))
+    for path in files:
+        try:
+            clip = read_bvh(path)
+            resolve_joint_map(clip.names)
+        except InputFileError as err:
+            report(f"skipping {path}: {err}")
+            continue
+        frames = min(max_frames, int(clip.num_frames / clip.fps * 30.0))
+        if frames < 2:
+            report(f"skipping {path}: only {clip.num_frames} frames")
+            continue
+        i = len(specs)
+        specs.append(
+            SequenceSpec(
+                f"{i:02d}_{path.stem}",
+                f"bvh:{path}",
+                cameras[i % len(cameras)],
+                frames,
+                seed=_seed(seed, 1000 + i),
+                occluder=occluders[i % len(occluders)],
+                bvh_scale=bvh_scale,
+            )
+        )
+    if not specs:
+        raise ValueError(f"{folder}: none of its {len(files)} BVH files could be used")
+    return specs
+
+
+def _worker_init() -> None:
+    """Each worker process uses one thread, so that ``jobs`` processes share the cores without contention."""
+    import numba
+    import torch
+
+    numba.set_num_threads(1)
+    torch.set_num_threads(1)
+
+
+def _render_one(args: tuple[SequenceSpec, Path]) -> tuple[str, dict]:
     from monocap.body import load_body_model
     from monocap.synth.sequence import render_sequence
+
+    spec, folder = args
+    return spec.name, render_sequence(spec, load_body_model("anny"), folder)
+
+
+def render_suite(
+    name: str,
+    seed: int,
+    out: Path,
+    specs: list[SequenceSpec] | None = None,
+    progress: bool = True,
+    jobs: int = 1,
+) -> dict:
+    """Render a suite (or the given specs) into ``out/<name>``; writes ``suite.json`` and a contact sheet.
+    ``jobs`` > 1 renders that many sequences at once in worker processes (one thread each)."""
+    from tqdm import tqdm
 
     specs = specs if specs is not None else suite_specs(name, seed)
     folder = out / name
     folder.mkdir(parents=True, exist_ok=True)
-    body = load_body_model("anny")
     total = sum(s.frames for s in specs)
     start = time.perf_counter()
     summaries = {}
     with tqdm(total=total, desc=f"synth {name}", unit="frame", disable=None if progress else True) as bar:
-        for spec in specs:
-            summaries[spec.name] = render_sequence(spec, body, folder, progress=bar)
+        if jobs > 1 and len(specs) > 1:
+            import multiprocessing
+
+            ctx = multiprocessing.get_context("spawn")
+            frames = {s.name: s.frames for s in specs}
+            with ctx.Pool(min(jobs, len(specs)), initializer=_worker_init) as pool:
+                for seq_name, summary in pool.imap_unordered(_render_one, [(s, folder) for s in specs]):
+                    summaries[seq_name] = summary
+                    bar.update(frames[seq_name])
+        else:
+            from monocap.body import load_body_model
+            from monocap.synth.sequence import render_sequence
+
+            body = load_body_model("anny")
+            for spec in specs:
+                summaries[spec.name] = render_sequence(spec, body, folder, progress=bar)
     seconds = time.perf_counter() - start
     report = {
         "suite": name,
         "seed": seed,
-        "sequences": summaries,
+        "sequences": {s.name: summaries[s.name] for s in specs},
         "frames": total,
+        "jobs": jobs,
         "seconds": round(seconds, 2),
         "frames_per_second": round(total / seconds, 2),
     }
