@@ -174,9 +174,11 @@ def test_synth_from_a_folder_of_bvh_clips(anny_body, tmp_path, capsys):
     assert any("few_joints.bvh" in m and "no BVH joint found" in m for m in messages)
 
     out = tmp_path / "out"
-    assert main(["synth", "--suite", "static", "--motions", str(folder), "--frames", "4", "--jobs", "1", "--out", str(out)]) == 0
+    args = ["synth", "--suite", "static", "--motions", str(folder), "--frames", "4", "--jobs", "1", "--png"]
+    assert main([*args, "--out", str(out)]) == 0
     seq = out / "static_clips" / "00_good"
     assert np.load(seq / "gt.npz")["pose"].shape == (4, 22, 3)
+    assert len(list((seq / "frames").glob("*.png"))) == 4
     assert "skipping" in capsys.readouterr().err
 
     empty = tmp_path / "empty"

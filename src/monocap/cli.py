@@ -207,6 +207,7 @@ def synth(
     jobs: int = 2,
     motions: Path | None = None,
     bvh_scale: float | None = None,
+    png: bool = False,
 ) -> None:
     """Render a synthetic suite with complete ground truth (see the README's "Synthetic benchmark").
 
@@ -222,6 +223,7 @@ def synth(
         motions: A folder of BVH clips: render each usable clip as a sequence laid out like --suite (static,
             moving or occlusion) instead of the built-in suite; unusable clips are skipped with the reason.
         bvh_scale: With --motions: metres per BVH unit (default: detected from the skeleton's leg length).
+        png: Also save every frame as a PNG (frames/000000.png, ...), lossless beside frames.mp4.
     """
     import dataclasses
 
@@ -252,6 +254,8 @@ def synth(
         specs = [dataclasses.replace(s, frames=frames) for s in specs]
     if jobs < 1:
         raise MonocapError("--jobs must be at least 1")
+    if png:
+        specs = [dataclasses.replace(s, save_png=True) for s in specs]
     report = render_suite(suite_name, seed, out, specs, jobs=jobs)
     print(
         f"wrote {len(report['sequences'])} sequences ({report['frames']} frames) to {out / suite_name} "

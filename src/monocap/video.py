@@ -182,11 +182,15 @@ def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf:
                     stream.width, stream.height = w + w % 2, h + h % 2
                     stream.pix_fmt = "yuv420p"
                     stream.options = {"crf": str(crf), "preset": "veryfast"}
+                    stream.codec_context.time_base = 1 / rate
                 if (h + h % 2, w + w % 2) != (stream.height, stream.width):
                     raise VideoError(f"{path}: frame {count} is {w}x{h}, the first was {stream.width}x{stream.height}")
                 if h % 2 or w % 2:
                     frame = np.pad(frame, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
-                for packet in stream.encode(av.VideoFrame.from_ndarray(frame, format="rgb24")):
+                video_frame = av.VideoFrame.from_ndarray(frame, format="rgb24")
+                video_frame.pts = count  # explicit timestamps (in 1/fps units): the same input gives the same file
+                video_frame.time_base = 1 / rate
+                for packet in stream.encode(video_frame):
                     container.mux(packet)
                 count += 1
             if stream is None:

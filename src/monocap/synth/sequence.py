@@ -58,6 +58,7 @@ class SequenceSpec:
     blur: bool = True
     crf: int = 23
     bvh_scale: float | None = None  # metres per BVH unit for the root path; None: from the leg length
+    save_png: bool = False  # also write frames/000000.png ...
 
 
 def _person_mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> Mesh:
@@ -200,7 +201,13 @@ def render_sequence(spec: SequenceSpec, body: AnnyBody, out_dir: Path, progress=
                 rgb = add_sensor_noise(rgb, rng)
             if progress is not None:
                 progress.update(1)
-            yield _to_uint8(rgb)
+            image = _to_uint8(rgb)
+            if spec.save_png:
+                import cv2
+
+                (tmp / "frames").mkdir(exist_ok=True)
+                cv2.imwrite(str(tmp / "frames" / f"{i:06d}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+            yield image
 
     write_video(tmp / "frames.mp4", frames(), spec.fps, crf=spec.crf)
     seconds = time.perf_counter() - start
