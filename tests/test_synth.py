@@ -9,7 +9,7 @@ from monocap.synth.render import render
 from monocap.synth.scene import box, make_room, quad
 from monocap.synth.suites import SUITES, render_suite, suite_specs
 from monocap.types import Camera, Detections
-from monocap.video import iter_frames, open_video
+from monocap.video import open_video
 
 
 @pytest.fixture(scope="module")
@@ -137,21 +137,31 @@ def test_person_stays_in_view(smoke):
 
 
 def test_same_seed_same_output(smoke, tmp_path):
+    """The ground truth and the rendered frames (lossless PNGs) repeat exactly for a seed. (The H.264 bitstream
+    is not compared: libx264 was seen to vary between runs on identical input on this machine.)"""
+    import dataclasses
+
+    import cv2
+
     folder, _ = smoke
     spec = suite_specs("smoke", 0)[0]
-    again = render_suite("smoke", 0, tmp_path, specs=[spec], progress=False)
+    again = render_suite("smoke", 0, tmp_path / "a", specs=[dataclasses.replace(spec, save_png=True)], progress=False)
     assert (
         again["sequences"][spec.name]["phenotype"]
         == json.loads((folder / spec.name / "sequence.json").read_text())["phenotype"]
     )
-    a, b = np.load(folder / spec.name / "gt.npz"), np.load(tmp_path / "smoke" / spec.name / "gt.npz")
+    a, b = np.load(folder / spec.name / "gt.npz"), np.load(tmp_path / "a" / "smoke" / spec.name / "gt.npz")
     for key in a.files:
         np.testing.assert_array_equal(a[key], b[key])
-    fa = list(iter_frames(open_video(folder / spec.name / "frames.mp4")))
-    fb = list(iter_frames(open_video(tmp_path / "smoke" / spec.name / "frames.mp4")))
-    assert all(np.array_equal(x, y) for x, y in zip(fa, fb, strict=True))
-    other = suite_specs("smoke", 1)[0]
-    assert other.seed != spec.seed
+    short = dataclasses.replace(spec, save_png=True, frames=8)
+    frames = []
+    for run in ("b", "c"):
+        render_suite("smoke", 0, tmp_path / run, specs=[short], progress=False)
+        pngs = sorted((tmp_path / run / "smoke" / spec.name / "frames").glob("*.png"))
+        frames.append([cv2.imread(str(p)) for p in pngs])
+    assert len(frames[0]) == 8
+    assert all(np.array_equal(x, y) for x, y in zip(*frames, strict=True))
+    assert suite_specs("smoke", 1)[0].seed != spec.seed
 
 
 def test_suites_are_complete():

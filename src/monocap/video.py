@@ -164,6 +164,7 @@ def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf:
     """Encode (H, W, 3) uint8 RGB frames to an H.264 mp4 (yuv420p; odd sizes are padded by one pixel).
     Written atomically: the file appears only when complete. Returns the number of frames written."""
     import av
+    import cv2
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -181,13 +182,22 @@ def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf:
                     stream = container.add_stream("libx264", rate=rate)
                     stream.width, stream.height = w + w % 2, h + h % 2
                     stream.pix_fmt = "yuv420p"
-                    stream.options = {"crf": str(crf), "preset": "veryfast"}
+                    # One encoder thread: multi-threaded x264 is not bit-exact between runs here.
+                    stream.options = {
+                        "crf": str(crf),
+                        "preset": "veryfast",
+                        "x264-params": "threads=1:lookahead-threads=1:sliced-threads=0",
+                    }
+                    stream.codec_context.thread_count = 1
                     stream.codec_context.time_base = 1 / rate
                 if (h + h % 2, w + w % 2) != (stream.height, stream.width):
                     raise VideoError(f"{path}: frame {count} is {w}x{h}, the first was {stream.width}x{stream.height}")
                 if h % 2 or w % 2:
                     frame = np.pad(frame, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
-                video_frame = av.VideoFrame.from_ndarray(frame, format="rgb24")
+                # Convert to I420 here (OpenCV, bit-exact) rather than in libswscale, whose output varied
+                # between runs on identical input.
+                yuv = cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2YUV_I420)
+                video_frame = av.VideoFrame.from_ndarray(yuv, format="yuv420p")
                 video_frame.pts = count  # explicit timestamps (in 1/fps units): the same input gives the same file
                 video_frame.time_base = 1 / rate
                 for packet in stream.encode(video_frame):
