@@ -29,3 +29,13 @@ def fake_smplx_dir(tmp_path_factory):
     folder = tmp_path_factory.mktemp("smplx")
     write_fake_smpl(folder, variant="smplx")
     return folder
+
+
+@pytest.fixture(scope="session")
+def smoke(tmp_path_factory):
+    """The smoke suite, rendered once per test session: (suite folder, report)."""
+    from monocap.synth.suites import render_suite
+
+    out = tmp_path_factory.mktemp("synth")
+    report = render_suite("smoke", 0, out, progress=False)
+    return out / "smoke", report

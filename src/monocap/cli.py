@@ -199,7 +199,7 @@ def demo(
 
 
 def synth(
-    suite: Literal["smoke", "static", "moving", "occlusion"] = "smoke",
+    suite: Literal["smoke", "static", "moving", "occlusion", "distant"] = "smoke",
     seed: int = 0,
     out: Path = Path("out/synth"),
     only: tuple[str, ...] = (),
@@ -214,7 +214,8 @@ def synth(
     Writes OUT/SUITE/SEQUENCE/ for each sequence, OUT/SUITE/suite.json and OUT/SUITE/contact_sheet.png.
 
     Args:
-        suite: smoke (2 tiny sequences), static, moving or occlusion (6 sequences of 150 frames, 640x480).
+        suite: smoke (2 tiny sequences), static, moving or occlusion (6 sequences of 150 frames, 640x480),
+            distant (4 sequences with small, far people).
         seed: Seed; the same seed gives the same suite.
         out: Output folder.
         only: Render only the sequences with these names.
@@ -264,6 +265,129 @@ def synth(
     )
 
 
+def detect(
+    video: Pos[Path],
+    out: Path = Path("out/detect"),
+    start: int = 0,
+    stop: int | None = None,
+    stride: int = 1,
+    fps: float | None = None,
+    no_crop: bool = False,
+    no_masks: bool = False,
+    openpose: bool = False,
+) -> None:
+    """Detect one tracked person's 2D keypoints (coco23) and mask per frame with MediaPipe Pose.
+
+    Writes OUT/detections.npz + OUT/detections.json (see the README), and with --openpose also
+    OUT/openpose/*_keypoints.json. Frames with no person are kept with confidence 0.
+
+    Args:
+        video: Video file, image folder or image.
+        out: Output folder.
+        start: First source frame to take.
+        stop: Source frame to stop before (default: the end).
+        stride: Take every stride-th frame.
+        fps: Image folders: their frame rate (default 30). Video files: a target rate (sets the stride).
+        no_crop: Do not re-run on a crop around small (distant) people.
+        no_masks: Do not keep person masks.
+        openpose: Also write OpenPose BODY_25 JSON files.
+    """
+    from monocap.detect.interop import write_openpose
+    from monocap.detect.mediapipe_pose import DetectConfig, detect_video
+    from monocap.video import open_video
+
+    v = open_video(video, start=start, stop=stop, stride=stride, fps=fps)
+    t0 = time.perf_counter()
+    det = detect_video(v, DetectConfig(crop_small=not no_crop, masks=not no_masks))
+    seconds = time.perf_counter() - t0
+    path = det.save(out / "detections")
+    found = int((det.keypoints[..., 2] > 0).any(axis=1).sum())
+    print(f"wrote {path}: person in {found} of {det.num_frames} frames ({det.num_frames / seconds:.1f} frames/s)")
+    if openpose:
+        files = write_openpose(det, out / "openpose")
+        print(f"wrote {len(files)} OpenPose files to {out / 'openpose'}")
+
+
+def import_keypoints(
+    source: Pos[Path],
+    format: Literal["openpose", "coco"],
+    out: Path = Path("out/detections"),
+    fps: float = 30.0,
+    image_size: tuple[int, int] | None = None,
+    video: Path | None = None,
+) -> None:
+    """Read another detector's keypoints (an OpenPose BODY_25 JSON folder or a COCO keypoint JSON file) as a
+    monocap Detections record (OUT.npz + OUT.json), following one person.
+
+    Args:
+        source: OpenPose folder of *_keypoints.json, or a COCO JSON file.
+        format: openpose or coco.
+        out: Output record path (without extension).
+        fps: Frame rate of the frames.
+        image_size: Width and height of the frames (else taken from --video, or from a COCO dataset file).
+        video: The video the keypoints belong to (gives the image size and frame rate).
+    """
+    from monocap.detect.interop import read_coco, read_openpose
+    from monocap.video import open_video
+
+    if video is not None:
+        v = open_video(video)
+        image_size, fps = image_size or v.image_size, v.fps
+    if format == "openpose":
+        if image_size is None:
+            raise MonocapError("--image-size W H (or --video) is required for OpenPose files")
+        det = read_openpose(source, image_size, fps)
+    else:
+        det = read_coco(source, fps, image_size)
+    print(f"wrote {det.save(out)}: {det.num_frames} frames")
+
+
+def export_openpose(detections: Pos[Path], out: Path = Path("out/openpose")) -> None:
+    """Write a Detections record as OpenPose BODY_25 JSON files (one per frame).
+
+    Args:
+        detections: A detections record (.npz with its .json sidecar).
+        out: Output folder.
+    """
+    from monocap.detect.interop import write_openpose
+    from monocap.types import Detections
+
+    files = write_openpose(Detections.load(detections), out)
+    print(f"wrote {len(files)} files to {out}")
+
+
+def bench_detect(
+    suite: Literal["smoke", "static", "moving", "occlusion", "distant"] = "static",
+    seed: int = 0,
+    synth_dir: Path = Path("out/synth"),
+    crop_ablation: bool = False,
+    speed_video: Path = Path("data/sample/taiji.mp4"),
+    speed_frames: int = 150,
+    out: Path | None = None,
+) -> None:
+    """Measure 2D detection on a synthetic suite (rendered first if missing) and its speed on a video; prints
+    JSON: mean pixel error, PCK@0.1 torso, detected fraction, left/right swap rate and mask IoU, for
+    MediaPipe and for the suite's simulated noisy detections.
+
+    Args:
+        suite: Synthetic suite to score on.
+        seed: Suite seed.
+        synth_dir: Where suites are (or get) rendered.
+        crop_ablation: Also score MediaPipe without the small-person crop.
+        speed_video: Video for the speed figure (frames/s including decoding).
+        speed_frames: Frames of it to time.
+        out: Also write the JSON report to this file.
+    """
+    from monocap.evaluate.detect_bench import benchmark_detection
+
+    report = benchmark_detection(suite, seed, synth_dir, crop_ablation, speed_video, speed_frames)
+    text = json.dumps(report, indent=2)
+    print(text)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
+
+
 Command = Callable[..., None]
 COMMANDS: dict[str, Command | dict[str, Command]] = {
     "demo": demo,
@@ -271,7 +395,10 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "transcode": transcode,
     "body-info": body_info,
     "synth": synth,
-    "bench": {"body": bench_body},
+    "detect": detect,
+    "import-keypoints": import_keypoints,
+    "export-openpose": export_openpose,
+    "bench": {"body": bench_body, "detect": bench_detect},
 }
 
 

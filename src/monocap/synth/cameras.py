@@ -42,14 +42,15 @@ def _small_rotation(rng: np.random.Generator, sigma: np.ndarray) -> np.ndarray:
 
 
 def camera_trajectory(
-    kind: str, rng: np.random.Generator, path: np.ndarray, fps: float
+    kind: str, rng: np.random.Generator, path: np.ndarray, fps: float, distance_scale: float = 1.0
 ) -> tuple[np.ndarray, np.ndarray]:
     """World-to-camera transforms (T, 4, 4) and the camera's nominal position (3,) for a person whose pelvis
-    follows ``path`` (T, 3). ``kind``: ``static`` or one of ``MOVING_KINDS``."""
+    follows ``path`` (T, 3). ``kind``: ``static`` or one of ``MOVING_KINDS``; ``distance_scale`` multiplies the
+    camera's distance to the person (distant people)."""
     t = len(path)
     centre = path.mean(axis=0)
     extent = np.ptp(path[:, [0, 2]], axis=0).max() if t > 1 else 0.0
-    dist = rng.uniform(3.2, 4.5) + 0.6 * extent
+    dist = (rng.uniform(3.2, 4.5) + 0.6 * extent) * distance_scale
     azimuth = rng.uniform(-0.6, 0.6)
     height = rng.uniform(1.0, 2.0)
     eye0 = centre + dist * np.array([np.sin(azimuth), 0, -np.cos(azimuth)])

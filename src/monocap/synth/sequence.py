@@ -59,6 +59,7 @@ class SequenceSpec:
     crf: int = 23
     bvh_scale: float | None = None  # metres per BVH unit for the root path; None: from the leg length
     save_png: bool = False  # also write frames/000000.png ...
+    distance_scale: float = 1.0  # camera distance multiplier (> 1: a distant, small person)
 
 
 def _person_mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> Mesh:
@@ -137,7 +138,7 @@ def render_sequence(spec: SequenceSpec, body: AnnyBody, out_dir: Path, progress=
     fov = spec.fov_deg if spec.fov_deg is not None else float(rng.uniform(50, 70))
     K = intrinsics_from_fov(fov, size)
     for _attempt in range(20):  # place the camera so that the person stays in view
-        w2c, eye = camera_trajectory(spec.camera, rng, translation, spec.fps)
+        w2c, eye = camera_trajectory(spec.camera, rng, translation, spec.fps, spec.distance_scale)
         kp_cam = np.einsum("tij,tkj->tki", w2c[:, :3, :3], keypoints_world) + w2c[:, None, :3, 3]
         if _in_view_fraction(kp_cam, K, size, margin=-0.03 * spec.height) >= 0.98:
             break

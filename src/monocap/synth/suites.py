@@ -2,6 +2,7 @@
 
 ``smoke``: 2 tiny sequences (320x240, 30 frames) exercising both camera paths and an occluder, for tests.
 ``static``, ``moving``, ``occlusion``: 6 sequences each, 150 frames at 640x480, 30 fps.
+``distant``: 4 sequences with the camera 2.5 times farther (people 80-120 pixels tall), for small-person tests.
 BVH motions come only from the ``score`` clips of ``data/mocap/split.json``; the rest are procedural.
 """
 
@@ -14,7 +15,7 @@ import numpy as np
 from monocap.mocap.split import load_split
 from monocap.synth.sequence import SequenceSpec
 
-SUITES = ("smoke", "static", "moving", "occlusion")
+SUITES = ("smoke", "static", "moving", "occlusion", "distant")
 
 
 def _seed(seed: int, index: int) -> int:
@@ -60,6 +61,17 @@ def suite_specs(name: str, seed: int = 0) -> list[SequenceSpec]:
             ("wave_table", "procedural:wave", "shake", "table"),
             ("mocap_pillar", bvh[0], "static", "pillar"),
             ("crouch_pillar", "procedural:crouch", "shake", "pillar"),
+        ]
+    elif name == "distant":
+        rows = [
+            ("walk_far", "procedural:walk", "static", None),
+            ("wave_far", "procedural:wave", "static", None),
+            ("jacks_far", "procedural:jumping_jacks", "shake", None),
+            ("mocap_far", bvh[0], "static", None),
+        ]
+        return [
+            SequenceSpec(f"{i:02d}_{n}", m, c, 150, seed=_seed(seed, 100 + i), occluder=o, distance_scale=2.5)
+            for i, (n, m, c, o) in enumerate(rows)
         ]
     else:
         raise ValueError(f"unknown suite {name!r}; choose one of {', '.join(SUITES)}")

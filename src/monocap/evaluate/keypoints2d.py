@@ -1,0 +1,97 @@
+"""2D detection metrics against ground truth (pixels).
+
+- per-keypoint mean pixel error over ground-truth *visible* keypoints that the detector reported
+  (confidence > 0), plus the fraction it reported (``detected``);
+- PCK@0.1 torso: a visible keypoint is correct when reported within 0.1 x the torso size of the frame (the
+  mean of the two shoulder-to-opposite-hip distances of the ground truth); unreported keypoints count as
+  wrong; ``pck`` is over all 23 keypoints, ``pck_coco17`` over COCO's 17 (detectors without foot points);
+- left/right swaps: for each left/right pair with both sides visible and reported, the pair is swapped when
+  the crossed assignment is closer than half the straight one; the rate is over such pair-frames;
+- mask IoU: per frame with a non-empty ground-truth mask, intersection over union with the predicted mask.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from monocap.layout import COCO23_NAMES
+
+
+@dataclass(frozen=True)
+class Keypoint2DReport:
+    """Figures of one comparison. ``per_keypoint``: name -> (mean error px, PCK, detected fraction)."""
+
+    mean_error_px: float
+    pck: float
+    pck_coco17: float
+    detected: float
+    swap_rate: float
+    mask_iou: float | None
+    per_keypoint: dict[str, tuple[float, float, float]]
+    frames: int
+
+
+def torso_size(gt: np.ndarray, names: tuple[str, ...] = COCO23_NAMES) -> np.ndarray:
+    """(T,) mean of |left_shoulder - right_hip| and |right_shoulder - left_hip| in pixels."""
+    i = {n: k for k, n in enumerate(names)}
+    a = np.linalg.norm(gt[:, i["left_shoulder"], :2] - gt[:, i["right_hip"], :2], axis=-1)
+    b = np.linalg.norm(gt[:, i["right_shoulder"], :2] - gt[:, i["left_hip"], :2], axis=-1)
+    return (a + b) / 2
+
+
+def compare_keypoints(
+    pred: np.ndarray,
+    gt: np.ndarray,
+    pred_masks: np.ndarray | None = None,
+    gt_masks: np.ndarray | None = None,
+    names: tuple[str, ...] = COCO23_NAMES,
+    alpha: float = 0.1,
+) -> Keypoint2DReport:
+    """pred: (T, K, 3) x, y, confidence; gt: (T, K, 3) x, y, visible."""
+    visible = gt[..., 2] > 0.5
+    reported = pred[..., 2] > 0
+    err = np.linalg.norm(pred[..., :2] - gt[..., :2], axis=-1)
+    thresh = alpha * torso_size(gt, names)[:, None]
+    correct = visible & reported & (err <= thresh)
+    per = {}
+    for k, name in enumerate(names):
+        v = visible[:, k]
+        if not v.any():
+            continue
+        r = v & reported[:, k]
+        per[name] = (
+            float(err[r, k].mean()) if r.any() else float("nan"),
+            float(correct[v, k].mean()),
+            float(r.sum() / v.sum()),
+        )
+    both = visible & reported
+    swaps, pairs = 0, 0
+    index = {n: k for k, n in enumerate(names)}
+    for n in names:
+        if not n.startswith("left_"):
+            continue
+        lk, rk = index[n], index["right_" + n[5:]]
+        ok = both[:, lk] & both[:, rk]
+        straight = err[ok, lk] + err[ok, rk]
+        crossed = np.linalg.norm(pred[ok, lk, :2] - gt[ok, rk, :2], axis=-1) + np.linalg.norm(
+            pred[ok, rk, :2] - gt[ok, lk, :2], axis=-1
+        )
+        swaps += int((crossed < 0.5 * straight).sum())
+        pairs += int(ok.sum())
+    iou = None
+    if pred_masks is not None and gt_masks is not None:
+        ious = []
+        for p, g in zip(pred_masks, gt_masks, strict=True):
+            if g.any():
+                ious.append((p & g).sum() / (p | g).sum())
+        iou = float(np.mean(ious)) if ious else None
+    return Keypoint2DReport(
+        mean_error_px=float(err[both].mean()) if both.any() else float("nan"),
+        pck=float(correct[visible].mean()) if visible.any() else float("nan"),
+        pck_coco17=float(correct[:, :17][visible[:, :17]].mean()) if visible[:, :17].any() else float("nan"),
+        detected=float(both.sum() / max(visible.sum(), 1)),
+        swap_rate=swaps / pairs if pairs else 0.0,
+        mask_iou=iou,
+        per_keypoint=per,
+        frames=len(gt),
+    )
