@@ -188,3 +188,30 @@ def test_import_and_export_commands(tmp_path):
     assert main(["import-keypoints", str(tmp_path / "op"), "--format", "openpose", "--out", str(tmp_path / "x")]) == 1
     assert main(["export-openpose", str(tmp_path / "imp.npz"), "--out", str(tmp_path / "op2")]) == 0
     assert len(list((tmp_path / "op2").glob("*.json"))) == 5
+
+
+def test_small_distant_person_is_found_by_the_tile_search_and_crop(tmp_path):
+    """A person about a sixth of the image tall: the full-frame detector alone misses them."""
+    from monocap.detect.mediapipe_pose import DetectConfig, DetectionError, detect_video
+    from monocap.synth.sequence import SequenceSpec
+    from monocap.synth.suites import render_suite
+    from monocap.video import open_video
+
+    spec = SequenceSpec("far", "procedural:wave", "static", 12, seed=3, distance_scale=2.5, sensor_noise=False)
+    render_suite("far", 0, tmp_path, specs=[spec], progress=False)
+    seq = tmp_path / "far" / "far"
+    gt = np.load(seq / "gt.npz")["keypoints2d"]
+    height = np.ptp(gt[..., 1], axis=1).mean()
+    assert height < 0.3 * 480  # the person is small
+    video = open_video(seq / "frames.mp4")
+    det = detect_video(video, DetectConfig(search_every=4), progress=False)
+    found = (det.keypoints[..., 2] > 0.3).sum(axis=1) >= 8
+    assert found[4:].mean() >= 0.75
+    r = compare_keypoints(det.keypoints[4:], gt[4:])
+    assert r.pck_coco17 > 0.5
+    try:
+        plain = detect_video(video, DetectConfig(crop_small=False), progress=False)
+        plain_found = ((plain.keypoints[..., 2] > 0.3).sum(axis=1) >= 8)[4:].mean()
+    except DetectionError:
+        plain_found = 0.0
+    assert plain_found < found[4:].mean()

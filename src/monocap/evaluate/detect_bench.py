@@ -27,8 +27,9 @@ def _per_keypoint(reports: list) -> dict:
     table = {}
     for n in sorted(names):
         rows = [r.per_keypoint[n] for r in reports if n in r.per_keypoint]
+        errors = [x[0] for x in rows if np.isfinite(x[0])]
         table[n] = {
-            "mean_error_px": round(float(np.nanmean([x[0] for x in rows])), 2),
+            "mean_error_px": round(float(np.mean(errors)), 2) if errors else None,
             "pck": round(float(np.mean([x[1] for x in rows])), 3),
             "detected": round(float(np.mean([x[2] for x in rows])), 3),
         }
@@ -38,7 +39,7 @@ def _per_keypoint(reports: list) -> dict:
 def benchmark_detection(
     suite: str, seed: int, synth_dir: Path, crop_ablation: bool, speed_video: Path, speed_frames: int
 ) -> dict:
-    from monocap.detect.mediapipe_pose import DetectConfig, detect_video
+    from monocap.detect.mediapipe_pose import DetectConfig, DetectionError, detect_video
     from monocap.synth.suites import render_suite
     from monocap.video import open_video
 
@@ -57,8 +58,12 @@ def benchmark_detection(
             seq = folder / name
             gt = np.load(seq / "gt.npz")
             masks = np.load(seq / "masks.npz")
-            det = detect_video(open_video(seq / "frames.mp4"), config, progress=False)
-            r = compare_keypoints(det.keypoints, gt["keypoints2d"], det.masks, masks["visible"])
+            try:
+                det = detect_video(open_video(seq / "frames.mp4"), config, progress=False)
+                pred, pred_masks = det.keypoints, det.masks
+            except DetectionError:  # nobody found: every keypoint missing, empty masks
+                pred, pred_masks = np.zeros_like(gt["keypoints2d"]), np.zeros_like(masks["visible"])
+            r = compare_keypoints(pred, gt["keypoints2d"], pred_masks, masks["visible"])
             reports.append(r)
             weights.append(r.frames)
             per_seq[name] = {k: v for k, v in dataclasses.asdict(r).items() if k != "per_keypoint"}
