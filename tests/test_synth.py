@@ -187,7 +187,7 @@ def test_people_look_dressed_and_differ(anny_body):
     foot = np.array([lab.startswith("foot") for lab in labels])
     people = [sample_person(anny_body, np.random.default_rng(s)) for s in range(6)]
     for p in people:
-        assert 0 <= p.shape.min() and p.shape.max() <= 1 and 0.4 <= p.shape[1] <= 0.95  # teens to elders
+        assert 0 <= p.shape.min() and p.shape.max() <= 1 and 0.45 <= p.shape[1] <= 1.0  # teens to elders
         trousers = np.median(p.colors[thigh], axis=0)
         assert not np.allclose(trousers, np.median(p.colors[face], axis=0), atol=0.05)
         assert np.allclose(p.colors[foot], p.colors[foot][0])  # shoes are one colour

@@ -39,7 +39,7 @@ class Person:
 def sample_phenotype(rng: np.random.Generator) -> np.ndarray:
     """(6,) gender, age (teens to elders), muscle, weight, height, proportions, in Anny's [0, 1] units."""
     gender = rng.uniform(0, 1)
-    age = rng.uniform(0.4, 0.95)  # Anny's age axis: 0.5 is a young adult; below 0.4 are children
+    age = rng.uniform(0.45, 1.0)  # Anny's age axis: 0 baby, 1/3 child, 2/3 young adult, 1 old; 0.45-0.55 teens
     muscle = rng.uniform(0.2, 0.8)
     weight = rng.uniform(0.2, 0.8)
     height = rng.uniform(0.25, 0.8)
