@@ -64,12 +64,14 @@ def test_bad_input_exits_nonzero_with_message(tmp_path):
         assert "Traceback" not in proc.stderr
 
 
-def test_demo_says_what_it_did(clip, tmp_path, capsys):
-    assert main(["demo", str(clip), "--out", str(tmp_path / "demo"), "--seconds", "0.5"]) == 0
+def test_demo_says_what_it_did(smoke, tmp_path, capsys):
+    video = smoke[0] / "walk_static" / "frames.mp4"
+    assert main(["demo", str(video), "--out", str(tmp_path / "demo"), "--seconds", "0.5"]) == 0
     out = capsys.readouterr().out
-    assert "preview: 4 frames" in out and "not run" in out
-    assert Video.load(tmp_path / "demo" / "video").num_frames == 8
+    assert "preview with keypoints: 15 frames" in out and "not run" in out and "person in 30/30" in out
+    assert Video.load(tmp_path / "demo" / "video").num_frames == 30
     assert (tmp_path / "demo" / "preview.mp4").is_file()
+    assert len(list((tmp_path / "demo" / "openpose").glob("*.json"))) == 30
 
 
 def test_body_info_and_bench_with_smpl(fake_smpl_dir, capsys):

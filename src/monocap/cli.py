@@ -172,30 +172,73 @@ def demo(
 ) -> None:
     """Run what monocap can do so far on a video, and say what was done.
 
-    Today: probe and select the video, save the selection as a Video record, write an H.264 preview of its
-    first seconds, and load the body model. Detection and fitting are later stages and are not run.
+    Today: probe the video and save it as a Video record, detect the person's 2D keypoints and masks in every
+    frame (Detections record and OpenPose JSON), write an H.264 preview of the first seconds with the keypoints
+    drawn, and load the body model. Body fitting is a later stage and is not run.
 
     Args:
         video: Video file, image folder or image.
         out: Output folder.
         seconds: Length of the preview, in seconds.
     """
-    from tqdm import tqdm
-
     from monocap.body import load_body_model
+    from monocap.detect.interop import write_openpose
+    from monocap.detect.mediapipe_pose import detect_video
     from monocap.video import iter_frames, open_video, write_video
 
     v = open_video(video)
     record = v.save(out / "video")
-    preview = open_video(video, stop=max(1, round(seconds * v.source_fps)))
-    frames = tqdm(iter_frames(preview), total=preview.num_frames, desc="preview", unit="frame", disable=None)
-    n = write_video(out / "preview.mp4", frames, preview.fps)
+    t0 = time.perf_counter()
+    det = detect_video(v)
+    det_seconds = time.perf_counter() - t0
+    det_path = det.save(out / "detections")
+    write_openpose(det, out / "openpose")
+    n_preview = min(v.num_frames, max(1, round(seconds * v.fps)))
+
+    def drawn():
+        for i, frame in enumerate(iter_frames(v)):
+            if i >= n_preview:
+                return
+            yield _draw_keypoints(frame, det.keypoints[i])
+
+    n = write_video(out / "preview.mp4", drawn(), v.fps)
     model = load_body_model("anny")
+    found = int((det.keypoints[..., 2] > 0).any(axis=1).sum())
     print(f"monocap demo on {v.source}")
     print(f"  video: {v.kind}, {v.width}x{v.height}, {v.num_frames} frames at {v.fps:.3f} fps -> {record}")
-    print(f"  preview: {n} frames H.264 -> {out / 'preview.mp4'}")
+    rate = v.num_frames / det_seconds
+    print(f"  2D detection: person in {found}/{v.num_frames} frames, {rate:.1f} frames/s -> {det_path}")
+    print(f"  preview with keypoints: {n} frames H.264 -> {out / 'preview.mp4'}")
     print(f"  body model: {model.name}, {model.num_joints} fitting joints, {len(model.shape_names)} shape parameters")
-    print("  not run: 2D detection and body fitting do not exist yet (see the README's status table)")
+    print("  not run: 3D body fitting does not exist yet (see the README's status table)")
+
+
+def _draw_keypoints(frame, keypoints, min_conf: float = 0.3):
+    """Draw coco23 keypoints (confidence > min_conf) and limbs on a copy of an RGB frame."""
+    import cv2
+
+    from monocap.layout import COCO23_NAMES
+
+    limbs = [
+        ("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"), ("left_shoulder", "left_hip"),
+        ("right_shoulder", "right_hip"), ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
+        ("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist"), ("left_hip", "left_knee"),
+        ("left_knee", "left_ankle"), ("right_hip", "right_knee"), ("right_knee", "right_ankle"),
+        ("left_ankle", "left_heel"), ("left_ankle", "left_big_toe"), ("right_ankle", "right_heel"),
+        ("right_ankle", "right_big_toe"),
+    ]  # fmt: skip
+    img = frame.copy()
+    idx = {n: i for i, n in enumerate(COCO23_NAMES)}
+    thick = max(1, round(img.shape[0] / 300))
+    for a, b in limbs:
+        pa, pb = keypoints[idx[a]], keypoints[idx[b]]
+        if pa[2] > min_conf and pb[2] > min_conf:
+            color = (80, 160, 255) if a.startswith("left") or b.startswith("left") else (255, 120, 80)
+            cv2.line(img, (int(pa[0]), int(pa[1])), (int(pb[0]), int(pb[1])), color, thick, cv2.LINE_AA)
+    for x, y, c in keypoints:
+        if c > min_conf:
+            cv2.circle(img, (int(x), int(y)), thick + 2, (60, 255, 60), -1, cv2.LINE_AA)
+    return img
 
 
 def synth(
