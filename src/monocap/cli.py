@@ -431,6 +431,22 @@ def bench_detect(
         out.write_text(text + "\n")
 
 
+def train_prior(components: int = 8, seed: int = 0, out: Path | None = None) -> None:
+    """Train the Gaussian-mixture pose prior on the train clips of data/mocap/split.json (never the score
+    clips), retargeted to Anny's fitting skeleton at 30 fps, and save it (default: data/priors/anny_gmm8.npz).
+
+    Args:
+        components: Mixture components.
+        seed: Seed of the k-means++ initialisation.
+        out: Output .npz (default: the prior the fitter loads).
+    """
+    from monocap.priors.gmm import default_prior_path, train_pose_prior
+
+    prior, n = train_pose_prior(k=components, seed=seed)
+    path = prior.save(out or default_prior_path("anny"))
+    print(f"wrote {path}: {components} components over {prior.dim} dims from {n} poses ({prior.source})")
+
+
 Command = Callable[..., None]
 COMMANDS: dict[str, Command | dict[str, Command]] = {
     "demo": demo,
@@ -441,6 +457,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "detect": detect,
     "import-keypoints": import_keypoints,
     "export-openpose": export_openpose,
+    "train-prior": train_prior,
     "bench": {"body": bench_body, "detect": bench_detect},
 }
 

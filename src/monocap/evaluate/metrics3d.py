@@ -1,0 +1,41 @@
+"""3D joint metrics (metres in, millimetres out), as the field computes them.
+
+- MPJPE: mean Euclidean joint error after aligning the root (pelvis) joints;
+- PA-MPJPE: after a per-frame similarity Procrustes alignment (rotation, translation, scale);
+- PCK@150 mm and AUC over thresholds 0-150 mm (MPI-INF-3DHP's protocol: root-aligned, 31 thresholds);
+- acceleration error: mean norm of the difference of second differences (root-aligned), mm per frame^2.
+"""
+
+import numpy as np
+
+
+def procrustes_align(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """(T, J, 3) -> pred aligned to gt per frame by the best similarity transform (Umeyama)."""
+    mp, mg = pred.mean(1, keepdims=True), gt.mean(1, keepdims=True)
+    p, g = pred - mp, gt - mg
+    out = np.empty_like(pred)
+    for t in range(len(pred)):
+        u, s, vt = np.linalg.svd(g[t].T @ p[t])
+        d = np.sign(np.linalg.det(u @ vt))
+        rot = u @ np.diag([1, 1, d]) @ vt
+        scale = (s * [1, 1, d]).sum() / max((p[t] ** 2).sum(), 1e-12)
+        out[t] = scale * p[t] @ rot.T + mg[t]
+    return out
+
+
+def joint_metrics(pred: np.ndarray, gt: np.ndarray, root: int = 0) -> dict[str, float]:
+    """pred, gt: (T, J, 3) metres. Returns mpjpe, pa_mpjpe, pck150, auc, accel_error (mm / % / mm)."""
+    pr = pred - pred[:, root : root + 1]
+    gr = gt - gt[:, root : root + 1]
+    err = np.linalg.norm(pr - gr, axis=-1) * 1000
+    pa = np.linalg.norm(procrustes_align(pred, gt) - gt, axis=-1) * 1000
+    thresholds = np.linspace(0, 150, 31)
+    pck_curve = [(err <= th).mean() for th in thresholds]
+    accel = np.linalg.norm((pr[2:] - 2 * pr[1:-1] + pr[:-2]) - (gr[2:] - 2 * gr[1:-1] + gr[:-2]), axis=-1) * 1000
+    return {
+        "mpjpe_mm": float(err.mean()),
+        "pa_mpjpe_mm": float(pa.mean()),
+        "pck150": float((err <= 150).mean()),
+        "auc": float(np.mean(pck_curve)),
+        "accel_error_mm": float(accel.mean()) if accel.size else float("nan"),
+    }

@@ -1,0 +1,64 @@
+"""The terms of the fitting energy, each a plain function of tensors (shapes in the docstrings).
+
+Units: pixels for reprojection, radians for rotations, metres for joints. Frames are the batch dimension T.
+"""
+
+import torch
+
+
+def geman_mcclure(residual_sq: torch.Tensor, sigma: float) -> torch.Tensor:
+    """SMPLify's robust penalty of a squared residual r^2: sigma^2 r^2 / (sigma^2 + r^2)."""
+    s2 = sigma * sigma
+    return s2 * residual_sq / (s2 + residual_sq)
+
+
+def project(points_cam: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """(..., 3) camera-frame points -> (..., 2) pixels with intrinsics K (3, 3); z is clamped at 1 cm."""
+    z = points_cam[..., 2:3].clamp(min=0.01)
+    return points_cam[..., :2] / z * torch.stack([K[0, 0], K[1, 1]]) + torch.stack([K[0, 2], K[1, 2]])
+
+
+def reprojection(keypoints_cam: torch.Tensor, observed: torch.Tensor, K: torch.Tensor, sigma: float = 100.0):
+    """Confidence-weighted robust reprojection error, summed per frame.
+
+    keypoints_cam: (T, N, 3) model keypoints in the camera frame; observed: (T, N, 3) pixels + confidence.
+    Returns (T,)."""
+    r2 = (project(keypoints_cam, K) - observed[..., :2]).square().sum(-1)
+    return (observed[..., 2] * geman_mcclure(r2, sigma)).sum(-1)
+
+
+#: Joint-limit terms: (joint name, axis, sign). A hinge bends one way: ``sign * angle`` must stay >= 0.
+HINGES = (("left_knee", 0, 1.0), ("right_knee", 0, 1.0), ("left_elbow", 0, -1.0), ("right_elbow", 0, -1.0))
+#: Joints with (almost) one degree of freedom: rotation about the other two axes is penalized past a margin.
+HINGE_OFF_AXIS = (("left_knee", (1, 2)), ("right_knee", (1, 2)))
+
+
+def joint_limits(pose: torch.Tensor, joint_names: tuple[str, ...], margin: float = 0.2) -> torch.Tensor:
+    """Anatomical limits, (T, J, 3) pose -> (T,): squared hyper-extension of knees and elbows, and squared
+    knee rotation about its off axes beyond ``margin`` radians."""
+    index = {n: i for i, n in enumerate(joint_names)}
+    total = pose.new_zeros(pose.shape[0])
+    for name, axis, sign in HINGES:
+        if name in index:
+            total = total + torch.relu(-sign * pose[:, index[name], axis]).square()
+    for name, axes in HINGE_OFF_AXIS:
+        if name in index:
+            for a in axes:
+                total = total + torch.relu(pose[:, index[name], a].abs() - margin).square()
+    return total
+
+
+def acceleration(x: torch.Tensor) -> torch.Tensor:
+    """(T, ...) positions -> (T - 2,) summed squared second differences x_t - 2 x_{t-1} + x_{t-2}."""
+    if x.shape[0] < 3:
+        return x.new_zeros(0)
+    a = x[2:] - 2 * x[1:-1] + x[:-2]
+    return a.square().reshape(a.shape[0], -1).sum(-1)
+
+
+def velocity_friction(x: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """(T, J, 3) positions and (T, J) per-joint weights -> (T - 1,) weighted squared first differences."""
+    if x.shape[0] < 2:
+        return x.new_zeros(0)
+    v = (x[1:] - x[:-1]).square().sum(-1)
+    return (weights[1:] * v).sum(-1)

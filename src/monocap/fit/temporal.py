@@ -1,0 +1,253 @@
+"""Temporal SMPLify-style fitting of a body model to 2D keypoints from a static camera.
+
+Energy (per frame, summed): confidence-weighted Geman-McClure reprojection of the ``coco23`` keypoints
++ lambda_pose * GMM pose prior + lambda_shape * |shape|^2 + lambda_limits * joint limits, and in temporal mode
++ lambda_acc * joint acceleration (root-relative) + lambda_vel * velocity friction (larger where a joint's
+2D confidence is under a threshold) + lambda_root * acceleration of the pelvis path. The shape is shared by
+the whole clip (the limit of the paper's shape-consistency term).
+
+Schedule: a torso-based initialization (depth from the focal length and the torso's pixel size, facing
+from the order of the shoulders) refined on the torso keypoints with only the global orientation and
+translation free, then four stages with all parameters free and the prior weights relaxed coarse to fine.
+Long clips are solved in overlapping windows; each window starts from the previous window's solution
+(warm start). The per-frame baseline (``temporal=False``) drops the temporal terms and the warm start, and
+fits a shape per frame.
+
+Solver: L-BFGS (strong Wolfe line search) over all parameters of a window at once, on the body model's
+mesh-free fast path.
+"""
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from monocap.body.base import BodyModel
+from monocap.fit.energy import acceleration, joint_limits, reprojection, velocity_friction
+from monocap.layout import COCO23_NAMES
+from monocap.priors.gmm import GMMPrior
+
+#: Fitting joint -> coco23 keypoints whose confidence tells whether it is observed.
+JOINT_EVIDENCE = {
+    "pelvis": ("left_hip", "right_hip"),
+    "left_hip": ("left_hip",),
+    "right_hip": ("right_hip",),
+    "spine1": ("left_hip", "right_hip", "left_shoulder", "right_shoulder"),
+    "spine2": ("left_hip", "right_hip", "left_shoulder", "right_shoulder"),
+    "spine3": ("left_shoulder", "right_shoulder"),
+    "left_knee": ("left_knee",),
+    "right_knee": ("right_knee",),
+    "left_ankle": ("left_ankle",),
+    "right_ankle": ("right_ankle",),
+    "left_foot": ("left_big_toe", "left_heel"),
+    "right_foot": ("right_big_toe", "right_heel"),
+    "neck": ("left_shoulder", "right_shoulder", "nose"),
+    "head": ("nose", "left_ear", "right_ear"),
+    "left_collar": ("left_shoulder",),
+    "right_collar": ("right_shoulder",),
+    "left_shoulder": ("left_shoulder",),
+    "right_shoulder": ("right_shoulder",),
+    "left_elbow": ("left_elbow",),
+    "right_elbow": ("right_elbow",),
+    "left_wrist": ("left_wrist",),
+    "right_wrist": ("right_wrist",),
+}
+TORSO = ("left_shoulder", "right_shoulder", "left_hip", "right_hip")
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Weights and iteration counts. The four stage weights relax from coarse to fine (SMPLify's pattern)."""
+
+    temporal: bool = True
+    sigma: float = 100.0
+    pose_prior: tuple[float, ...] = (40.0, 20.0, 6.0, 2.0)
+    shape_prior: tuple[float, ...] = (50.0, 20.0, 8.0, 4.0)
+    joint_limits: float = 300.0
+    acceleration: float = 4.0e5
+    root_acceleration: float = 2.0e5
+    friction_visible: float = 0.0
+    friction_occluded: float = 2.0e4
+    confidence_threshold: float = 0.3
+    init_iterations: int = 20
+    stage_iterations: int = 15
+    window: int = 300
+    overlap: int = 30
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """pose (T, J, 3): ``pose[:, 0]`` in the camera frame; shape (T, S); translation (T, 3) camera frame;
+    seconds; losses: the final energy per stage of the last window."""
+
+    pose: np.ndarray
+    shape: np.ndarray
+    translation: np.ndarray
+    seconds: float
+    losses: list = field(default_factory=list)
+
+
+def _evidence_index(joint_names):
+    return [[COCO23_NAMES.index(k) for k in JOINT_EVIDENCE.get(n, TORSO)] for n in joint_names]
+
+
+def torso_init(keypoints: np.ndarray, K: np.ndarray, model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame global orientation (T, 3) and pelvis translation (T, 3), camera frame, from the torso.
+
+    Depth = f * torso height (model, metres) / torso height (pixels); facing the camera when the person's left
+    shoulder is on the image right. Frames without a torso take the nearest frame's values."""
+    from scipy.spatial.transform import Rotation
+
+    idx = {n: COCO23_NAMES.index(n) for n in TORSO}
+    with torch.no_grad():
+        rest = model(model.zero_pose(1)).keypoints[0].double().numpy()
+    h3 = np.linalg.norm(
+        (rest[idx["left_shoulder"]] + rest[idx["right_shoulder"]]) / 2
+        - (rest[idx["left_hip"]] + rest[idx["right_hip"]]) / 2
+    )
+    t = len(keypoints)
+    ok = (keypoints[:, [idx[n] for n in TORSO], 2] > 0.2).all(axis=1)
+    orient = np.zeros((t, 3))
+    transl = np.zeros((t, 3))
+    f = (K[0, 0] + K[1, 1]) / 2
+    facing = Rotation.from_rotvec([np.pi, 0, 0])  # canonical +Y up -> camera -Y (up), +Z facing -> camera -Z
+    away = facing * Rotation.from_rotvec([0, np.pi, 0])
+    for i in np.nonzero(ok)[0]:
+        kp = keypoints[i]
+        sh = (kp[idx["left_shoulder"], :2] + kp[idx["right_shoulder"], :2]) / 2
+        hip = (kp[idx["left_hip"], :2] + kp[idx["right_hip"], :2]) / 2
+        z = f * h3 / max(np.linalg.norm(sh - hip), 1.0)
+        transl[i] = [(hip[0] - K[0, 2]) * z / K[0, 0], (hip[1] - K[1, 2]) * z / K[1, 1], z]
+        front = (
+            kp[idx["left_shoulder"], 0] + kp[idx["left_hip"], 0]
+            >= kp[idx["right_shoulder"], 0] + kp[idx["right_hip"], 0]
+        )
+        orient[i] = (facing if front else away).as_rotvec()
+    if not ok.any():
+        raise ValueError("no frame has the four torso keypoints (shoulders and hips)")
+    good = np.nonzero(ok)[0]
+    for i in np.nonzero(~ok)[0]:
+        j = good[np.argmin(np.abs(good - i))]
+        orient[i], transl[i] = orient[j], transl[j]
+    return orient, transl
+
+
+def _lbfgs(params, closure, iterations: int) -> None:
+    opt = torch.optim.LBFGS(params, lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe", history_size=20)
+    opt.step(closure)
+
+
+def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, init_shape, config):
+    dtype = model.dtype
+    t = observed.shape[0]
+    kp_obs = torch.as_tensor(observed, dtype=dtype)
+    k = torch.as_tensor(K, dtype=dtype)
+    orient = torch.tensor(init_orient, dtype=dtype, requires_grad=True)
+    transl = torch.tensor(init_transl, dtype=dtype, requires_grad=True)
+    body = torch.tensor(init_body, dtype=dtype, requires_grad=True)
+    shape_logit = torch.tensor(init_shape, dtype=dtype, requires_grad=True)
+    names = model.joint_names
+    evidence = _evidence_index(names)
+    joint_conf = torch.stack([kp_obs[:, e, 2].mean(-1) for e in evidence], dim=1)  # (T, J)
+    friction_w = torch.where(
+        joint_conf > config.confidence_threshold, config.friction_visible, config.friction_occluded
+    )
+    torso = torch.zeros(len(COCO23_NAMES), dtype=dtype)
+    torso[[COCO23_NAMES.index(n) for n in TORSO]] = 1
+    n_obs = max(float((kp_obs[..., 2] > 0).sum()), 1.0)
+
+    def forward():
+        pose = torch.cat([orient[:, None], body], dim=1)
+        shape = torch.sigmoid(shape_logit)
+        out = model(pose, shape, transl)
+        return pose, out
+
+    losses = []
+
+    def run(stage: int | None, params, iterations):
+        def closure():
+            if torch.is_grad_enabled():
+                for p in params:
+                    p.grad = None
+            pose, out = forward()
+            obs = kp_obs if stage is not None else torch.cat([kp_obs[..., :2], kp_obs[..., 2:] * torso[:, None]], -1)
+            e = reprojection(out.keypoints, obs, k, config.sigma).sum() / n_obs * 1000.0
+            if stage is not None:
+                e = e + config.pose_prior[stage] * prior.energy(body.reshape(t, -1)).mean()
+                e = e + config.shape_prior[stage] * shape_logit.square().sum() / shape_logit.shape[0]
+                e = e + config.joint_limits * joint_limits(pose, names).mean()
+                if config.temporal:
+                    rel = out.joints - out.joints[:, :1]
+                    e = e + config.acceleration * acceleration(rel).sum() / t
+                    e = e + velocity_friction(rel, friction_w).sum() / t
+                    e = e + config.root_acceleration * acceleration(transl).sum() / t
+            if e.requires_grad:
+                e.backward()
+            return e
+
+        _lbfgs(params, closure, iterations)
+        with torch.no_grad():
+            losses.append(float(closure()))
+
+    run(None, [orient, transl], config.init_iterations)
+    for stage in range(4):
+        run(stage, [orient, transl, body, shape_logit], config.stage_iterations)
+    with torch.no_grad():
+        pose, _ = forward()
+        shape = torch.sigmoid(shape_logit).expand(t, -1)
+    return (
+        pose.numpy().astype(np.float64),
+        shape.numpy().astype(np.float64),
+        transl.detach().numpy().astype(np.float64),
+        losses,
+    )
+
+
+def fit_sequence(
+    keypoints: np.ndarray, K: np.ndarray, model: BodyModel, prior: GMMPrior, config: FitConfig | None = None
+) -> FitResult:
+    """Fit ``model`` to (T, 23, 3) ``coco23`` keypoints (pixels + confidence) seen by a camera with intrinsics K."""
+    config = config or FitConfig()
+    start = time.perf_counter()
+    t = len(keypoints)
+    orient0, transl0 = torso_init(keypoints, K, model)
+    nj = model.num_joints
+    if not config.temporal:
+        pose, shape, transl, losses = _fit_window(
+            model,
+            prior,
+            keypoints,
+            K,
+            orient0,
+            transl0,
+            np.zeros((t, nj - 1, 3)),
+            np.zeros((t, model.shape_dim)),
+            config,
+        )
+        return FitResult(pose, shape, transl, time.perf_counter() - start, losses)
+    pose = np.zeros((t, nj, 3))
+    shape = np.zeros((t, model.shape_dim))
+    transl = np.zeros((t, 3))
+    step = max(1, config.window - config.overlap)
+    begin, losses = 0, []
+    shape_logit = np.zeros((1, model.shape_dim))
+    while True:
+        end = min(t, begin + config.window)
+        n = end - begin
+        init_orient, init_transl = orient0[begin:end].copy(), transl0[begin:end].copy()
+        init_body = np.zeros((n, nj - 1, 3))
+        if begin > 0:  # warm start: overlapping frames from the previous window, the rest from its last frame
+            ov = min(config.overlap, n)
+            init_orient[:ov], init_transl[:ov] = pose[begin : begin + ov, 0], transl[begin : begin + ov]
+            init_body[:ov] = pose[begin : begin + ov, 1:]
+            init_body[ov:] = pose[begin + ov - 1, 1:]
+        p, s, tr, losses = _fit_window(
+            model, prior, keypoints[begin:end], K, init_orient, init_transl, init_body, shape_logit, config
+        )
+        pose[begin:end], shape[begin:end], transl[begin:end] = p, s, tr
+        shape_logit = np.log(s[:1] / (1 - s[:1]))
+        if end == t:
+            break
+        begin += step
+    return FitResult(pose, shape, transl, time.perf_counter() - start, losses)

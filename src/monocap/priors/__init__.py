@@ -1,0 +1,1 @@
+"""Priors learned from motion capture (train clips of ``data/mocap/split.json`` only)."""

@@ -1,0 +1,91 @@
+import numpy as np
+import pytest
+import torch
+
+from monocap.evaluate.metrics3d import joint_metrics, procrustes_align
+from monocap.fit.energy import acceleration, geman_mcclure, joint_limits, project, reprojection, velocity_friction
+from monocap.priors.gmm import GMMPrior, default_prior_path, fit_gmm
+
+
+def test_geman_mcclure_hand_values():
+    r2 = torch.tensor([0.0, 100.0**2, 1e12])
+    out = geman_mcclure(r2, 100.0)
+    assert out[0] == 0 and out[1] == pytest.approx(100.0**2 / 2) and out[2] == pytest.approx(1e4, rel=1e-6)
+
+
+def test_projection_and_reprojection_hand_values():
+    K = torch.tensor([[100.0, 0, 50], [0, 200.0, 20], [0, 0, 1]])
+    pts = torch.tensor([[[1.0, 2.0, 4.0], [0.0, 0.0, 2.0]]])
+    np.testing.assert_allclose(project(pts, K).numpy(), [[[75.0, 120.0], [50.0, 20.0]]])
+    obs = torch.tensor([[[78.0, 124.0, 0.5], [50.0, 20.0, 1.0]]])  # first point 5 px off, confidence 0.5
+    expected = 0.5 * (100.0**2 * 25 / (100.0**2 + 25))
+    assert reprojection(pts, obs, K, sigma=100.0).item() == pytest.approx(expected, rel=1e-6)
+
+
+def test_temporal_terms_hand_values():
+    x = torch.tensor([[[0.0, 0, 0]], [[1.0, 0, 0]], [[3.0, 0, 0]], [[6.0, 0, 0]]])  # velocity 1, 2, 3
+    np.testing.assert_allclose(acceleration(x).numpy(), [1.0, 1.0])
+    w = torch.tensor([[1.0], [2.0], [0.0], [1.0]])
+    np.testing.assert_allclose(velocity_friction(x, w).numpy(), [2.0 * 1, 0.0 * 4, 1.0 * 9])
+    assert acceleration(x[:2]).numel() == 0
+
+
+def test_joint_limits_penalize_only_the_wrong_way():
+    names = ("pelvis", "left_knee", "left_elbow")
+    pose = torch.zeros(3, 3, 3)
+    pose[0, 1, 0] = 1.0  # knee flexed: allowed
+    pose[1, 1, 0] = -0.5  # knee hyper-extended
+    pose[2, 2, 0] = 0.3  # elbow hyper-extended (flexion is negative about X)
+    pose[2, 1, 1] = 0.5  # knee twisted past the 0.2 margin
+    np.testing.assert_allclose(joint_limits(pose, names).numpy(), [0.0, 0.25, 0.09 + 0.09], atol=1e-6)
+
+
+def test_energy_gradients_float64():
+    K = torch.tensor([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]], dtype=torch.float64)
+    pts = (
+        torch.randn(2, 5, 3, dtype=torch.float64) * 0.3 + torch.tensor([0, 0, 4.0], dtype=torch.float64)
+    ).requires_grad_(True)
+    obs = torch.cat([torch.rand(2, 5, 2, dtype=torch.float64) * 600, torch.rand(2, 5, 1, dtype=torch.float64)], -1)
+    assert torch.autograd.gradcheck(lambda p: reprojection(p, obs, K), (pts,))
+    x = torch.randn(5, 4, 3, dtype=torch.float64, requires_grad=True)
+    w = torch.rand(5, 4, dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda y: (acceleration(y), velocity_friction(y, w)), (x,))
+
+
+def test_gmm_em_recovers_a_known_mixture():
+    rng = np.random.default_rng(0)
+    a = rng.normal([0, 0], 0.3, (400, 2))
+    b = rng.normal([4, 1], 0.5, (600, 2))
+    weights, means, cov = fit_gmm(np.concatenate([a, b]), k=2, seed=1)
+    order = np.argsort(means[:, 0])
+    np.testing.assert_allclose(weights[order], [0.4, 0.6], atol=0.03)
+    np.testing.assert_allclose(means[order], [[0, 0], [4, 1]], atol=0.1)
+    np.testing.assert_allclose(np.sqrt(cov[order][:, 0, 0]), [0.3, 0.5], atol=0.05)
+
+
+def test_trained_pose_prior_prefers_real_poses():
+    prior = GMMPrior.load(default_prior_path("anny"))
+    assert prior.dim == 63 and len(prior.weights) == 8 and "train" in prior.source
+    best = int(np.argmin(prior.log_normalizers))
+    assert prior.energy(torch.as_tensor(prior.means[best][None])).item() == pytest.approx(0.0, abs=1e-6)
+    rng = np.random.default_rng(0)
+    wild = torch.as_tensor(rng.normal(0, 1.0, (20, 63)))
+    mild = torch.as_tensor(prior.means[best] + rng.normal(0, 0.05, (20, 63)))
+    assert (prior.energy(wild) > prior.energy(mild)).all()
+
+
+def test_joint_metrics_known_values_and_invariances():
+    rng = np.random.default_rng(0)
+    gt = rng.normal(size=(4, 10, 3))
+    shifted = gt + np.array([0.0, 0.0, 0.1])  # a rigid shift: root-aligned metrics unchanged
+    m = joint_metrics(shifted, gt)
+    assert m["mpjpe_mm"] == pytest.approx(0.0, abs=1e-9) and m["pck150"] == 1.0
+    pred = gt.copy()
+    pred[:, 1:] += np.array([0.05, 0.0, 0.0])  # every non-root joint 50 mm off
+    m = joint_metrics(pred, gt)
+    assert m["mpjpe_mm"] == pytest.approx(50 * 9 / 10)
+    theta = 0.7
+    rot = np.array([[np.cos(theta), -np.sin(theta), 0], [np.sin(theta), np.cos(theta), 0], [0, 0, 1]])
+    similar = 1.7 * gt @ rot.T + 3.0
+    assert joint_metrics(similar, gt)["pa_mpjpe_mm"] == pytest.approx(0.0, abs=1e-6)
+    np.testing.assert_allclose(procrustes_align(similar, gt), gt, atol=1e-9)
