@@ -89,3 +89,25 @@ def test_joint_metrics_known_values_and_invariances():
     similar = 1.7 * gt @ rot.T + 3.0
     assert joint_metrics(similar, gt)["pa_mpjpe_mm"] == pytest.approx(0.0, abs=1e-6)
     np.testing.assert_allclose(procrustes_align(similar, gt), gt, atol=1e-9)
+
+
+def test_fitter_lands_on_a_synthetic_person(smoke, anny_body):
+    """An accuracy floor for the work-in-progress fitter: exact 2D keypoints of the smoke walk, both modes."""
+    from monocap.fit.temporal import FitConfig, fit_sequence
+    from monocap.types import Detections
+
+    seq = smoke[0] / "walk_static"
+    gt = np.load(seq / "gt.npz")
+    names = list(gt["joint_names"])
+    gt_joints = gt["joints_cam"][:, [names.index(f"{n}_joint") for n in anny_body.joint_names]]
+    keypoints = Detections.load(seq / "detections_gt").keypoints
+    prior = GMMPrior.load(default_prior_path("anny"))
+    for temporal in (False, True):
+        r = fit_sequence(keypoints, gt["K"], anny_body, prior, FitConfig(temporal=temporal, stage_iterations=10))
+        with torch.no_grad():
+            out = anny_body(torch.as_tensor(r.pose, dtype=torch.float32), torch.as_tensor(r.shape, dtype=torch.float32),
+                            torch.as_tensor(r.translation, dtype=torch.float32))  # fmt: skip
+        m = joint_metrics(out.joints.double().numpy(), gt_joints)
+        assert m["pa_mpjpe_mm"] < 150 and m["pck150"] > 0.4, m
+        px = project(out.keypoints, torch.as_tensor(gt["K"], dtype=torch.float32)).numpy() - keypoints[..., :2]
+        assert np.median(np.linalg.norm(px, axis=-1)[keypoints[..., 2] > 0]) < 5.0

@@ -431,6 +431,36 @@ def bench_detect(
         out.write_text(text + "\n")
 
 
+def bench_fit(
+    suite: Literal["smoke", "static", "moving", "occlusion", "distant"] = "static",
+    seed: int = 0,
+    synth_dir: Path = Path("out/synth"),
+    sources: tuple[Literal["gt", "noisy"], ...] = ("gt", "noisy"),
+    stage_iterations: int = 15,
+    out: Path | None = None,
+) -> None:
+    """Score the fitter (work in progress) on a synthetic suite: per-frame baseline against temporal fitting,
+    from the suite's exact (gt) and simulated-noisy 2D detections; prints JSON with MPJPE, PA-MPJPE, PCK@150 mm,
+    AUC, acceleration error (mm) and frames/s.
+
+    Args:
+        suite: Synthetic suite (rendered first if missing).
+        seed: Suite seed.
+        synth_dir: Where suites are (or get) rendered.
+        sources: Which detections to fit: gt, noisy.
+        stage_iterations: L-BFGS iterations per stage.
+        out: Also write the JSON report to this file.
+    """
+    from monocap.evaluate.fit_bench import benchmark_fitting
+
+    report = benchmark_fitting(suite, seed, synth_dir, tuple(sources), stage_iterations)
+    text = json.dumps(report, indent=2)
+    print(text)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
+
+
 def train_prior(components: int = 8, seed: int = 0, out: Path | None = None) -> None:
     """Train the Gaussian-mixture pose prior on the train clips of data/mocap/split.json (never the score
     clips), retargeted to Anny's fitting skeleton at 30 fps, and save it (default: data/priors/anny_gmm8.npz).
@@ -458,7 +488,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "import-keypoints": import_keypoints,
     "export-openpose": export_openpose,
     "train-prior": train_prior,
-    "bench": {"body": bench_body, "detect": bench_detect},
+    "bench": {"body": bench_body, "detect": bench_detect, "fit": bench_fit},
 }
 
 

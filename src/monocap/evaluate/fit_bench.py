@@ -1,0 +1,52 @@
+"""The fitting benchmark behind ``monocap bench fit``: per-frame baseline against temporal fitting on a
+synthetic suite's ground-truth and simulated-noisy detections, scored on the 22 fitting joints."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from monocap.evaluate.metrics3d import joint_metrics
+from monocap.types import Detections
+
+
+def benchmark_fitting(suite: str, seed: int, synth_dir: Path, sources: tuple[str, ...], stage_iterations: int) -> dict:
+    from monocap.body import load_body_model
+    from monocap.fit.temporal import FitConfig, fit_sequence
+    from monocap.priors.gmm import GMMPrior, default_prior_path
+    from monocap.synth.suites import render_suite
+
+    folder = synth_dir / suite
+    summary = folder / "suite.json"
+    if not summary.is_file() or json.loads(summary.read_text()).get("seed") != seed:
+        render_suite(suite, seed, synth_dir, jobs=2)
+    info = json.loads(summary.read_text())
+    body = load_body_model("anny")
+    prior = GMMPrior.load(default_prior_path("anny"))
+    rows: dict[str, dict] = {}
+    for name in info["sequences"]:
+        seq = folder / name
+        gt = np.load(seq / "gt.npz")
+        names = list(gt["joint_names"])
+        gt_joints = gt["joints_cam"][:, [names.index(f"{n}_joint") for n in body.joint_names]]
+        for source in sources:
+            keypoints = Detections.load(seq / f"detections_{source}").keypoints
+            for temporal in (False, True):
+                config = FitConfig(temporal=temporal, stage_iterations=stage_iterations)
+                r = fit_sequence(keypoints, gt["K"], body, prior, config)
+                with torch.no_grad():
+                    out = body(
+                        torch.as_tensor(r.pose, dtype=body.dtype),
+                        torch.as_tensor(r.shape, dtype=body.dtype),
+                        torch.as_tensor(r.translation, dtype=body.dtype),
+                    )
+                m = joint_metrics(out.joints.double().numpy(), gt_joints)
+                m["frames_per_second"] = len(keypoints) / r.seconds
+                rows[f"{name}/{source}/{'temporal' if temporal else 'per_frame'}"] = m
+    means = {}
+    for source in sources:
+        for mode in ("per_frame", "temporal"):
+            sel = [v for k, v in rows.items() if k.endswith(f"/{source}/{mode}")]
+            means[f"{source}/{mode}"] = {k: round(float(np.mean([s[k] for s in sel])), 3) for k in sel[0]}
+    return {"suite": suite, "seed": seed, "stage_iterations": stage_iterations, "mean": means, "sequences": rows}
