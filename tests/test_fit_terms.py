@@ -111,3 +111,12 @@ def test_fitter_lands_on_a_synthetic_person(smoke, anny_body):
         assert m["pa_mpjpe_mm"] < 150 and m["pck150"] > 0.4, m
         px = project(out.keypoints, torch.as_tensor(gt["K"], dtype=torch.float32)).numpy() - keypoints[..., :2]
         assert np.median(np.linalg.norm(px, axis=-1)[keypoints[..., 2] > 0]) < 5.0
+
+
+def test_fitting_without_a_person_fails_clearly(anny_body):
+    from monocap.fit.temporal import FitError, fit_sequence
+
+    empty = np.zeros((5, 23, 3), dtype=np.float32)
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    with pytest.raises(FitError, match="no frame has the four torso keypoints"):
+        fit_sequence(empty, K, anny_body, GMMPrior.load(default_prior_path("anny")))

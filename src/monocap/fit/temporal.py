@@ -24,9 +24,15 @@ import numpy as np
 import torch
 
 from monocap.body.base import BodyModel
+from monocap.errors import MonocapError
 from monocap.fit.energy import acceleration, joint_limits, reprojection, velocity_friction
 from monocap.layout import COCO23_NAMES
 from monocap.priors.gmm import GMMPrior
+
+
+class FitError(MonocapError):
+    """The fit cannot run on this input (for example: no person detected)."""
+
 
 #: Fitting joint -> coco23 keypoints whose confidence tells whether it is observed.
 JOINT_EVIDENCE = {
@@ -125,7 +131,7 @@ def torso_init(keypoints: np.ndarray, K: np.ndarray, model: BodyModel) -> tuple[
         )
         orient[i] = (facing if front else away).as_rotvec()
     if not ok.any():
-        raise ValueError("no frame has the four torso keypoints (shoulders and hips)")
+        raise FitError("cannot fit: no frame has the four torso keypoints (shoulders and hips) detected")
     good = np.nonzero(ok)[0]
     for i in np.nonzero(~ok)[0]:
         j = good[np.argmin(np.abs(good - i))]
