@@ -461,6 +461,20 @@ def bench_fit(
         out.write_text(text + "\n")
 
 
+def bench_fit_speed(frames: int = 300, synth_dir: Path = Path("out/synth"), seed: int = 0) -> None:
+    """Time the temporal fit (all stages, temporal terms, windows of 300 frames) of a clip of FRAMES frames,
+    detection excluded; prints JSON with seconds, frames/s and peak resident memory.
+
+    Args:
+        frames: Length of the clip to fit.
+        synth_dir: Where the static suite's first sequence is (or gets) rendered.
+        seed: Suite seed.
+    """
+    from monocap.evaluate.fit_bench import benchmark_fit_speed
+
+    print(json.dumps(benchmark_fit_speed(frames, synth_dir, seed), indent=2))
+
+
 def train_prior(components: int = 8, seed: int = 0, out: Path | None = None) -> None:
     """Train the Gaussian-mixture pose prior on the train clips of data/mocap/split.json (never the score
     clips), retargeted to Anny's fitting skeleton at 30 fps, and save it (default: data/priors/anny_gmm8.npz).
@@ -488,7 +502,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "import-keypoints": import_keypoints,
     "export-openpose": export_openpose,
     "train-prior": train_prior,
-    "bench": {"body": bench_body, "detect": bench_detect, "fit": bench_fit},
+    "bench": {"body": bench_body, "detect": bench_detect, "fit": bench_fit, "fit-speed": bench_fit_speed},
 }
 
 

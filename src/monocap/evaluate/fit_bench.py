@@ -50,3 +50,31 @@ def benchmark_fitting(suite: str, seed: int, synth_dir: Path, sources: tuple[str
             sel = [v for k, v in rows.items() if k.endswith(f"/{source}/{mode}")]
             means[f"{source}/{mode}"] = {k: round(float(np.mean([s[k] for s in sel])), 3) for k in sel[0]}
     return {"suite": suite, "seed": seed, "stage_iterations": stage_iterations, "mean": means, "sequences": rows}
+
+
+def benchmark_fit_speed(frames: int, synth_dir: Path, seed: int = 0) -> dict:
+    """Time the temporal fit of ``frames`` frames (a static-suite sequence's noisy detections played back and
+    forth to that length) and report frames/s and the process's peak resident memory."""
+    import resource
+
+    from monocap.body import load_body_model
+    from monocap.fit.temporal import FitConfig, fit_sequence
+    from monocap.priors.gmm import GMMPrior, default_prior_path
+    from monocap.synth.suites import render_suite, suite_specs
+
+    spec = suite_specs("static", seed)[0]
+    seq = synth_dir / "static" / spec.name
+    if not (seq / "detections_noisy.json").is_file():
+        render_suite("static", seed, synth_dir, specs=[spec])
+    keypoints = Detections.load(seq / "detections_noisy").keypoints
+    gt = np.load(seq / "gt.npz")
+    reps = int(np.ceil(frames / len(keypoints)))
+    clip = np.concatenate([keypoints if i % 2 == 0 else keypoints[::-1] for i in range(reps)])[:frames]
+    body = load_body_model("anny")
+    r = fit_sequence(clip, gt["K"], body, GMMPrior.load(default_prior_path("anny")), FitConfig())
+    return {
+        "frames": frames,
+        "seconds": round(r.seconds, 2),
+        "frames_per_second": round(frames / r.seconds, 1),
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024,
+    }
