@@ -41,7 +41,7 @@ class _Pose:
         self.data[:, self.index[joint], axis] += angle
 
 
-def _relaxed_arms(p: _Pose, t: int) -> None:
+def _relaxed_arms(p: _Pose) -> None:
     """Bring Anny's A-pose arms down to the sides, elbows slightly bent."""
     p.add("left_shoulder", 2, -0.55)
     p.add("right_shoulder", 2, 0.55)
@@ -53,10 +53,18 @@ def _heading(yaw: np.ndarray) -> np.ndarray:
     return np.stack([np.zeros_like(yaw), yaw, np.zeros_like(yaw)], -1)
 
 
+def _in_place(p: _Pose, rng: np.random.Generator, spread: float, air: np.ndarray | None = None) -> Procedural:
+    """Finish an on-the-spot motion: a constant heading within ``spread`` radians of facing -Z (towards
+    where the cameras stand), no horizontal path, and the given air offset."""
+    t = p.data.shape[0]
+    p.data[:, 0] = _heading(np.full(t, np.pi + rng.uniform(-spread, spread)))
+    return Procedural(p.data, np.zeros((t, 3)), np.zeros(t) if air is None else air)
+
+
 def walk(names, t, fps, rng) -> Procedural:
     """Walking along a smooth random path (speed 0.9-1.4 m/s, gentle turns)."""
     p = _Pose(names, t)
-    _relaxed_arms(p, t)
+    _relaxed_arms(p)
     speed = rng.uniform(0.9, 1.4)
     cadence = speed / rng.uniform(1.3, 1.6)  # strides per second
     time = np.arange(t) / fps
@@ -84,7 +92,7 @@ def walk(names, t, fps, rng) -> Procedural:
 def turn(names, t, fps, rng) -> Procedural:
     """Turning around on the spot (one or two half turns) with small stepping."""
     p = _Pose(names, t)
-    _relaxed_arms(p, t)
+    _relaxed_arms(p)
     time = np.arange(t) / fps
     total = np.pi * rng.choice([1, 2]) * rng.choice([-1, 1])
     s = np.clip(time / time[-1], 0, 1)
@@ -101,7 +109,7 @@ def turn(names, t, fps, rng) -> Procedural:
 def wave(names, t, fps, rng) -> Procedural:
     """Waving one or both arms overhead."""
     p = _Pose(names, t)
-    _relaxed_arms(p, t)
+    _relaxed_arms(p)
     time = np.arange(t) / fps
     both = rng.uniform() < 0.4
     f = rng.uniform(1.0, 2.0)
@@ -110,9 +118,7 @@ def wave(names, t, fps, rng) -> Procedural:
             raise_ = np.clip(time / 0.8, 0, 1)
             p.add(f"{side}_shoulder", 2, sign * raise_ * (2.6 + 0.15 * np.sin(2 * np.pi * f * time)))
             p.add(f"{side}_elbow", 2, sign * raise_ * 0.5 * np.sin(2 * np.pi * f * time))
-    yaw = np.full(t, np.pi + rng.uniform(-0.7, 0.7))
-    p.data[:, 0] = _heading(yaw)
-    return Procedural(p.data, np.zeros((t, 3)), np.zeros(t))
+    return _in_place(p, rng, 0.7)
 
 
 def squat(names, t, fps, rng) -> Procedural:
@@ -128,9 +134,7 @@ def squat(names, t, fps, rng) -> Procedural:
         p.add(f"{side}_shoulder", 0, -1.3 * depth)
         p.add(f"{side}_shoulder", 2, -sign * 0.5)
     p.add("spine1", 0, 0.45 * depth)
-    yaw = np.full(t, np.pi + rng.uniform(-0.9, 0.9))
-    p.data[:, 0] = _heading(yaw)
-    return Procedural(p.data, np.zeros((t, 3)), np.zeros(t))
+    return _in_place(p, rng, 0.9)
 
 
 def jumping_jacks(names, t, fps, rng) -> Procedural:
@@ -144,15 +148,13 @@ def jumping_jacks(names, t, fps, rng) -> Procedural:
         p.add(f"{side}_hip", 2, sign * 0.35 * open_)
         p.add(f"{side}_knee", 0, 0.15)
     air = 0.08 * np.abs(np.sin(2 * np.pi * f * time))
-    yaw = np.full(t, np.pi + rng.uniform(-0.6, 0.6))
-    p.data[:, 0] = _heading(yaw)
-    return Procedural(p.data, np.zeros((t, 3)), air)
+    return _in_place(p, rng, 0.6, air)
 
 
 def crouch(names, t, fps, rng) -> Procedural:
     """Crouching down, holding, reaching forward, and standing back up."""
     p = _Pose(names, t)
-    _relaxed_arms(p, t)
+    _relaxed_arms(p)
     time = np.arange(t) / fps
     s = np.clip(time / time[-1], 0, 1)
     depth = np.clip(np.minimum(s, 1 - s) * 4, 0, 1)
@@ -166,9 +168,7 @@ def crouch(names, t, fps, rng) -> Procedural:
     p.add("right_shoulder", 0, -1.2 * reach)
     p.add("spine1", 0, 0.5 * depth)
     p.add("spine2", 0, 0.2 * depth)
-    yaw = np.full(t, np.pi + rng.uniform(-1.0, 1.0))
-    p.data[:, 0] = _heading(yaw)
-    return Procedural(p.data, np.zeros((t, 3)), np.zeros(t))
+    return _in_place(p, rng, 1.0)
 
 
 GENERATORS: dict[str, Callable[..., Procedural]] = {
