@@ -3,7 +3,8 @@
 - MPJPE: mean Euclidean joint error after aligning the root (pelvis) joints;
 - PA-MPJPE: after a per-frame similarity Procrustes alignment (rotation, translation, scale);
 - PCK@150 mm and AUC over thresholds 0-150 mm (MPI-INF-3DHP's protocol: root-aligned, 31 thresholds);
-- acceleration error: mean norm of the difference of second differences (root-aligned), mm per frame^2.
+- acceleration error: mean norm of the difference of second differences (root-aligned), mm per frame^2;
+- PVE (MVE): mean vertex error after aligning the root joints (``vertex_error``), mm.
 """
 
 import numpy as np
@@ -39,3 +40,12 @@ def joint_metrics(pred: np.ndarray, gt: np.ndarray, root: int = 0) -> dict[str, 
         "auc": float(np.mean(pck_curve)),
         "accel_error_mm": float(accel.mean()) if accel.size else float("nan"),
     }
+
+
+def vertex_error(
+    pred_vertices: np.ndarray, gt_vertices: np.ndarray, pred_root: np.ndarray, gt_root: np.ndarray
+) -> float:
+    """PVE in mm: (T, V, 3) vertices, each set shifted by its (T, 3) root joint, mean Euclidean distance."""
+    p = pred_vertices - pred_root[:, None]
+    g = gt_vertices - gt_root[:, None]
+    return float(np.linalg.norm(p - g, axis=-1).mean() * 1000)

@@ -1,0 +1,130 @@
+import numpy as np
+import pytest
+
+from monocap.evaluate.image import mask_iou, out_of_mask_rate, psnr_db, ssim
+from monocap.evaluate.world import (
+    ate_rmse_m,
+    foot_skating_ratio,
+    foot_sliding_mm,
+    ground_penetration_mm,
+    jitter_10ms3,
+    rte_percent,
+    umeyama,
+    w_mpjpe,
+)
+
+
+def _rot(theta):
+    return np.array([[np.cos(theta), 0, np.sin(theta)], [0, 1, 0], [-np.sin(theta), 0, np.cos(theta)]])
+
+
+def test_umeyama_recovers_a_similarity():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(30, 3))
+    s, r, t = umeyama(x, 2.5 * x @ _rot(0.4).T + [1, -2, 3])
+    assert s == pytest.approx(2.5) and np.allclose(r, _rot(0.4)) and np.allclose(t, [1, -2, 3])
+
+
+def test_jitter_of_a_known_cubic():
+    fps = 30.0
+    time = np.arange(20) / fps
+    x = np.zeros((20, 1, 3))
+    x[:, 0, 0] = time**3  # third derivative 6 m/s^3 everywhere
+    assert jitter_10ms3(x, fps) == pytest.approx(0.6)
+
+
+def test_foot_skating_and_sliding_and_penetration():
+    fps = 10.0
+    feet = np.zeros((11, 1, 3))
+    feet[:, 0, 0] = np.linspace(0, 0.5, 11)  # 0.5 m/s on the ground: skating in every frame
+    assert foot_skating_ratio(feet, fps) == 1.0
+    lifted = feet.copy()
+    lifted[..., 1] = 0.3
+    assert foot_skating_ratio(lifted, fps) == 0.0
+    still = np.zeros((11, 1, 3))
+    assert foot_sliding_mm(feet, still, fps) == pytest.approx(50.0)  # 5 cm per frame during contact
+    points = np.zeros((3, 2, 3))
+    points[1, 0, 1] = -0.02
+    points[2, 1, 1] = -0.04
+    assert ground_penetration_mm(points) == pytest.approx(30.0)
+    assert ground_penetration_mm(np.abs(points)) == 0.0
+
+
+def test_world_mpjpe_alignments():
+    rng = np.random.default_rng(1)
+    gt = rng.normal(size=(200, 5, 3))
+    moved = 2.0 * gt @ _rot(1.0).T + [3, 0, 1]  # one similarity for everything: both are zero
+    assert w_mpjpe(moved, gt) == pytest.approx(0.0, abs=1e-6)
+    assert w_mpjpe(moved, gt, whole_chunk=True) == pytest.approx(0.0, abs=1e-6)
+    drift = gt + np.linspace(0, 1, 200)[:, None, None] * [1, 0, 0]  # drifts 1 m over the clip
+    assert w_mpjpe(drift, gt) > w_mpjpe(drift, gt, whole_chunk=True) > 0
+
+
+def test_rte_and_ate():
+    path = np.c_[np.linspace(0, 10, 50), np.zeros(50), np.zeros(50)]
+    assert rte_percent(0.5 * path @ _rot(0.3).T + 7, path) == pytest.approx(0.0, abs=1e-9)
+    bent = path.copy()
+    bent[25:, 2] = 1.0
+    assert rte_percent(bent, path) > 0
+    assert ate_rmse_m(path + np.array([0, 0, 1.0]), path, with_scale=False) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_ate_agrees_with_evo():
+    from evo.core import metrics
+    from evo.core.trajectory import PosePath3D
+
+    rng = np.random.default_rng(0)
+    gt = np.cumsum(rng.normal(0, 0.1, (50, 3)), 0)
+    pred = 0.5 * gt @ _rot(0.7).T + [1, 2, 3] + rng.normal(0, 0.01, (50, 3))
+
+    def evo_ate(with_scale):
+        def path(p):
+            poses = [np.eye(4) for _ in p]
+            for m, x in zip(poses, p, strict=True):
+                m[:3, 3] = x
+            return PosePath3D(poses_se3=poses)
+
+        a, b = path(gt), path(pred)
+        b.align(a, correct_scale=with_scale)
+        ape = metrics.APE(metrics.PoseRelation.translation_part)
+        ape.process_data((a, b))
+        return ape.get_statistic(metrics.StatisticsType.rmse)
+
+    for with_scale in (True, False):
+        assert ate_rmse_m(pred, gt, with_scale) == pytest.approx(evo_ate(with_scale), rel=1e-9)
+
+
+def test_mask_metrics_exclude_occluded_pixels():
+    gt = np.zeros((1, 4, 4), bool)
+    gt[0, :2] = True  # 8 pixels
+    pred = np.zeros_like(gt)
+    pred[0, 1:3] = True  # 4 inside, 4 outside
+    assert mask_iou(pred, gt) == pytest.approx(4 / 12)
+    assert out_of_mask_rate(pred, gt) == pytest.approx(0.5)
+    occluded = np.zeros_like(gt)
+    occluded[0, 2] = True  # the predicted pixels outside the mask are hidden by the scene: not counted
+    assert out_of_mask_rate(pred, gt, occluded) == 0.0
+    assert mask_iou(pred, gt, occluded) == pytest.approx(4 / 8)
+
+
+def test_psnr_and_ssim_agree_with_scikit_image():
+    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
+
+    rng = np.random.default_rng(0)
+    a = rng.uniform(0, 1, (48, 64, 3))
+    b = np.clip(a + rng.normal(0, 0.08, a.shape), 0, 1)
+    assert psnr_db(a, b) == pytest.approx(peak_signal_noise_ratio(a, b, data_range=1.0), rel=1e-9)
+    ref = structural_similarity(a, b, channel_axis=2, data_range=1.0, gaussian_weights=True, sigma=1.5,
+                                use_sample_covariance=True)  # fmt: skip
+    assert ssim(a, b) == pytest.approx(ref, rel=1e-9)
+    assert ssim(a, a) == pytest.approx(1.0) and psnr_db(a, a) == float("inf")
+
+
+def test_vertex_error_is_root_aligned():
+    from monocap.evaluate.metrics3d import vertex_error
+
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(3, 50, 3))
+    root = rng.normal(size=(3, 3))
+    assert vertex_error(v + [1.0, 0, 0], v, root + [1.0, 0, 0], root) == pytest.approx(0.0, abs=1e-9)
+    assert vertex_error(v + [0.01, 0, 0], v, root, root) == pytest.approx(10.0)
