@@ -128,3 +128,33 @@ def test_vertex_error_is_root_aligned():
     root = rng.normal(size=(3, 3))
     assert vertex_error(v + [1.0, 0, 0], v, root + [1.0, 0, 0], root) == pytest.approx(0.0, abs=1e-9)
     assert vertex_error(v + [0.01, 0, 0], v, root, root) == pytest.approx(10.0)
+
+
+def test_eval_command_on_perfect_and_perturbed_motions(smoke, tmp_path, capsys):
+    import json
+
+    from monocap.cli import main
+    from monocap.types import Motion
+
+    seq = smoke[0] / "walk_static"
+    gt = np.load(seq / "gt.npz")
+    names = tuple(str(n) for n in gt["joint_names"])
+    t = len(gt["pose"])
+
+    def motion(joints_world, joints_cam):
+        return Motion("anny", 30.0, np.arange(t), gt["pose"], np.tile(gt["shape"], (t, 1)), gt["translation"], names,
+                      joints_world, joints_cam, gt["K"])  # fmt: skip
+
+    motion(gt["joints_world"], gt["joints_cam"]).save(tmp_path / "perfect")
+    assert main(["eval", str(tmp_path / "perfect.npz"), str(seq), "--out", str(tmp_path / "m.json")]) == 0
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert m["mpjpe_mm"] == pytest.approx(0, abs=1e-6) and m["w_mpjpe100_mm"] == pytest.approx(0, abs=1e-4)
+    assert m["pck150"] == 1.0 and m["rte_percent"] == pytest.approx(0, abs=1e-6)
+    assert "mpjpe_mm" in capsys.readouterr().out
+    rng = np.random.default_rng(0)
+    noise = rng.normal(0, 0.02, gt["joints_cam"].shape)
+    motion(gt["joints_world"] + noise, gt["joints_cam"] + noise).save(tmp_path / "noisy")
+    assert main(["eval", str(tmp_path / "noisy.npz"), str(seq), "--out", str(tmp_path / "n.json")]) == 0
+    n = json.loads((tmp_path / "n.json").read_text())
+    assert 20 < n["mpjpe_mm"] < 60 and n["accel_error_mm"] > 10 and n["jitter_10ms3"] > m["jitter_10ms3"]
+    assert main(["eval", str(tmp_path / "noisy.npz"), str(tmp_path)]) == 1  # no gt.npz there

@@ -475,6 +475,27 @@ def bench_fit_speed(frames: int = 300, synth_dir: Path = Path("out/synth"), seed
     print(json.dumps(benchmark_fit_speed(frames, synth_dir, seed), indent=2))
 
 
+def evaluate(pred: Pos[Path], gt: Pos[Path], out: Path | None = None) -> None:
+    """Score a motion (a Motion record: motion.npz + motion.json) against a synthetic sequence's ground truth
+    (its folder or gt.npz); prints a table and writes JSON with --out. Metrics and units: see the README.
+
+    Args:
+        pred: The predicted Motion record.
+        gt: A synthetic sequence folder (or its gt.npz).
+        out: Also write the metrics as JSON here.
+    """
+    from monocap.evaluate.motion_eval import evaluate_motion
+    from monocap.types import Motion
+
+    metrics = evaluate_motion(Motion.load(pred), gt)
+    width = max(len(k) for k in metrics)
+    for key, value in metrics.items():
+        print(f"{key:<{width}}  {value:10.3f}")
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(metrics, indent=2) + "\n")
+
+
 def train_prior(components: int = 8, seed: int = 0, out: Path | None = None) -> None:
     """Train the Gaussian-mixture pose prior on the train clips of data/mocap/split.json (never the score
     clips), retargeted to Anny's fitting skeleton at 30 fps, and save it (default: data/priors/anny_gmm8.npz).
@@ -502,6 +523,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "import-keypoints": import_keypoints,
     "export-openpose": export_openpose,
     "train-prior": train_prior,
+    "eval": evaluate,
     "bench": {"body": bench_body, "detect": bench_detect, "fit": bench_fit, "fit-speed": bench_fit_speed},
 }
 
