@@ -68,7 +68,8 @@ def test_demo_says_what_it_did(smoke, tmp_path, capsys):
     video = smoke[0] / "walk_static" / "frames.mp4"
     assert main(["demo", str(video), "--out", str(tmp_path / "demo"), "--seconds", "0.5"]) == 0
     out = capsys.readouterr().out
-    assert "preview with keypoints: 15 frames" in out and "not run" in out and "person in 30/30" in out
+    assert "preview with detections and the fitted skeleton: 15 frames" in out and "person in 30/30" in out
+    assert "not run yet" in out and (tmp_path / "demo" / "motion.npz").is_file()
     assert Video.load(tmp_path / "demo" / "video").num_frames == 30
     assert (tmp_path / "demo" / "preview.mp4").is_file()
     assert len(list((tmp_path / "demo" / "openpose").glob("*.json"))) == 30

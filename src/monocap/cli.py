@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
 import tyro
 
 from monocap.errors import MonocapError
@@ -173,17 +174,23 @@ def demo(
     """Run what monocap can do so far on a video, and say what was done.
 
     Today: probe the video and save it as a Video record, detect the person's 2D keypoints and masks in every
-    frame (Detections record and OpenPose JSON), write an H.264 preview of the first seconds with the keypoints
-    drawn, and load the body model. Body fitting is a later stage and is not run.
+    frame (Detections record and OpenPose JSON), fit the body model over time (Motion and Camera records;
+    the fitting stage is work in progress, see the README), and write an H.264 preview of the first seconds
+    with the detected keypoints (green dots) and the fitted body's projected skeleton (orange and blue lines).
 
     Args:
         video: Video file, image folder or image.
         out: Output folder.
         seconds: Length of the preview, in seconds.
     """
+    import torch
+
     from monocap.body import load_body_model
     from monocap.detect.interop import write_openpose
     from monocap.detect.mediapipe_pose import detect_video
+    from monocap.fit.energy import project
+    from monocap.fit.pipeline import fit_detections, intrinsics_for
+    from monocap.priors.gmm import GMMPrior, default_prior_path
     from monocap.video import iter_frames, open_video, write_video
 
     v = open_video(video)
@@ -193,33 +200,42 @@ def demo(
     det_seconds = time.perf_counter() - t0
     det_path = det.save(out / "detections")
     write_openpose(det, out / "openpose")
+    model = load_body_model("anny")
+    K = intrinsics_for(det.image_size)
+    t0 = time.perf_counter()
+    motion, camera = fit_detections(det, K, model, GMMPrior.load(default_prior_path("anny")))
+    fit_seconds = time.perf_counter() - t0
+    motion_path = motion.save(out / "motion")
+    camera.save(out / "camera")
+    n_kp = len(det.keypoint_names)
+    fitted = project(torch.as_tensor(motion.joints_cam[:, :n_kp]), torch.as_tensor(K)).numpy()
+    fitted = np.concatenate([fitted, np.ones((*fitted.shape[:2], 1))], axis=-1)
     n_preview = min(v.num_frames, max(1, round(seconds * v.fps)))
 
     def drawn():
         for i, frame in enumerate(iter_frames(v)):
             if i >= n_preview:
                 return
-            yield _draw_keypoints(frame, det.keypoints[i])
+            yield _draw_keypoints(_draw_keypoints(frame, fitted[i], points=False), det.keypoints[i], limbs=False)
 
     n = write_video(out / "preview.mp4", drawn(), v.fps)
-    model = load_body_model("anny")
     found = int((det.keypoints[..., 2] > 0).any(axis=1).sum())
+    rate = v.num_frames / det_seconds
     print(f"monocap demo on {v.source}")
     print(f"  video: {v.kind}, {v.width}x{v.height}, {v.num_frames} frames at {v.fps:.3f} fps -> {record}")
-    rate = v.num_frames / det_seconds
     print(f"  2D detection: person in {found}/{v.num_frames} frames, {rate:.1f} frames/s -> {det_path}")
-    print(f"  preview with keypoints: {n} frames H.264 -> {out / 'preview.mp4'}")
-    print(f"  body model: {model.name}, {model.num_joints} fitting joints, {len(model.shape_names)} shape parameters")
-    print("  not run: 3D body fitting does not exist yet (see the README's status table)")
+    print(f"  3D fit (work in progress): {v.num_frames / fit_seconds:.1f} frames/s -> {motion_path}")
+    print(f"  preview with detections and the fitted skeleton: {n} frames H.264 -> {out / 'preview.mp4'}")
+    print("  not run yet: refinement, scene reconstruction, exports (see the README's status table)")
 
 
-def _draw_keypoints(frame, keypoints, min_conf: float = 0.3):
-    """Draw coco23 keypoints (confidence > min_conf) and limbs on a copy of an RGB frame."""
+def _draw_keypoints(frame, keypoints, min_conf: float = 0.3, points: bool = True, limbs: bool = True):
+    """Draw coco23 keypoints (confidence > min_conf) and/or limbs on a copy of an RGB frame."""
     import cv2
 
     from monocap.layout import COCO23_NAMES
 
-    limbs = [
+    pairs = [
         ("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"), ("left_shoulder", "left_hip"),
         ("right_shoulder", "right_hip"), ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
         ("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist"), ("left_hip", "left_knee"),
@@ -230,12 +246,12 @@ def _draw_keypoints(frame, keypoints, min_conf: float = 0.3):
     img = frame.copy()
     idx = {n: i for i, n in enumerate(COCO23_NAMES)}
     thick = max(1, round(img.shape[0] / 300))
-    for a, b in limbs:
+    for a, b in pairs if limbs else []:
         pa, pb = keypoints[idx[a]], keypoints[idx[b]]
         if pa[2] > min_conf and pb[2] > min_conf:
             color = (80, 160, 255) if a.startswith("left") or b.startswith("left") else (255, 120, 80)
             cv2.line(img, (int(pa[0]), int(pa[1])), (int(pb[0]), int(pb[1])), color, thick, cv2.LINE_AA)
-    for x, y, c in keypoints:
+    for x, y, c in keypoints if points else []:
         if c > min_conf:
             cv2.circle(img, (int(x), int(y)), thick + 2, (60, 255, 60), -1, cv2.LINE_AA)
     return img
@@ -496,6 +512,80 @@ def evaluate(pred: Pos[Path], gt: Pos[Path], out: Path | None = None) -> None:
         out.write_text(json.dumps(metrics, indent=2) + "\n")
 
 
+def _fit_and_save(det, out: Path, per_frame: bool, intrinsics, fov, save_vertices: bool) -> None:
+    from monocap.body import load_body_model
+    from monocap.fit.pipeline import fit_detections, intrinsics_for
+    from monocap.fit.temporal import FitConfig
+    from monocap.priors.gmm import GMMPrior, default_prior_path
+
+    K = intrinsics_for(det.image_size, fov, intrinsics)
+    model = load_body_model("anny")
+    t0 = time.perf_counter()
+    motion, camera = fit_detections(
+        det, K, model, GMMPrior.load(default_prior_path("anny")), FitConfig(temporal=not per_frame), save_vertices
+    )
+    seconds = time.perf_counter() - t0
+    path = motion.save(out / "motion")
+    camera.save(out / "camera")
+    mode = "per-frame" if per_frame else "temporal"
+    print(f"wrote {path} and {out / 'camera.npz'}: {motion.num_frames} frames, {mode} fit in {seconds:.1f} s")
+
+
+def fit(
+    detections: Pos[Path],
+    out: Path = Path("out/fit"),
+    per_frame: bool = False,
+    intrinsics: tuple[float, float, float, float] | None = None,
+    fov: float | None = None,
+    save_vertices: bool = False,
+) -> None:
+    """Fit the body model to 2D detections (static camera): writes OUT/motion.npz/.json and OUT/camera.npz/.json.
+
+    Work in progress: the accuracy is below the project's targets (see the README's figures).
+
+    Args:
+        detections: A Detections record (coco23), e.g. from `monocap detect` or `monocap import-keypoints`.
+        out: Output folder.
+        per_frame: The per-frame baseline: no temporal terms, no warm start.
+        intrinsics: FX FY CX CY in pixels.
+        fov: Horizontal field of view in degrees (when --intrinsics is not given).
+        save_vertices: Also store the mesh (vertices_cam, faces) in motion.npz.
+    """
+    from monocap.types import Detections
+
+    _fit_and_save(Detections.load(detections), out, per_frame, intrinsics, fov, save_vertices)
+
+
+def run(
+    video: Pos[Path],
+    out: Path = Path("out/run"),
+    per_frame: bool = False,
+    intrinsics: tuple[float, float, float, float] | None = None,
+    fov: float | None = None,
+    save_vertices: bool = False,
+    fps: float | None = None,
+) -> None:
+    """Detect and fit: VIDEO (a file, image folder or one image) -> OUT/detections, OUT/motion, OUT/camera.
+
+    Work in progress: the accuracy is below the project's targets (see the README's figures).
+
+    Args:
+        video: Video file, folder of images, or one image.
+        out: Output folder.
+        per_frame: The per-frame baseline: no temporal terms, no warm start.
+        intrinsics: FX FY CX CY in pixels.
+        fov: Horizontal field of view in degrees (when --intrinsics is not given).
+        save_vertices: Also store the mesh (vertices_cam, faces) in motion.npz.
+        fps: Image folders: their frame rate (default 30). Video files: a target rate.
+    """
+    from monocap.detect.mediapipe_pose import detect_video
+    from monocap.video import open_video
+
+    det = detect_video(open_video(video, fps=fps))
+    det.save(out / "detections")
+    _fit_and_save(det, out, per_frame, intrinsics, fov, save_vertices)
+
+
 def train_prior(components: int = 8, seed: int = 0, out: Path | None = None) -> None:
     """Train the Gaussian-mixture pose prior on the train clips of data/mocap/split.json (never the score
     clips), retargeted to Anny's fitting skeleton at 30 fps, and save it (default: data/priors/anny_gmm8.npz).
@@ -520,6 +610,8 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "body-info": body_info,
     "synth": synth,
     "detect": detect,
+    "fit": fit,
+    "run": run,
     "import-keypoints": import_keypoints,
     "export-openpose": export_openpose,
     "train-prior": train_prior,

@@ -351,6 +351,8 @@ class Motion(_Record):
     joints_world: (T, N, 3) joints in the world frame, metres.
     joints_cam: optional (T, N, 3) the same joints in the camera frame, metres.
     K: optional (3, 3) intrinsics of the camera the motion was fitted in.
+    vertices_cam: optional (T, V, 3) float32 body-model vertices in the camera frame, metres.
+    faces: optional (F, 3) int64 triangles of the vertices.
     """
 
     KIND: ClassVar[str] = "motion"
@@ -362,6 +364,8 @@ class Motion(_Record):
         "joints_world",
         "joints_cam",
         "K",
+        "vertices_cam",
+        "faces",
     )
 
     body_model: str
@@ -374,9 +378,16 @@ class Motion(_Record):
     joints_world: np.ndarray
     joints_cam: np.ndarray | None = None
     K: np.ndarray | None = None
+    vertices_cam: np.ndarray | None = None
+    faces: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t = len(self.pose)
+        if self.vertices_cam is not None:
+            check_shape("vertices_cam", self.vertices_cam, (t, None, 3))
+            if self.faces is None:
+                raise ShapeError("vertices_cam needs faces")
+            check_shape("faces", self.faces, (None, 3))
         if self.fps <= 0:
             raise ValueRangeError(f"fps must be positive, got {self.fps}")
         check_shape("pose", self.pose, (t, None, 3))

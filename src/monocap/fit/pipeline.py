@@ -1,0 +1,90 @@
+"""Detections in, a Motion and a Camera out: intrinsics, the fit, and the gravity-aligned world frame."""
+
+import numpy as np
+import torch
+
+from monocap.body.base import BodyModel
+from monocap.errors import MonocapError
+from monocap.fit.ground import fit_ground_plane, world_from_ground
+from monocap.fit.temporal import FitConfig, fit_sequence
+from monocap.layout import COCO23_NAMES
+from monocap.priors.gmm import GMMPrior
+from monocap.types import Camera, Detections, Motion
+
+
+def intrinsics_for(
+    image_size: tuple[int, int],
+    fov_deg: float | None = None,
+    intrinsics: tuple[float, float, float, float] | None = None,
+) -> np.ndarray:
+    """K from ``--intrinsics FX FY CX CY``, else from a horizontal ``--fov`` in degrees, else the default
+    f = sqrt(W^2 + H^2) (about 47 degrees horizontally at 16:9, 53 at 4:3) with the principal point centred."""
+    width, height = image_size
+    if intrinsics is not None:
+        fx, fy, cx, cy = intrinsics
+        if fx <= 0 or fy <= 0:
+            raise MonocapError(f"--intrinsics: focal lengths must be positive, got {fx}, {fy}")
+    else:
+        if fov_deg is not None:
+            if not 1 < fov_deg < 179:
+                raise MonocapError(f"--fov must be between 1 and 179 degrees, got {fov_deg}")
+            fx = fy = (width / 2) / np.tan(np.deg2rad(fov_deg) / 2)
+        else:
+            fx = fy = float(np.hypot(width, height))
+        cx, cy = (width - 1) / 2, (height - 1) / 2
+    return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+
+
+def fit_detections(
+    detections: Detections,
+    K: np.ndarray,
+    model: BodyModel,
+    prior: GMMPrior,
+    config: FitConfig | None = None,
+    save_vertices: bool = False,
+) -> tuple[Motion, Camera]:
+    """Fit and express the result in the camera frame and in a world frame whose ground plane is fitted to
+    the feet (see ``monocap.fit.ground``). The camera is static at the returned pose."""
+    if detections.layout != "coco23":
+        raise MonocapError(f"fitting needs coco23 detections, got {detections.layout}")
+    result = fit_sequence(detections.keypoints, K, model, prior, config)
+    with torch.no_grad():
+        out = model(
+            torch.as_tensor(result.pose, dtype=model.dtype),
+            torch.as_tensor(result.shape, dtype=model.dtype),
+            torch.as_tensor(result.translation, dtype=model.dtype),
+            with_vertices=save_vertices,
+        )
+    kp_cam = out.keypoints.double().numpy()
+    joints_cam = np.concatenate([kp_cam, out.joints.double().numpy()], axis=1)
+    names = tuple(COCO23_NAMES) + tuple(f"{n}_joint" for n in model.joint_names)
+    feet = kp_cam[:, 15:23]
+    lowest = feet[np.arange(len(feet)), feet[..., 1].argmax(axis=1)]  # image-down is roughly down
+    joints = out.joints.double().numpy()
+    spine = joints[:, model.joint_names.index("neck")] - joints[:, 0]
+    up_hint = (spine / np.linalg.norm(spine, axis=1, keepdims=True)).mean(axis=0)
+    normal, offset = fit_ground_plane(lowest, up_hint / np.linalg.norm(up_hint))
+    cam_from_world = world_from_ground(normal, offset, result.translation[0])
+    rot, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
+    joints_world = (joints_cam - t) @ rot  # x_w = R^T (x_c - t)
+    from scipy.spatial.transform import Rotation
+
+    pose_world = result.pose.copy()
+    pose_world[:, 0] = (Rotation.from_matrix(rot.T) * Rotation.from_rotvec(result.pose[:, 0])).as_rotvec()
+    motion = Motion(
+        body_model=model.name,
+        fps=detections.fps,
+        frame_indices=detections.frame_indices,
+        pose=pose_world,
+        shape=result.shape,
+        translation=(result.translation - t) @ rot,
+        joint_names=names,
+        joints_world=joints_world,
+        joints_cam=joints_cam,
+        K=K,
+        vertices_cam=out.vertices.numpy().astype(np.float32) if save_vertices else None,
+        faces=model.faces if save_vertices else None,
+    )
+    t_frames = detections.num_frames
+    camera = Camera(K, np.repeat(rot[None], t_frames, 0), np.repeat(t[None], t_frames, 0), detections.image_size, True)
+    return motion, camera

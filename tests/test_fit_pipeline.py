@@ -1,0 +1,67 @@
+import numpy as np
+import pytest
+
+from monocap.errors import MonocapError
+from monocap.fit.ground import fit_ground_plane, world_from_ground
+from monocap.fit.pipeline import intrinsics_for
+from monocap.types import Camera, Detections, Motion
+
+
+def test_intrinsics_options():
+    K = intrinsics_for((640, 480))
+    assert K[0, 0] == pytest.approx(800.0) and K[0, 2] == pytest.approx(319.5)
+    assert intrinsics_for((640, 480), fov_deg=90)[0, 0] == pytest.approx(320.0)
+    assert intrinsics_for((640, 480), intrinsics=(500, 510, 300, 200))[1, 1] == 510
+    with pytest.raises(MonocapError, match="fov"):
+        intrinsics_for((640, 480), fov_deg=200)
+
+
+def test_ground_plane_and_world_frame():
+    rng = np.random.default_rng(0)
+    tilt = np.deg2rad(20)
+    up = np.array([0, -np.cos(tilt), -np.sin(tilt)])  # camera pitched down by 20 degrees
+    u = np.cross(up, [1.0, 0, 0])
+    u /= np.linalg.norm(u)
+    v = np.cross(up, u)
+    centre = np.array([0.2, 1.4, 5.0])
+    pts = centre + rng.uniform(-2, 2, (200, 1)) * u + rng.uniform(-2, 2, (200, 1)) * v
+    pts[:20] += up * 0.3  # a few lifted feet (outliers)
+    n, d = fit_ground_plane(pts)
+    assert np.degrees(np.arccos(n @ up)) < 0.5
+    m = world_from_ground(n, d, centre + up)
+    world = (pts[20:] - m[:3, 3]) @ m[:3, :3]
+    assert np.abs(world[:, 1]).max() < 2e-3  # the ground is y = 0 (the outliers pull it by well under 2 mm)
+    assert np.allclose(m[:3, :3] @ [0, 1.0, 0], n)  # world +Y is the plane's up
+    assert np.linalg.det(m[:3, :3]) == pytest.approx(1.0)
+    # Collinear contacts: walking in depth, a level camera's pitch is still found; walking across, the up hint
+    # (the bodies' mean spine direction) decides the unobservable tilt.
+    depth_line = centre + rng.uniform(-2, 2, (100, 1)) * u + rng.normal(0, 0.002, (100, 3))
+    assert np.degrees(np.arccos(fit_ground_plane(depth_line)[0] @ up)) < 2
+    across = centre + rng.uniform(-2, 2, (100, 1)) * v + rng.normal(0, 0.002, (100, 3))
+    hint = up + rng.normal(0, 0.03, 3)
+    assert np.degrees(np.arccos(fit_ground_plane(across, hint / np.linalg.norm(hint))[0] @ up)) < 4
+
+
+def test_run_writes_a_motion_in_a_gravity_aligned_world(smoke, tmp_path, capsys):
+    from monocap.cli import main
+    from monocap.evaluate.motion_eval import evaluate_motion
+
+    seq = smoke[0] / "walk_static"
+    gt = np.load(seq / "gt.npz")
+    K = gt["K"]
+    args = ["run", str(seq / "frames.mp4"), "--out", str(tmp_path), "--save-vertices",
+            "--intrinsics", *[str(x) for x in (K[0, 0], K[1, 1], K[0, 2], K[1, 2])]]  # fmt: skip
+    assert main(args) == 0
+    assert "temporal fit" in capsys.readouterr().out
+    motion = Motion.load(tmp_path / "motion")
+    camera = Camera.load(tmp_path / "camera")
+    Detections.load(tmp_path / "detections")
+    assert motion.num_frames == 30 and motion.vertices_cam.shape == (30, 13718, 3) and camera.static
+    feet = [motion.joint_names.index(n) for n in ("left_heel", "right_heel", "left_big_toe", "right_big_toe")]
+    lowest = motion.joints_world[:, feet, 1].min(axis=1)
+    assert np.median(np.abs(lowest)) < 0.05  # feet on the estimated ground
+    up_true = gt["world_to_cam"][0, :3, :3] @ [0, 1.0, 0]
+    # Sanity bound only: the estimated up follows the fit, which is still off by 15-30 degrees here (issue 5).
+    assert np.degrees(np.arccos(camera.rotation[0] @ [0, 1.0, 0] @ up_true)) < 35
+    m = evaluate_motion(motion, seq)
+    assert m["pa_mpjpe_mm"] < 200 and m["pck150"] > 0.3
