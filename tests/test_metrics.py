@@ -158,3 +158,20 @@ def test_eval_command_on_perfect_and_perturbed_motions(smoke, tmp_path, capsys):
     n = json.loads((tmp_path / "n.json").read_text())
     assert 20 < n["mpjpe_mm"] < 60 and n["accel_error_mm"] > 10 and n["jitter_10ms3"] > m["jitter_10ms3"]
     assert main(["eval", str(tmp_path / "noisy.npz"), str(tmp_path)]) == 1  # no gt.npz there
+
+
+def test_bench_suite_runs_the_pipeline_and_reports(smoke, tmp_path, capsys):
+    import json
+
+    from monocap.cli import main
+
+    synth_dir = smoke[0].parent
+    assert main(["bench", "--suite", "smoke", "--synth-dir", str(synth_dir), "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["input"] == "mediapipe" and set(report["sequences"]) == {"walk_static", "mocap_shake_pillar"}
+    for row in report["sequences"].values():
+        assert row["detect_seconds"] > 0 and row["fit_seconds"] > 0 and 0 < row["mpjpe_mm"] < 1000
+    assert "| **mean** |" in (tmp_path / "report.md").read_text()
+    args = ["bench", "suite", "--suite", "smoke", "--synth-dir", str(synth_dir), "--stages", "fit", "--source", "gt"]
+    assert main([*args, "--out", str(tmp_path / "gt")]) == 0
+    assert json.loads((tmp_path / "gt" / "report.json").read_text())["input"] == "gt"

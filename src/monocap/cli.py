@@ -477,6 +477,33 @@ def bench_fit(
         out.write_text(text + "\n")
 
 
+def bench_suite(
+    suite: Literal["smoke", "static", "moving", "occlusion", "distant"] = "static",
+    seed: int = 0,
+    synth_dir: Path = Path("out/synth"),
+    stages: tuple[Literal["detect", "fit"], ...] = ("detect", "fit"),
+    source: Literal["noisy", "gt"] = "noisy",
+    out: Path = Path("out/bench"),
+) -> None:
+    """Run the pipeline on a synthetic suite (rendered first if missing) and score it: 2D figures for the
+    detection stage, 3D and world figures for the fit, the time of each stage; writes OUT/report.md and
+    OUT/report.json. Also reachable as `monocap bench --suite NAME`.
+
+    Args:
+        suite: Synthetic suite.
+        seed: Suite seed.
+        synth_dir: Where suites are (or get) rendered.
+        stages: detect (MediaPipe on the rendered frames) and/or fit.
+        source: Without the detect stage, which of the suite's detections the fit uses.
+        out: Report folder.
+    """
+    from monocap.evaluate.pipeline_bench import benchmark_pipeline
+
+    report = benchmark_pipeline(suite, seed, synth_dir, tuple(stages), source, out)
+    print((out / "report.md").read_text())
+    print(f"wrote {out / 'report.json'} ({len(report['sequences'])} sequences)")
+
+
 def bench_fit_speed(frames: int = 300, synth_dir: Path = Path("out/synth"), seed: int = 0) -> None:
     """Time the temporal fit (all stages, temporal terms, windows of 300 frames) of a clip of FRAMES frames,
     detection excluded; prints JSON with seconds, frames/s and peak resident memory.
@@ -616,7 +643,13 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "export-openpose": export_openpose,
     "train-prior": train_prior,
     "eval": evaluate,
-    "bench": {"body": bench_body, "detect": bench_detect, "fit": bench_fit, "fit-speed": bench_fit_speed},
+    "bench": {
+        "suite": bench_suite,
+        "body": bench_body,
+        "detect": bench_detect,
+        "fit": bench_fit,
+        "fit-speed": bench_fit_speed,
+    },
 }
 
 
@@ -655,6 +688,8 @@ def main(argv: list[str] | None = None) -> int:
         prog = f"{prog} {name}"
         if isinstance(entry, dict):
             table = entry
+            if args and args[0].startswith("--") and args[0] not in ("-h", "--help") and "suite" in table:
+                args = ["suite", *args]  # `monocap bench --suite NAME` runs `monocap bench suite --suite NAME`
             continue
         break
     try:

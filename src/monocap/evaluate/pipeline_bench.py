@@ -1,0 +1,89 @@
+"""``monocap bench --suite``: run the pipeline on a synthetic suite and score every stage that ran.
+
+Stages: ``detect`` (MediaPipe on ``frames.mp4``; without it the fit uses the suite's ``detections_noisy``
+or, with ``--input gt``, ``detections_gt``) and ``fit`` (temporal fitting with the suite's true intrinsics).
+Writes ``report.json`` and ``report.md`` with per-sequence figures, means and the time of every stage.
+"""
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from monocap.evaluate.keypoints2d import compare_keypoints
+from monocap.evaluate.motion_eval import evaluate_motion
+from monocap.types import Detections
+
+KEYS = (
+    "pck_coco17",
+    "mean_error_px",
+    "mpjpe_mm",
+    "pa_mpjpe_mm",
+    "pck150",
+    "auc",
+    "accel_error_mm",
+    "wa_mpjpe100_mm",
+    "rte_percent",
+)
+
+
+def benchmark_pipeline(suite: str, seed: int, synth_dir: Path, stages: tuple[str, ...], source: str, out: Path) -> dict:
+    from monocap.body import load_body_model
+    from monocap.detect.mediapipe_pose import DetectionError, detect_video
+    from monocap.fit.pipeline import fit_detections
+    from monocap.priors.gmm import GMMPrior, default_prior_path
+    from monocap.synth.suites import render_suite
+    from monocap.video import open_video
+
+    folder = synth_dir / suite
+    summary = folder / "suite.json"
+    if not summary.is_file() or json.loads(summary.read_text()).get("seed") != seed:
+        render_suite(suite, seed, synth_dir, jobs=2)
+    info = json.loads(summary.read_text())
+    model = load_body_model("anny") if "fit" in stages else None
+    prior = GMMPrior.load(default_prior_path("anny")) if "fit" in stages else None
+    rows = {}
+    for name in info["sequences"]:
+        seq = folder / name
+        gt = np.load(seq / "gt.npz")
+        row: dict[str, float] = {}
+        if "detect" in stages:
+            t0 = time.perf_counter()
+            try:
+                det = detect_video(open_video(seq / "frames.mp4"), progress=False)
+            except DetectionError:
+                det = None
+            row["detect_seconds"] = time.perf_counter() - t0
+            if det is not None:
+                r = compare_keypoints(
+                    det.keypoints, gt["keypoints2d"], det.masks, np.load(seq / "masks.npz")["visible"]
+                )
+                row.update(pck_coco17=r.pck_coco17, mean_error_px=r.mean_error_px, mask_iou=r.mask_iou or float("nan"))
+        else:
+            det = Detections.load(seq / f"detections_{source}")
+        if "fit" in stages and det is not None:
+            t0 = time.perf_counter()
+            motion, _ = fit_detections(det, gt["K"], model, prior)
+            row["fit_seconds"] = time.perf_counter() - t0
+            row.update({k: v for k, v in evaluate_motion(motion, seq).items() if k not in ("frames", "joints")})
+        rows[name] = row
+    keys = sorted({k for r in rows.values() for k in r})
+    mean = {k: float(np.nanmean([r.get(k, np.nan) for r in rows.values()])) for k in keys}
+    report = {
+        "suite": suite,
+        "seed": seed,
+        "stages": list(stages),
+        "input": "mediapipe" if "detect" in stages else source,
+        "mean": mean,
+        "sequences": rows,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    shown = [k for k in (*KEYS, "detect_seconds", "fit_seconds") if k in keys]
+    lines = [f"# monocap bench: suite {suite} (seed {seed}), stages {', '.join(stages)}, input {report['input']}", "",
+             "| sequence | " + " | ".join(shown) + " |", "|---" * (len(shown) + 1) + "|"]  # fmt: skip
+    for name, r in [*rows.items(), ("**mean**", mean)]:
+        lines.append(f"| {name} | " + " | ".join(f"{r.get(k, float('nan')):.3g}" for k in shown) + " |")
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    return report
