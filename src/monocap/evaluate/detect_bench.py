@@ -1,7 +1,6 @@
 """The 2D detection benchmark behind ``monocap bench detect``."""
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -40,14 +39,11 @@ def benchmark_detection(
     suite: str, seed: int, synth_dir: Path, crop_ablation: bool, speed_video: Path, speed_frames: int
 ) -> dict:
     from monocap.detect.mediapipe_pose import DetectConfig, DetectionError, detect_video
-    from monocap.synth.suites import render_suite
+    from monocap.synth.suites import ensure_suite
     from monocap.video import open_video
 
     folder = synth_dir / suite
-    summary = folder / "suite.json"
-    if not summary.is_file() or json.loads(summary.read_text()).get("seed") != seed:
-        render_suite(suite, seed, synth_dir, jobs=2)
-    info = json.loads(summary.read_text())
+    info = ensure_suite(suite, seed, synth_dir)
     configs = {"mediapipe": DetectConfig()}
     if crop_ablation:
         configs["mediapipe_no_crop"] = DetectConfig(crop_small=False)

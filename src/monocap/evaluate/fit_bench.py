@@ -1,7 +1,6 @@
 """The fitting benchmark behind ``monocap bench fit``: per-frame baseline against temporal fitting on a
 synthetic suite's ground-truth and simulated-noisy detections, scored on the 22 fitting joints."""
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -15,13 +14,10 @@ def benchmark_fitting(suite: str, seed: int, synth_dir: Path, sources: tuple[str
     from monocap.body import load_body_model
     from monocap.fit.temporal import FitConfig, fit_sequence
     from monocap.priors.gmm import GMMPrior, default_prior_path
-    from monocap.synth.suites import render_suite
+    from monocap.synth.suites import ensure_suite
 
     folder = synth_dir / suite
-    summary = folder / "suite.json"
-    if not summary.is_file() or json.loads(summary.read_text()).get("seed") != seed:
-        render_suite(suite, seed, synth_dir, jobs=2)
-    info = json.loads(summary.read_text())
+    info = ensure_suite(suite, seed, synth_dir)
     body = load_body_model("anny")
     prior = GMMPrior.load(default_prior_path("anny"))
     rows: dict[str, dict] = {}

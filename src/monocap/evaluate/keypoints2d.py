@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from monocap.evaluate.image import mask_iou
 from monocap.layout import COCO23_NAMES
 
 
@@ -80,11 +81,8 @@ def compare_keypoints(
         pairs += int(ok.sum())
     iou = None
     if pred_masks is not None and gt_masks is not None:
-        ious = []
-        for p, g in zip(pred_masks, gt_masks, strict=True):
-            if g.any():
-                ious.append((p & g).sum() / (p | g).sum())
-        iou = float(np.mean(ious)) if ious else None
+        value = mask_iou(pred_masks, gt_masks)
+        iou = None if np.isnan(value) else value
     return Keypoint2DReport(
         mean_error_px=float(err[both].mean()) if both.any() else float("nan"),
         pck=float(correct[visible].mean()) if visible.any() else float("nan"),

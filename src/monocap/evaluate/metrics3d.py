@@ -12,15 +12,12 @@ import numpy as np
 
 def procrustes_align(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
     """(T, J, 3) -> pred aligned to gt per frame by the best similarity transform (Umeyama)."""
-    mp, mg = pred.mean(1, keepdims=True), gt.mean(1, keepdims=True)
-    p, g = pred - mp, gt - mg
+    from monocap.evaluate.world import umeyama
+
     out = np.empty_like(pred)
     for t in range(len(pred)):
-        u, s, vt = np.linalg.svd(g[t].T @ p[t])
-        d = np.sign(np.linalg.det(u @ vt))
-        rot = u @ np.diag([1, 1, d]) @ vt
-        scale = (s * [1, 1, d]).sum() / max((p[t] ** 2).sum(), 1e-12)
-        out[t] = scale * p[t] @ rot.T + mg[t]
+        s, r, tr = umeyama(pred[t], gt[t])
+        out[t] = s * pred[t] @ r.T + tr
     return out
 
 

@@ -33,14 +33,11 @@ def benchmark_pipeline(suite: str, seed: int, synth_dir: Path, stages: tuple[str
     from monocap.detect.mediapipe_pose import DetectionError, detect_video
     from monocap.fit.pipeline import fit_detections
     from monocap.priors.gmm import GMMPrior, default_prior_path
-    from monocap.synth.suites import render_suite
+    from monocap.synth.suites import ensure_suite
     from monocap.video import open_video
 
     folder = synth_dir / suite
-    summary = folder / "suite.json"
-    if not summary.is_file() or json.loads(summary.read_text()).get("seed") != seed:
-        render_suite(suite, seed, synth_dir, jobs=2)
-    info = json.loads(summary.read_text())
+    info = ensure_suite(suite, seed, synth_dir)
     model = load_body_model("anny") if "fit" in stages else None
     prior = GMMPrior.load(default_prior_path("anny")) if "fit" in stages else None
     rows = {}

@@ -207,6 +207,15 @@ def render_suite(
     return report
 
 
+def ensure_suite(name: str, seed: int, synth_dir: Path) -> dict:
+    """The ``suite.json`` summary of ``synth_dir/name``, rendering the suite first when it is missing or was
+    rendered with another seed."""
+    summary = synth_dir / name / "suite.json"
+    if not summary.is_file() or json.loads(summary.read_text()).get("seed") != seed:
+        render_suite(name, seed, synth_dir, jobs=2)
+    return json.loads(summary.read_text())
+
+
 def write_contact_sheet(folder: Path, names: list[str], path: Path, per_row: int = 4, tile: int = 240) -> Path:
     """One row per sequence: ``per_row`` frames spread over it, each ``tile`` pixels high."""
     import cv2
