@@ -175,3 +175,44 @@ def test_bench_suite_runs_the_pipeline_and_reports(smoke, tmp_path, capsys):
     args = ["bench", "suite", "--suite", "smoke", "--synth-dir", str(synth_dir), "--stages", "fit", "--source", "gt"]
     assert main([*args, "--out", str(tmp_path / "gt")]) == 0
     assert json.loads((tmp_path / "gt" / "report.json").read_text())["input"] == "gt"
+
+
+def test_mesh_metrics_of_the_true_mesh_and_of_a_shifted_one(smoke, anny_body):
+    import torch
+
+    from monocap.evaluate.motion_eval import evaluate_motion
+    from monocap.types import Motion
+
+    seq = smoke[0] / "walk_static"
+    gt = np.load(seq / "gt.npz")
+    names = tuple(str(n) for n in gt["joint_names"])
+    t = 12  # a prefix of the sequence keeps the test quick
+    gt_cut = {k: gt[k][:t] for k in ("pose", "translation", "joints_world", "joints_cam", "world_to_cam")}
+    with torch.no_grad():
+        v = anny_body(
+            torch.as_tensor(gt_cut["pose"], dtype=torch.float32),
+            torch.as_tensor(gt["shape"][None], dtype=torch.float32),
+            torch.as_tensor(gt_cut["translation"], dtype=torch.float32),
+            with_vertices=True,
+        ).vertices.double().numpy()
+    w2c = gt_cut["world_to_cam"]
+    v_cam = np.einsum("tij,tvj->tvi", w2c[:, :3, :3], v) + w2c[:, None, :3, 3]
+    cut = seq.parent / "cut"
+    cut.mkdir(exist_ok=True)
+    np.savez(cut / "gt.npz", **{**{k: gt[k] for k in gt.files}, **gt_cut})
+    masks = np.load(seq / "masks.npz")
+    np.savez(cut / "masks.npz", **{k: masks[k][:t] for k in masks.files})
+
+    def motion(vertices, joints_cam=gt_cut["joints_cam"]):
+        return Motion("anny", 30.0, np.arange(t), gt_cut["pose"], np.tile(gt["shape"], (t, 1)), gt_cut["translation"],
+                      names, gt_cut["joints_world"], joints_cam, gt["K"], vertices.astype(np.float32),
+                      anny_body.faces)  # fmt: skip
+
+    m = evaluate_motion(motion(v_cam), cut, anny_body)
+    assert m["pve_mm"] < 0.1 and m["pa_pve_mm"] < 0.1
+    assert m["mask_iou"] > 0.93 and m["out_of_mask_rate"] < 0.04  # the mask is drawn at 2x supersampling
+    shifted = evaluate_motion(motion(v_cam + [0.1, 0, 0], gt_cut["joints_cam"] + [0.1, 0, 0]), cut, anny_body)
+    assert shifted["pve_mm"] == pytest.approx(0.0, abs=0.1)  # root-aligned: a shift of the body is not a PVE error
+    assert shifted["mask_iou"] < m["mask_iou"] - 0.1 and shifted["out_of_mask_rate"] > m["out_of_mask_rate"] + 0.1
+    bigger = evaluate_motion(motion(v_cam * [1, 1.1, 1]), cut, anny_body)
+    assert bigger["pve_mm"] > 10 and bigger["pa_pve_mm"] < bigger["pve_mm"]

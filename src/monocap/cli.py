@@ -520,7 +520,8 @@ def bench_fit_speed(frames: int = 300, synth_dir: Path = Path("out/synth"), seed
 
 def evaluate(pred: Pos[Path], gt: Pos[Path], out: Path | None = None) -> None:
     """Score a motion (a Motion record: motion.npz + motion.json) against a synthetic sequence's ground truth
-    (its folder or gt.npz); prints a table and writes JSON with --out. Metrics and units: see the README.
+    (its folder or gt.npz); prints a table and writes JSON with --out. A motion saved with vertices
+    (--save-vertices) also gets mask IoU, out-of-mask rate, PVE and PA-PVE. Metrics and units: see the README.
 
     Args:
         pred: The predicted Motion record.
@@ -530,7 +531,13 @@ def evaluate(pred: Pos[Path], gt: Pos[Path], out: Path | None = None) -> None:
     from monocap.evaluate.motion_eval import evaluate_motion
     from monocap.types import Motion
 
-    metrics = evaluate_motion(Motion.load(pred), gt)
+    motion = Motion.load(pred)
+    body = None
+    if motion.vertices_cam is not None and motion.body_model == "anny":  # PVE needs the ground truth's mesh
+        from monocap.body import load_body_model
+
+        body = load_body_model("anny")
+    metrics = evaluate_motion(motion, gt, body)
     width = max(len(k) for k in metrics)
     for key, value in metrics.items():
         print(f"{key:<{width}}  {value:10.3f}")

@@ -1,7 +1,8 @@
 """``monocap bench --suite``: run the pipeline on a synthetic suite and score every stage that ran.
 
 Stages: ``detect`` (MediaPipe on ``frames.mp4``; without it the fit uses the suite's ``detections_noisy``
-or, with ``--input gt``, ``detections_gt``) and ``fit`` (temporal fitting with the suite's true intrinsics).
+or, with ``--input gt``, ``detections_gt``) and ``fit`` (temporal fitting with the suite's true intrinsics,
+the mesh kept for PVE and the mask metrics).
 Writes ``report.json`` and ``report.md`` with per-sequence figures, means and the time of every stage.
 """
 
@@ -25,6 +26,9 @@ KEYS = (
     "accel_error_mm",
     "wa_mpjpe100_mm",
     "rte_percent",
+    "pve_mm",
+    "mask_iou",
+    "out_of_mask_rate",
 )
 
 
@@ -56,14 +60,19 @@ def benchmark_pipeline(suite: str, seed: int, synth_dir: Path, stages: tuple[str
                 r = compare_keypoints(
                     det.keypoints, gt["keypoints2d"], det.masks, np.load(seq / "masks.npz")["visible"]
                 )
-                row.update(pck_coco17=r.pck_coco17, mean_error_px=r.mean_error_px, mask_iou=r.mask_iou or float("nan"))
+                row.update(
+                    pck_coco17=r.pck_coco17, mean_error_px=r.mean_error_px, detect_mask_iou=r.mask_iou or float("nan")
+                )
         else:
             det = Detections.load(seq / f"detections_{source}")
         if "fit" in stages and det is not None:
             t0 = time.perf_counter()
-            motion, _ = fit_detections(det, gt["K"], model, prior)
+            motion, _ = fit_detections(det, gt["K"], model, prior, save_vertices=True)
             row["fit_seconds"] = time.perf_counter() - t0
-            row.update({k: v for k, v in evaluate_motion(motion, seq).items() if k not in ("frames", "joints")})
+            t0 = time.perf_counter()
+            metrics = evaluate_motion(motion, seq, model)
+            row["eval_seconds"] = time.perf_counter() - t0
+            row.update({k: v for k, v in metrics.items() if k not in ("frames", "joints")})
         rows[name] = row
     keys = sorted({k for r in rows.values() for k in r})
     mean = {k: float(np.nanmean([r.get(k, np.nan) for r in rows.values()])) for k in keys}
@@ -77,7 +86,7 @@ def benchmark_pipeline(suite: str, seed: int, synth_dir: Path, stages: tuple[str
     }
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    shown = [k for k in (*KEYS, "detect_seconds", "fit_seconds") if k in keys]
+    shown = [k for k in (*KEYS, "detect_seconds", "fit_seconds", "eval_seconds") if k in keys]
     lines = [f"# monocap bench: suite {suite} (seed {seed}), stages {', '.join(stages)}, input {report['input']}", "",
              "| sequence | " + " | ".join(shown) + " |", "|---" * (len(shown) + 1) + "|"]  # fmt: skip
     for name, r in [*rows.items(), ("**mean**", mean)]:
