@@ -216,3 +216,19 @@ def test_mesh_metrics_of_the_true_mesh_and_of_a_shifted_one(smoke, anny_body):
     assert shifted["mask_iou"] < m["mask_iou"] - 0.1 and shifted["out_of_mask_rate"] > m["out_of_mask_rate"] + 0.1
     bigger = evaluate_motion(motion(v_cam * [1, 1.1, 1]), cut, anny_body)
     assert bigger["pve_mm"] > 10 and bigger["pa_pve_mm"] < bigger["pve_mm"]
+
+
+def test_a_rigid_camera_motion_changes_mpjpe_but_not_pa_mpjpe_and_auc_known_value():
+    from monocap.evaluate.metrics3d import joint_metrics
+
+    rng = np.random.default_rng(1)
+    gt = rng.normal(size=(5, 12, 3)) * 0.3 + [0, 0, 4]
+    theta = 0.2  # the same skeleton seen by a camera turned 0.2 rad and moved
+    rot = np.array([[1, 0, 0], [0, np.cos(theta), -np.sin(theta)], [0, np.sin(theta), np.cos(theta)]])
+    moved = gt @ rot.T + [0.3, -0.1, 0.5]
+    m = joint_metrics(moved, gt)
+    assert m["mpjpe_mm"] > 50 and m["pa_mpjpe_mm"] == pytest.approx(0.0, abs=1e-6)
+    off = gt.copy()
+    off[:, 1:] += [0.0, 0.0, 0.0725]  # 72.5 mm: counted at thresholds 75..150 mm, i.e. 16 of 31
+    m = joint_metrics(off, gt)
+    assert m["auc"] == pytest.approx((1 / 12 * 15 + 16) / 31) and m["pck150"] == 1.0
