@@ -189,12 +189,16 @@ def test_mesh_metrics_of_the_true_mesh_and_of_a_shifted_one(smoke, anny_body):
     t = 12  # a prefix of the sequence keeps the test quick
     gt_cut = {k: gt[k][:t] for k in ("pose", "translation", "joints_world", "joints_cam", "world_to_cam")}
     with torch.no_grad():
-        v = anny_body(
-            torch.as_tensor(gt_cut["pose"], dtype=torch.float32),
-            torch.as_tensor(gt["shape"][None], dtype=torch.float32),
-            torch.as_tensor(gt_cut["translation"], dtype=torch.float32),
-            with_vertices=True,
-        ).vertices.double().numpy()
+        v = (
+            anny_body(
+                torch.as_tensor(gt_cut["pose"], dtype=torch.float32),
+                torch.as_tensor(gt["shape"][None], dtype=torch.float32),
+                torch.as_tensor(gt_cut["translation"], dtype=torch.float32),
+                with_vertices=True,
+            )
+            .vertices.double()
+            .numpy()
+        )
     w2c = gt_cut["world_to_cam"]
     v_cam = np.einsum("tij,tvj->tvi", w2c[:, :3, :3], v) + w2c[:, None, :3, 3]
     cut = seq.parent / "cut"

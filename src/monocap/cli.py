@@ -504,6 +504,18 @@ def bench_suite(
     print(f"wrote {out / 'report.json'} ({len(report['sequences'])} sequences)")
 
 
+def bench_raster(repeats: int = 7) -> None:
+    """Time the Gaussian rasterizer: forward and forward+backward milliseconds (median of REPEATS after two
+    warm-ups) for {20k, 100k} Gaussians x {320x240, 640x480}; prints JSON.
+
+    Args:
+        repeats: Timed runs per size.
+    """
+    from monocap.splat.bench import benchmark_raster
+
+    print(json.dumps(benchmark_raster(repeats=repeats), indent=2))
+
+
 def bench_fit_speed(frames: int = 300, synth_dir: Path = Path("out/synth"), seed: int = 0) -> None:
     """Time the temporal fit (all stages, temporal terms, windows of 300 frames) of a clip of FRAMES frames,
     detection excluded; prints JSON with seconds, frames/s and peak resident memory.
@@ -653,6 +665,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "bench": {
         "suite": bench_suite,
         "body": bench_body,
+        "raster": bench_raster,
         "detect": bench_detect,
         "fit": bench_fit,
         "fit-speed": bench_fit_speed,
