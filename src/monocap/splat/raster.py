@@ -9,8 +9,9 @@ added as T_final * background. Unlike 3DGS, whose support is the set of 16x16 ti
 touches, the support here is the exact 3-sigma ellipse, so the image does not depend on the tiling.
 
 Work split: pixels in 16x16 tiles; each tile's Gaussians listed in depth order (one sort, one counting pass);
-tiles interleaved over ``numba.get_num_threads()`` workers; within a tile a Gaussian visits only the pixels
-of its 3-sigma box. The backward walks each tile's list back to front, rebuilding T by division (alpha <=
+tiles interleaved over ``numba.get_num_threads()`` workers; within a tile a Gaussian visits, row by row, only
+the pixels of its ellipse of possible contribution (3 sigma, or less where its opacity cannot reach 1/255),
+where the exact per-pixel tests above then decide. The backward walks each tile's list back to front, rebuilding T by division (alpha <=
 0.99 keeps it stable), each worker accumulating into its own gradient buffer (no races, fixed order).
 """
 
@@ -59,6 +60,28 @@ def _bin(order, rect, tile, ntx, nty):
     return offsets, ids
 
 
+@numba.njit(cache=True, inline="always")
+def _support_r2(o, alpha_min, power_min):
+    """Squared Mahalanobis radius outside which a Gaussian of opacity ``o`` cannot reach ``alpha_min`` (nor
+    lies inside the 3-sigma ellipse), widened a little so that rounding never drops a pixel the exact tests
+    keep; negative when it can never contribute."""
+    if o < alpha_min:
+        return -1.0
+    return min(-2.0 * power_min, 2.0 * np.log(o / alpha_min)) * 1.001 + 1e-3
+
+
+@numba.njit(cache=True, inline="always")
+def _row_span(mx, a, b, c, det, r2, dy, x_lo, x_hi):
+    """Pixel columns [x0, x1] of row offset dy = my - y inside the ellipse a dx^2 + 2b dx dy + c dy^2 <= r2."""
+    disc = a * r2 - det * dy * dy
+    if disc < 0:
+        return 1, 0
+    root = np.sqrt(disc)
+    x0 = max(x_lo, int(np.ceil(mx + (b * dy - root) / a)))
+    x1 = min(x_hi, int(np.floor(mx + (b * dy + root) / a)))
+    return x0, x1
+
+
 @numba.njit(cache=True, parallel=True)
 def _forward(means2d, conics, opac, feats, rect, offsets, ids, width, height, tile, ntx, n_workers, consts,
              out_feat, out_t, n_contrib, vis_count, vis_weight):  # fmt: skip
@@ -83,9 +106,14 @@ def _forward(means2d, conics, opac, feats, rect, offsets, ids, width, height, ti
                 g = ids[k]
                 mx, my = means2d[g, 0], means2d[g, 1]
                 a, b, c, o = conics[g, 0], conics[g, 1], conics[g, 2], opac[g]
+                r2 = _support_r2(o, alpha_min, power_min)
+                if r2 < 0:
+                    continue
+                det = a * c - b * b
                 for y in range(max(rect[g, 2], py0), min(rect[g, 3], py1) + 1):
                     dy = my - coords[y]
-                    for x in range(max(rect[g, 0], px0), min(rect[g, 1], px1) + 1):
+                    x0, x1 = _row_span(mx, a, b, c, det, r2, dy, max(rect[g, 0], px0), min(rect[g, 1], px1))
+                    for x in range(x0, x1 + 1):
                         ly, lx = y - py0, x - px0
                         if done[ly, lx]:
                             continue
@@ -129,15 +157,22 @@ def _backward(means2d, conics, opac, feats, rect, offsets, ids, width, height, t
             trans = t_final.copy()
             acc = np.zeros((th, tw, n_ch), dtype=feats.dtype)
             contrib = n_contrib[py0 : py1 + 1, px0 : px1 + 1]
+            feat_sum = np.zeros(n_ch)
             start = offsets[t]
             for k in range(start + contrib.max() - 1, start - 1, -1):
                 g = ids[k]
                 mx, my = means2d[g, 0], means2d[g, 1]
                 a, b, c, o = conics[g, 0], conics[g, 1], conics[g, 2], opac[g]
+                r2 = _support_r2(o, alpha_min, power_min)
+                if r2 < 0:
+                    continue
+                det = a * c - b * b
                 gmx = gmy = ga = gb = gc = go = 0.0
+                feat_sum[:] = 0.0
                 for y in range(max(rect[g, 2], py0), min(rect[g, 3], py1) + 1):
                     dy = my - coords[y]
-                    for x in range(max(rect[g, 0], px0), min(rect[g, 1], px1) + 1):
+                    x0, x1 = _row_span(mx, a, b, c, det, r2, dy, max(rect[g, 0], px0), min(rect[g, 1], px1))
+                    for x in range(x0, x1 + 1):
                         ly, lx = y - py0, x - px0
                         if k - start >= contrib[ly, lx]:
                             continue
@@ -149,14 +184,16 @@ def _backward(means2d, conics, opac, feats, rect, offsets, ids, width, height, t
                         alpha = min(alpha_max, o * gauss)
                         if alpha < alpha_min:
                             continue
-                        t_i = trans[ly, lx] / (one - alpha)
+                        inv = one / (one - alpha)
+                        t_i = trans[ly, lx] * inv
+                        weight = alpha * t_i
                         d_alpha = one - one
                         for ch in range(n_ch):
                             df = d_feat[y, x, ch]
-                            g_feat[w, g, ch] += alpha * t_i * df
+                            feat_sum[ch] += weight * df
                             d_alpha += (feats[g, ch] - acc[ly, lx, ch]) * df
-                            acc[ly, lx, ch] = alpha * feats[g, ch] + (one - alpha) * acc[ly, lx, ch]
-                        d_alpha = d_alpha * t_i - t_final[ly, lx] / (one - alpha) * d_t[y, x]
+                            acc[ly, lx, ch] += alpha * (feats[g, ch] - acc[ly, lx, ch])
+                        d_alpha = d_alpha * t_i - t_final[ly, lx] * inv * d_t[y, x]
                         trans[ly, lx] = t_i
                         if o * gauss < alpha_max:  # no gradient through the clamp
                             go += gauss * d_alpha
@@ -172,6 +209,8 @@ def _backward(means2d, conics, opac, feats, rect, offsets, ids, width, height, t
                 g_conic[w, g, 1] += gb
                 g_conic[w, g, 2] += gc
                 g_opac[w, g] += go
+                for ch in range(n_ch):
+                    g_feat[w, g, ch] += feat_sum[ch]
 
 
 def _pixel_rects(means2d: np.ndarray, extents: np.ndarray, valid: np.ndarray, width: int, height: int) -> np.ndarray:
