@@ -7,7 +7,10 @@ STAMP := $(VENV)/.monocap-installed
 SAMPLE ?= data/sample/taiji.mp4
 DEMO_OUT ?= out/demo
 
-.PHONY: setup demo test lint format clean
+TOOLS := .tools
+VALIDATOR := $(TOOLS)/node_modules/gltf-validator/package.json
+
+.PHONY: setup demo test lint format clean tools
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -33,7 +36,15 @@ format: $(STAMP)
 	$(BIN)/ruff format src tests
 	$(BIN)/ruff check --fix src tests
 
-test: setup lint
+# Test-only tools: the Khronos glTF validator (npm) and headless Chromium (Debian) for the report test.
+$(VALIDATOR):
+	mkdir -p $(TOOLS)
+	npm install --prefix $(TOOLS) --no-audit --no-fund --silent gltf-validator@2.0.0-dev.3.10
+
+tools: $(VALIDATOR)
+	@command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium >/dev/null)
+
+test: setup lint tools
 	$(BIN)/python -m pytest -q
 
 clean:

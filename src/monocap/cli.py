@@ -558,6 +558,41 @@ def evaluate(pred: Pos[Path], gt: Pos[Path], out: Path | None = None) -> None:
         out.write_text(json.dumps(metrics, indent=2) + "\n")
 
 
+def export(
+    motion: Pos[Path],
+    format: Literal["bvh", "glb", "npz"] = "bvh",  # noqa: A002 - the option's name
+    out: Path | None = None,
+    model_path: Path | None = None,
+) -> None:
+    """Export a Motion record (motion.npz + motion.json): BVH (skeleton animation, centimetres, Y up), GLB
+    (skinned, animated mesh, metres, Y up; opens in Blender and three.js) or npz (a copy of the record).
+
+    Args:
+        motion: The Motion record (.npz).
+        format: bvh, glb or npz.
+        out: Output file (default: next to the record, with the format's extension).
+        model_path: SMPL / SMPL-X model files, for motions of those models.
+    """
+    from monocap.body import load_body_model
+    from monocap.types import Motion
+
+    record = Motion.load(motion)
+    out = out if out is not None else motion.with_suffix(f".{format}")
+    if format == "npz":
+        written = record.save(out.with_suffix(""))
+    else:
+        model = load_body_model(record.body_model, model_path)
+        if format == "bvh":
+            from monocap.export.bvh import export_bvh
+
+            written = export_bvh(record, model, out)
+        else:
+            from monocap.export.gltf import export_glb
+
+            written = export_glb(record, model, out)
+    print(f"wrote {written} ({record.num_frames} frames)")
+
+
 def _fit_and_save(det, out: Path, per_frame: bool, intrinsics, fov, save_vertices: bool) -> None:
     from monocap.body import load_body_model
     from monocap.fit.pipeline import fit_detections, intrinsics_for
@@ -662,6 +697,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "export-openpose": export_openpose,
     "train-prior": train_prior,
     "eval": evaluate,
+    "export": export,
     "bench": {
         "suite": bench_suite,
         "body": bench_body,

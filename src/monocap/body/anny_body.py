@@ -55,7 +55,7 @@ import numpy as np
 import roma
 import torch
 
-from monocap.body.base import BodyModel
+from monocap.body.base import BodyModel, SkinRig
 from monocap.errors import BodyModelError
 from monocap.geometry import rigid_to_homogeneous
 from monocap.layout import COCO23_NAMES
@@ -226,6 +226,57 @@ class AnnyBody(BodyModel):
         m = self._model
         best = m.vertex_bone_indices[torch.arange(self.num_vertices), m.vertex_bone_weights.argmax(dim=1)]
         return np.asarray(m.bone_labels, dtype=object)[best.cpu().numpy()]
+
+    def skin_rig(self, shape: np.ndarray) -> SkinRig:
+        """A linear-blend-skinning rig over the fitting joints that reproduces this model's mesh exactly.
+
+        Each Anny bone's skinning weight goes to the node that moves it: the nearest driven bone among the bone
+        and its ancestors (the root bone: the pelvis). A driven bone is its fitting joint's node when it is the
+        joint's position bone; otherwise (the toes of a foot, each turning about its own head) it gets a node of
+        its own, a child of the joint's parent, turned by the joint's rotation. Non-driven bones stay at rest
+        relative to their driving bone, so skinning with these nodes' rigid transforms is exact.
+        """
+        m = self._model
+        labels = list(m.bone_labels)
+        bone_parents = [int(p) for p in m.bone_parents]
+        names, parents, source = list(self.joint_names), list(self.joint_parents), list(range(self.num_joints))
+        owner = {}
+        for j, fj in enumerate(ANNY_FITTING_SKELETON):
+            for b in fj.driven_bones:
+                if b == fj.position_bone:
+                    owner[labels.index(b)] = j
+                else:
+                    owner[labels.index(b)] = len(names)
+                    names.append(f"{fj.name}_{b}")
+                    parents.append(fj.parent)
+                    source.append(j)
+        bone_node = np.zeros(len(labels), dtype=np.int64)
+        for b in range(len(labels)):
+            a = b
+            while a >= 0 and a not in owner:
+                a = bone_parents[a]
+            bone_node[b] = owner.get(a, 0)
+        from anny.utils.kinematics import forward_kinematic
+
+        with torch.no_grad():
+            coeffs = self.blendshape_coefficients(torch.as_tensor(shape[None], dtype=self._dtype))
+            delta = self._delta_transforms(torch.eye(3, dtype=self._dtype).repeat(1, self.num_joints - 1, 1, 1))
+            _, bone_poses = forward_kinematic(
+                self._chain, self._rest_bone_poses(coeffs), delta, "local-ref", m.reference_bone_orientations
+            )
+            heads = (bone_poses[0, :, :3, 3] @ self._c.T).double().numpy()
+        rest = np.zeros((len(names), 3))
+        for b, node in owner.items():
+            rest[node] = heads[b] - heads[0]
+        rest[0] = 0.0
+        dense = np.zeros((self.num_vertices, len(labels)))
+        rows = np.repeat(np.arange(self.num_vertices), m.vertex_bone_indices.shape[1])
+        np.add.at(dense, (rows, m.vertex_bone_indices.reshape(-1).cpu().numpy()),
+                  m.vertex_bone_weights.reshape(-1).double().cpu().numpy())  # fmt: skip
+        weights = np.zeros((self.num_vertices, len(names)))
+        for node in range(len(names)):
+            weights[:, node] = dense[:, bone_node == node].sum(axis=1)
+        return SkinRig(tuple(names), tuple(parents), rest, np.array(source), weights)
 
     def neutral_shape(self, batch: int = 1) -> torch.Tensor:
         return torch.full((batch, self.shape_dim), 0.5, dtype=self._dtype)

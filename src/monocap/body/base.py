@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from monocap.errors import ShapeError
+from monocap.errors import BodyModelError, ShapeError
 from monocap.geometry import rotvec_to_matrix
 from monocap.layout import COCO23_NAMES
 from monocap.validate import check_finite, check_shape
@@ -37,6 +37,23 @@ class BodyOutput:
     joints: torch.Tensor
     keypoints: torch.Tensor
     vertices: torch.Tensor | None = None
+
+
+@dataclass(frozen=True)
+class SkinRig:
+    """A body model's mesh as linear blend skinning over a node hierarchy (for glTF export).
+
+    names: (N,) node names; the first J are the fitting joints, in order. parents: (N,) parent node, -1 root.
+    rest: (N, 3) node positions in the rest pose (zero pose), root at the origin, canonical frame, metres.
+    rotation_source: (N,) the fitting joint whose ``pose`` rotation each node takes (its own, for the first J).
+    weights: (V, N) skinning weights of the rest mesh's vertices (rows sum to 1).
+    """
+
+    names: tuple[str, ...]
+    parents: tuple[int, ...]
+    rest: np.ndarray
+    rotation_source: np.ndarray
+    weights: np.ndarray
 
 
 class BodyModel(abc.ABC):
@@ -68,6 +85,10 @@ class BodyModel(abc.ABC):
     @abc.abstractmethod
     def dtype(self) -> torch.dtype:
         """Floating dtype of the model data; inputs are cast to it."""
+
+    def skin_rig(self, shape: np.ndarray) -> SkinRig:
+        """The mesh's skinning rig for ``shape`` (S,); backends that can express one override this."""
+        raise BodyModelError(f"{self.name}: no skinning rig for export")
 
     @abc.abstractmethod
     def neutral_shape(self, batch: int = 1) -> torch.Tensor:

@@ -1,0 +1,1 @@
+"""What users take away from a run: BVH and glTF/GLB exports, overlay videos, trajectory plots, the report."""

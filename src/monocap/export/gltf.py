@@ -1,0 +1,153 @@
+"""GLB (binary glTF 2.0) export of the fitted body: a skinned mesh and its animation, for Blender and three.js.
+
+Axes and units: glTF's own (+Y up, metres, right-handed), which are the motion's world frame. The file holds
+the rest mesh of the fitted shape (``POSITION``, ``NORMAL``, triangle indices), a skeleton of nodes from the
+body model's skinning rig (the fitting joints under their names, plus helper nodes where the model needs them,
+e.g. Anny's toes), inverse bind matrices, four joint influences per vertex (the largest four, renormalised:
+glTF viewers such as three.js read only one set), and one animation with a rotation channel per node and a
+translation channel on the root (linear interpolation, the motion's frame times in seconds).
+"""
+
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from monocap.body.base import BodyModel
+from monocap.export.bvh import check_motion_model
+from monocap.types import Motion
+
+_FLOAT, _USHORT, _UINT = 5126, 5123, 5125
+_ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
+_INFLUENCES = 4
+
+
+class _Builder:
+    """Collects buffer views and accessors into one binary buffer."""
+
+    def __init__(self) -> None:
+        self.blob = bytearray()
+        self.views: list[dict] = []
+        self.accessors: list[dict] = []
+
+    def add(self, data: np.ndarray, kind: str, component: int, target: int | None = None, bounds=False) -> int:
+        raw = np.ascontiguousarray(data).tobytes()
+        view = {"buffer": 0, "byteOffset": len(self.blob), "byteLength": len(raw)}
+        if target is not None:
+            view["target"] = target
+        self.blob += raw + b"\0" * (-len(raw) % 4)
+        self.views.append(view)
+        acc = {"bufferView": len(self.views) - 1, "componentType": component, "count": len(data), "type": kind}
+        if bounds:
+            flat = data.reshape(len(data), -1)
+            acc["min"] = [float(v) for v in flat.min(axis=0)]
+            acc["max"] = [float(v) for v in flat.max(axis=0)]
+        self.accessors.append(acc)
+        return len(self.accessors) - 1
+
+
+def top_influences(weights: np.ndarray, k: int = _INFLUENCES) -> tuple[np.ndarray, np.ndarray]:
+    """(V, N) weights -> (V, k) node indices (uint16) and their weights renormalised to sum to 1 (float32)."""
+    idx = np.argsort(-weights, axis=1, kind="stable")[:, :k]
+    w = np.take_along_axis(weights, idx, axis=1)
+    w = np.where(w < 1e-6, 0.0, w)
+    w = w / w.sum(axis=1, keepdims=True)
+    idx = np.where(w > 0, idx, 0)  # glTF: an unused influence names joint 0
+    return idx.astype(np.uint16), w.astype(np.float32)
+
+
+def motion_to_glb(motion: Motion, model: BodyModel) -> bytes:
+    """The GLB file's bytes."""
+    from monocap.synth.render import vertex_normals
+
+    check_motion_model(motion, model)
+    shape = motion.shape[0]
+    rig = model.skin_rig(shape)
+    with torch.no_grad():
+        rest = model(model.zero_pose(1), torch.as_tensor(shape[None], dtype=model.dtype), with_vertices=True)
+    verts = rest.vertices[0].double().numpy()
+    faces = model.faces
+    joints, weights = top_influences(rig.weights)
+    n = len(rig.names)
+    b = _Builder()
+    position = b.add(verts.astype(np.float32), "VEC3", _FLOAT, _ARRAY_BUFFER, bounds=True)
+    normal = b.add(vertex_normals(verts, faces).astype(np.float32), "VEC3", _FLOAT, _ARRAY_BUFFER)
+    joint_acc = b.add(joints, "VEC4", _USHORT, _ARRAY_BUFFER)
+    weight_acc = b.add(weights, "VEC4", _FLOAT, _ARRAY_BUFFER)
+    indices = b.add(faces.reshape(-1).astype(np.uint32), "SCALAR", _UINT, _ELEMENT_ARRAY_BUFFER)
+    ibm = np.tile(np.eye(4), (n, 1, 1))
+    ibm[:, :3, 3] = -rig.rest
+    ibm_acc = b.add(ibm.transpose(0, 2, 1).reshape(n, 16).astype(np.float32), "MAT4", _FLOAT)  # column-major
+
+    t = motion.num_frames
+    times = b.add((np.arange(t) / motion.fps).astype(np.float32), "SCALAR", _FLOAT, bounds=True)
+    quats = Rotation.from_rotvec(motion.pose.reshape(-1, 3)).as_quat().reshape(t, -1, 4)  # x, y, z, w
+    samplers, channels = [], []
+    for node in range(n):
+        q = quats[:, rig.rotation_source[node]]
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        samplers.append({"input": times, "output": b.add(q.astype(np.float32), "VEC4", _FLOAT)})
+        channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": "rotation"}})
+    samplers.append({"input": times, "output": b.add(motion.translation.astype(np.float32), "VEC3", _FLOAT)})
+    channels.append({"sampler": len(samplers) - 1, "target": {"node": 0, "path": "translation"}})
+
+    nodes = []
+    for node in range(n):
+        p = rig.parents[node]
+        offset = rig.rest[node] - (rig.rest[p] if p >= 0 else 0.0)
+        entry = {"name": rig.names[node], "translation": [float(v) for v in offset]}
+        kids = [c for c in range(n) if rig.parents[c] == node]
+        if kids:
+            entry["children"] = kids
+        nodes.append(entry)
+    nodes.append({"name": "body", "mesh": 0, "skin": 0})
+    doc = {
+        "asset": {"version": "2.0", "generator": "monocap"},
+        "scene": 0,
+        "scenes": [{"nodes": [0, n]}],
+        "nodes": nodes,
+        "meshes": [
+            {
+                "name": "body",
+                "primitives": [
+                    {
+                        "attributes": {
+                            "POSITION": position,
+                            "NORMAL": normal,
+                            "JOINTS_0": joint_acc,
+                            "WEIGHTS_0": weight_acc,
+                        },  # fmt: skip
+                        "indices": indices,
+                        "mode": 4,
+                    }
+                ],
+            }
+        ],
+        "skins": [{"joints": list(range(n)), "inverseBindMatrices": ibm_acc, "skeleton": 0}],
+        "animations": [{"name": "motion", "samplers": samplers, "channels": channels}],
+        "accessors": b.accessors,
+        "bufferViews": b.views,
+        "buffers": [{"byteLength": len(b.blob)}],
+    }
+    text = json.dumps(doc, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 4)
+    blob = bytes(b.blob)
+    total = 12 + 8 + len(text) + 8 + len(blob)
+    return b"".join([
+        struct.pack("<4sII", b"glTF", 2, total),
+        struct.pack("<I4s", len(text), b"JSON"), text,
+        struct.pack("<I4s", len(blob), b"BIN\0"), blob,
+    ])  # fmt: skip
+
+
+def export_glb(motion: Motion, model: BodyModel, path: Path) -> Path:
+    """Write ``motion`` as a GLB file to ``path`` (atomically); returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(motion_to_glb(motion, model))
+    tmp.replace(path)
+    return path

@@ -1,0 +1,144 @@
+"""Exports checked with independent readers: bvhio for BVH, pygltflib and the Khronos validator for GLB."""
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from monocap.types import Motion
+
+ROOT = Path(__file__).resolve().parents[1]
+VALIDATOR = ROOT / ".tools" / "node_modules" / "gltf-validator"
+
+
+@pytest.fixture(scope="module")
+def known_motion(anny_body):
+    """A Motion made by the body model itself from random poses, shape and a path."""
+    rng = np.random.default_rng(0)
+    t = 6
+    pose = 0.4 * rng.standard_normal((t, 22, 3))
+    shape = np.tile(rng.uniform(0.2, 0.8, 6), (t, 1))
+    tr = np.c_[np.linspace(0, 1, t), np.full(t, 0.9), np.linspace(0, -0.4, t)]
+    with torch.no_grad():
+        out = anny_body(torch.as_tensor(pose, dtype=torch.float32), torch.as_tensor(shape[:1], dtype=torch.float32),
+                        torch.as_tensor(tr, dtype=torch.float32), with_vertices=True)  # fmt: skip
+    names = tuple(f"{n}_joint" for n in anny_body.joint_names)
+    motion = Motion("anny", 25.0, np.arange(t), pose, shape, tr, names, out.joints.double().numpy())
+    return motion, out.vertices.double().numpy()
+
+
+def test_bvh_export_read_back_by_bvhio(known_motion, anny_body, tmp_path):
+    import bvhio
+
+    from monocap.export.bvh import export_bvh
+
+    motion, _ = known_motion
+    path = export_bvh(motion, anny_body, tmp_path / "motion.bvh")
+    root = bvhio.readAsHierarchy(str(path))
+    joints = {j.Name: j for j, _, _ in root.layout()}
+    assert set(anny_body.joint_names) <= set(joints)
+    assert "Frame Time: 0.0400000" in path.read_text()
+    for f in range(motion.num_frames):
+        root.loadPose(f)
+        theirs = np.array([list(joints[n].PositionWorld) for n in anny_body.joint_names]) / 100  # cm -> m
+        np.testing.assert_allclose(theirs, motion.joints_world[f], atol=1e-5)
+
+
+def _node_globals(gltf, blob, accessor, t):
+    """World matrices of every node at keyframe ``t``, from the file's rest TRS and animation alone."""
+    n = len(gltf.nodes)
+    local = []
+    anim = {(c.target.node, c.target.path): accessor(gltf.animations[0].samplers[c.sampler].output)[t]
+            for c in gltf.animations[0].channels}  # fmt: skip
+    from scipy.spatial.transform import Rotation
+
+    for i, node in enumerate(gltf.nodes):
+        m = np.eye(4)
+        m[:3, 3] = anim.get((i, "translation"), node.translation or [0, 0, 0])
+        q = anim.get((i, "rotation"), node.rotation or [0, 0, 0, 1])
+        m[:3, :3] = Rotation.from_quat(q).as_matrix()
+        local.append(m)
+    parent = {c: i for i, node in enumerate(gltf.nodes) for c in (node.children or [])}
+    world = [None] * n
+
+    def get(i):
+        if world[i] is None:
+            world[i] = local[i] if i not in parent else get(parent[i]) @ local[i]
+        return world[i]
+
+    return np.array([get(i) for i in range(n)])
+
+
+def test_glb_export_read_by_pygltflib_skins_to_the_model_mesh(known_motion, anny_body, tmp_path):
+    import pygltflib
+
+    from monocap.export.gltf import export_glb
+
+    motion, vertices = known_motion
+    path = export_glb(motion, anny_body, tmp_path / "motion.glb")
+    gltf = pygltflib.GLTF2().load(str(path))
+    blob = gltf.binary_blob()
+    dtypes = {5126: np.float32, 5123: np.uint16, 5125: np.uint32}
+    sizes = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}
+
+    def accessor(i):
+        a = gltf.accessors[i]
+        v = gltf.bufferViews[a.bufferView]
+        data = np.frombuffer(blob, dtype=dtypes[a.componentType], count=a.count * sizes[a.type],
+                             offset=v.byteOffset + (a.byteOffset or 0))  # fmt: skip
+        return data.reshape(a.count, sizes[a.type]) if sizes[a.type] > 1 else data
+
+    prim = gltf.meshes[0].primitives[0]
+    rest = accessor(prim.attributes.POSITION).astype(np.float64)
+    joints = accessor(prim.attributes.JOINTS_0).astype(np.int64)
+    weights = accessor(prim.attributes.WEIGHTS_0).astype(np.float64)
+    skin = gltf.skins[0]
+    ibm = accessor(skin.inverseBindMatrices).reshape(-1, 4, 4).transpose(0, 2, 1)  # column-major
+    assert len(accessor(prim.indices)) == anny_body.faces.size
+    times = accessor(gltf.animations[0].samplers[0].input)
+    np.testing.assert_allclose(times, np.arange(motion.num_frames) / 25.0, atol=1e-6)
+    errors = []
+    for t in range(motion.num_frames):
+        world = _node_globals(gltf, blob, accessor, t)
+        mats = world[skin.joints] @ ibm  # (N, 4, 4)
+        homo = np.c_[rest, np.ones(len(rest))]
+        skinned = np.einsum("vk,vkij,vj->vi", weights, mats[joints], homo)[:, :3]
+        errors.append(np.linalg.norm(skinned - vertices[t], axis=-1))
+    errors = np.concatenate(errors)
+    print(f"GLB skinning error mm: median {np.median(errors) * 1e3:.4f} mean {errors.mean() * 1e3:.3f} "
+          f"p99 {np.percentile(errors, 99) * 1e3:.2f} max {errors.max() * 1e3:.2f}")  # fmt: skip
+    assert np.median(errors) < 1e-4 and np.mean(errors) < 2e-3 and np.percentile(errors, 99) < 0.02
+
+
+def test_glb_passes_the_khronos_validator(known_motion, anny_body, tmp_path):
+    from monocap.export.gltf import export_glb
+
+    node = shutil.which("node")
+    assert node and VALIDATOR.is_dir(), "run `make tools` (npm install of gltf-validator into .tools/)"
+    path = export_glb(known_motion[0], anny_body, tmp_path / "motion.glb")
+    script = (
+        "const v = require(process.argv[1]); const fs = require('fs');"
+        "v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])))"
+        ".then(r => console.log(JSON.stringify(r.issues))).catch(e => { console.error(e); process.exit(2); });"
+    )
+    out = subprocess.run([node, "-e", script, str(VALIDATOR), str(path)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    issues = json.loads(out.stdout)
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"][:5]
+
+
+def test_export_command(known_motion, tmp_path):
+    from monocap.cli import main
+
+    motion, _ = known_motion
+    motion.save(tmp_path / "motion")
+    for fmt in ("bvh", "glb", "npz"):
+        assert main(["export", str(tmp_path / "motion.npz"), "--format", fmt, "--out", str(tmp_path / f"o.{fmt}")]) == 0
+        assert (tmp_path / f"o.{fmt}").stat().st_size > 100
+    assert Motion.load(tmp_path / "o.npz").num_frames == motion.num_frames
+    assert main(["export", str(tmp_path / "missing.npz"), "--format", "bvh", "--out", str(tmp_path / "x.bvh")]) == 1
+    assert not (tmp_path / "x.bvh").exists()
