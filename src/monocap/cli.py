@@ -560,7 +560,7 @@ def evaluate(pred: Pos[Path], gt: Pos[Path], out: Path | None = None) -> None:
 
 def export(
     motion: Pos[Path],
-    format: Literal["bvh", "glb", "npz"] = "bvh",  # noqa: A002 - the option's name
+    format: Literal["bvh", "glb", "npz"] = "bvh",
     out: Path | None = None,
     model_path: Path | None = None,
 ) -> None:

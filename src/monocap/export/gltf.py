@@ -119,7 +119,7 @@ def motion_to_glb(motion: Motion, model: BodyModel) -> bytes:
                             "NORMAL": normal,
                             "JOINTS_0": joint_acc,
                             "WEIGHTS_0": weight_acc,
-                        },  # fmt: skip
+                        },
                         "indices": indices,
                         "mode": 4,
                     }

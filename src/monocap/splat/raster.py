@@ -11,8 +11,9 @@ touches, the support here is the exact 3-sigma ellipse, so the image does not de
 Work split: pixels in 16x16 tiles; each tile's Gaussians listed in depth order (one sort, one counting pass);
 tiles interleaved over ``numba.get_num_threads()`` workers; within a tile a Gaussian visits, row by row, only
 the pixels of its ellipse of possible contribution (3 sigma, or less where its opacity cannot reach 1/255),
-where the exact per-pixel tests above then decide. The backward walks each tile's list back to front, rebuilding T by division (alpha <=
-0.99 keeps it stable), each worker accumulating into its own gradient buffer (no races, fixed order).
+where the exact per-pixel tests above then decide. The backward walks each tile's list back to front,
+rebuilding T by division (alpha <= 0.99 keeps it stable), each worker accumulating into its own gradient
+buffer (no races, fixed order).
 """
 
 from dataclasses import dataclass
