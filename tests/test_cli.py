@@ -66,13 +66,14 @@ def test_bad_input_exits_nonzero_with_message(tmp_path):
 
 def test_demo_says_what_it_did(smoke, tmp_path, capsys):
     video = smoke[0] / "walk_static" / "frames.mp4"
-    assert main(["demo", str(video), "--out", str(tmp_path / "demo"), "--seconds", "0.5"]) == 0
+    assert main(["demo", str(video), "--out", str(tmp_path / "demo")]) == 0
     out = capsys.readouterr().out
-    assert "preview with detections and the fitted skeleton: 15 frames" in out and "person in 30/30" in out
-    assert "not run yet" in out and (tmp_path / "demo" / "motion.npz").is_file()
+    for name in ("detect", "fit", "bvh", "glb", "overlay", "trajectory", "report"):
+        assert f"  {name} " in out
+    assert "not built yet" in out
     assert Video.load(tmp_path / "demo" / "video").num_frames == 30
-    assert (tmp_path / "demo" / "preview.mp4").is_file()
-    assert len(list((tmp_path / "demo" / "openpose").glob("*.json"))) == 30
+    for name in ("motion.npz", "camera.npz", "detections.npz", "overlay.mp4", "motion.glb", "report.html"):
+        assert (tmp_path / "demo" / name).is_file()
 
 
 def test_body_info_and_bench_with_smpl(fake_smpl_dir, capsys):

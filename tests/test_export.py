@@ -142,3 +142,34 @@ def test_export_command(known_motion, tmp_path):
     assert Motion.load(tmp_path / "o.npz").num_frames == motion.num_frames
     assert main(["export", str(tmp_path / "missing.npz"), "--format", "bvh", "--out", str(tmp_path / "x.bvh")]) == 1
     assert not (tmp_path / "x.bvh").exists()
+
+
+def test_run_writes_every_output_and_the_report_loads_in_chromium(smoke, tmp_path):
+    import re
+
+    from monocap.cli import main
+    from monocap.video import open_video
+
+    seq = smoke[0] / "walk_static"
+    out = tmp_path / "run"
+    args = ["run", str(seq / "frames.mp4"), "--out", str(out), "--gt", str(seq), "--overlay", "skeleton"]
+    assert main(args) == 0
+    overlay, source = open_video(out / "overlay.mp4"), open_video(seq / "frames.mp4")
+    assert overlay.num_frames == 30 and (overlay.width, overlay.height) == (source.width, source.height)
+    assert json.loads((out / "metrics.json").read_text())["mpjpe_mm"] > 0
+    page = (out / "report.html").read_text()
+    assert page.count("<svg") == 4 and 'id="metrics"' in page and "http" not in page.split("<svg")[0]
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert chromium, "run `make tools` (headless Chromium from Debian's packages)"
+    base = [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr", "--v=0",
+            f"--user-data-dir={tmp_path / 'profile'}"]  # fmt: skip
+    url = (out / "report.html").as_uri()
+    dom = subprocess.run([*base, "--dump-dom", url], capture_output=True, text=True, timeout=120)
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    assert 'data-plots="4"' in dom.stdout  # the page's script ran and found the four plots
+    console = [line for line in dom.stderr.splitlines() if "CONSOLE" in line or "Uncaught" in line]
+    assert not console, console
+    shot = tmp_path / "report.png"
+    subprocess.run([*base, f"--screenshot={shot}", "--window-size=1200,2400", url], capture_output=True, timeout=120)
+    assert shot.stat().st_size > 20_000
+    assert re.search(r"Metrics against ground truth", dom.stdout)

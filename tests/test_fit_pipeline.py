@@ -49,10 +49,11 @@ def test_run_writes_a_motion_in_a_gravity_aligned_world(smoke, tmp_path, capsys)
     seq = smoke[0] / "walk_static"
     gt = np.load(seq / "gt.npz")
     K = gt["K"]
-    args = ["run", str(seq / "frames.mp4"), "--out", str(tmp_path), "--save-vertices",
+    args = ["run", str(seq / "frames.mp4"), "--out", str(tmp_path), "--save-vertices", "--skip", "overlay", "glb",
             "--intrinsics", *[str(x) for x in (K[0, 0], K[1, 1], K[0, 2], K[1, 2])]]  # fmt: skip
     assert main(args) == 0
-    assert "temporal fit" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "  fit " in out and "  overlay " not in out and not (tmp_path / "motion.glb").exists()
     motion = Motion.load(tmp_path / "motion")
     camera = Camera.load(tmp_path / "camera")
     Detections.load(tmp_path / "detections")

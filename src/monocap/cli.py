@@ -12,7 +12,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
-import numpy as np
 import tyro
 
 from monocap.errors import MonocapError
@@ -164,97 +163,6 @@ def bench_body(
     for row in rows:
         row["milliseconds"] = round(row["milliseconds"], 2)
     print(json.dumps({"body_model": model.name, "threads": torch.get_num_threads(), "timings": rows}, indent=2))
-
-
-def demo(
-    video: Pos[Path],
-    out: Path = Path("out/demo"),
-    seconds: float = 10.0,
-) -> None:
-    """Run what monocap can do so far on a video, and say what was done.
-
-    Today: probe the video and save it as a Video record, detect the person's 2D keypoints and masks in every
-    frame (Detections record and OpenPose JSON), fit the body model over time (Motion and Camera records;
-    the fitting stage is work in progress, see the README), and write an H.264 preview of the first seconds
-    with the detected keypoints (green dots) and the fitted body's projected skeleton (orange and blue lines).
-
-    Args:
-        video: Video file, image folder or image.
-        out: Output folder.
-        seconds: Length of the preview, in seconds.
-    """
-    import torch
-
-    from monocap.body import load_body_model
-    from monocap.detect.interop import write_openpose
-    from monocap.detect.mediapipe_pose import detect_video
-    from monocap.fit.energy import project
-    from monocap.fit.pipeline import fit_detections, intrinsics_for
-    from monocap.priors.gmm import GMMPrior, default_prior_path
-    from monocap.video import iter_frames, open_video, write_video
-
-    v = open_video(video)
-    record = v.save(out / "video")
-    t0 = time.perf_counter()
-    det = detect_video(v)
-    det_seconds = time.perf_counter() - t0
-    det_path = det.save(out / "detections")
-    write_openpose(det, out / "openpose")
-    model = load_body_model("anny")
-    K = intrinsics_for(det.image_size)
-    t0 = time.perf_counter()
-    motion, camera = fit_detections(det, K, model, GMMPrior.load(default_prior_path("anny")))
-    fit_seconds = time.perf_counter() - t0
-    motion_path = motion.save(out / "motion")
-    camera.save(out / "camera")
-    n_kp = len(det.keypoint_names)
-    fitted = project(torch.as_tensor(motion.joints_cam[:, :n_kp]), torch.as_tensor(K)).numpy()
-    fitted = np.concatenate([fitted, np.ones((*fitted.shape[:2], 1))], axis=-1)
-    n_preview = min(v.num_frames, max(1, round(seconds * v.fps)))
-
-    def drawn():
-        for i, frame in enumerate(iter_frames(v)):
-            if i >= n_preview:
-                return
-            yield _draw_keypoints(_draw_keypoints(frame, fitted[i], points=False), det.keypoints[i], limbs=False)
-
-    n = write_video(out / "preview.mp4", drawn(), v.fps)
-    found = int((det.keypoints[..., 2] > 0).any(axis=1).sum())
-    rate = v.num_frames / det_seconds
-    print(f"monocap demo on {v.source}")
-    print(f"  video: {v.kind}, {v.width}x{v.height}, {v.num_frames} frames at {v.fps:.3f} fps -> {record}")
-    print(f"  2D detection: person in {found}/{v.num_frames} frames, {rate:.1f} frames/s -> {det_path}")
-    print(f"  3D fit (work in progress): {v.num_frames / fit_seconds:.1f} frames/s -> {motion_path}")
-    print(f"  preview with detections and the fitted skeleton: {n} frames H.264 -> {out / 'preview.mp4'}")
-    print("  not run yet: refinement, scene reconstruction, exports (see the README's status table)")
-
-
-def _draw_keypoints(frame, keypoints, min_conf: float = 0.3, points: bool = True, limbs: bool = True):
-    """Draw coco23 keypoints (confidence > min_conf) and/or limbs on a copy of an RGB frame."""
-    import cv2
-
-    from monocap.layout import COCO23_NAMES
-
-    pairs = [
-        ("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"), ("left_shoulder", "left_hip"),
-        ("right_shoulder", "right_hip"), ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
-        ("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist"), ("left_hip", "left_knee"),
-        ("left_knee", "left_ankle"), ("right_hip", "right_knee"), ("right_knee", "right_ankle"),
-        ("left_ankle", "left_heel"), ("left_ankle", "left_big_toe"), ("right_ankle", "right_heel"),
-        ("right_ankle", "right_big_toe"),
-    ]  # fmt: skip
-    img = frame.copy()
-    idx = {n: i for i, n in enumerate(COCO23_NAMES)}
-    thick = max(1, round(img.shape[0] / 300))
-    for a, b in pairs if limbs else []:
-        pa, pb = keypoints[idx[a]], keypoints[idx[b]]
-        if pa[2] > min_conf and pb[2] > min_conf:
-            color = (80, 160, 255) if a.startswith("left") or b.startswith("left") else (255, 120, 80)
-            cv2.line(img, (int(pa[0]), int(pa[1])), (int(pb[0]), int(pb[1])), color, thick, cv2.LINE_AA)
-    for x, y, c in keypoints if points else []:
-        if c > min_conf:
-            cv2.circle(img, (int(x), int(y)), thick + 2, (60, 255, 60), -1, cv2.LINE_AA)
-    return img
 
 
 def synth(
@@ -593,7 +501,10 @@ def export(
     print(f"wrote {written} ({record.num_frames} frames)")
 
 
-def _fit_and_save(det, out: Path, per_frame: bool, intrinsics, fov, save_vertices: bool) -> None:
+Output = Literal["overlay", "trajectory", "bvh", "glb", "report"]
+
+
+def _fit(det, per_frame: bool, intrinsics, fov, save_vertices: bool):
     from monocap.body import load_body_model
     from monocap.fit.pipeline import fit_detections, intrinsics_for
     from monocap.fit.temporal import FitConfig
@@ -601,15 +512,9 @@ def _fit_and_save(det, out: Path, per_frame: bool, intrinsics, fov, save_vertice
 
     K = intrinsics_for(det.image_size, fov, intrinsics)
     model = load_body_model("anny")
-    t0 = time.perf_counter()
-    motion, camera = fit_detections(
-        det, K, model, GMMPrior.load(default_prior_path("anny")), FitConfig(temporal=not per_frame), save_vertices
-    )
-    seconds = time.perf_counter() - t0
-    path = motion.save(out / "motion")
-    camera.save(out / "camera")
-    mode = "per-frame" if per_frame else "temporal"
-    print(f"wrote {path} and {out / 'camera.npz'}: {motion.num_frames} frames, {mode} fit in {seconds:.1f} s")
+    prior = GMMPrior.load(default_prior_path("anny"))
+    motion, camera = fit_detections(det, K, model, prior, FitConfig(temporal=not per_frame), save_vertices)
+    return model, motion, camera
 
 
 def fit(
@@ -622,8 +527,6 @@ def fit(
 ) -> None:
     """Fit the body model to 2D detections (static camera): writes OUT/motion.npz/.json and OUT/camera.npz/.json.
 
-    Work in progress: the accuracy is below the project's targets (see the README's figures).
-
     Args:
         detections: A Detections record (coco23), e.g. from `monocap detect` or `monocap import-keypoints`.
         out: Output folder.
@@ -634,7 +537,13 @@ def fit(
     """
     from monocap.types import Detections
 
-    _fit_and_save(Detections.load(detections), out, per_frame, intrinsics, fov, save_vertices)
+    t0 = time.perf_counter()
+    _, motion, camera = _fit(Detections.load(detections), per_frame, intrinsics, fov, save_vertices)
+    path = motion.save(out / "motion")
+    camera.save(out / "camera")
+    mode = "per-frame" if per_frame else "temporal"
+    print(f"wrote {path} and {out / 'camera.npz'}: {motion.num_frames} frames, {mode} fit in "
+          f"{time.perf_counter() - t0:.1f} s")  # fmt: skip
 
 
 def run(
@@ -645,10 +554,14 @@ def run(
     fov: float | None = None,
     save_vertices: bool = False,
     fps: float | None = None,
+    overlay: Literal["mesh", "skeleton"] = "mesh",
+    no_keypoints: bool = False,
+    skip: tuple[Output, ...] = (),
+    gt: Path | None = None,
 ) -> None:
-    """Detect and fit: VIDEO (a file, image folder or one image) -> OUT/detections, OUT/motion, OUT/camera.
-
-    Work in progress: the accuracy is below the project's targets (see the README's figures).
+    """Detect, fit and export: VIDEO (a file, image folder or one image) -> OUT/ detections, motion, camera
+    (records), overlay.mp4 (the fit drawn over the video), trajectory.png (world path from the side and
+    above), motion.bvh, motion.glb and report.html (plots, time per stage; metrics with --gt).
 
     Args:
         video: Video file, folder of images, or one image.
@@ -658,13 +571,94 @@ def run(
         fov: Horizontal field of view in degrees (when --intrinsics is not given).
         save_vertices: Also store the mesh (vertices_cam, faces) in motion.npz.
         fps: Image folders: their frame rate (default 30). Video files: a target rate.
+        overlay: Draw the fitted mesh or the fitted skeleton in overlay.mp4.
+        no_keypoints: Do not draw the detected keypoints in overlay.mp4.
+        skip: Outputs not to write (overlay, trajectory, bvh, glb, report).
+        gt: A synthetic sequence folder: score the motion against it (in the report and metrics.json).
     """
+    written = _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, overlay, not no_keypoints,
+                            set(skip), gt)  # fmt: skip
+    for name, (path, seconds) in written.items():
+        print(f"  {name:<12} {seconds:6.1f} s  -> {path}")
+
+
+def _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, overlay, keypoints, skip, gt):
+    """The stages of `monocap run`; returns {stage: (output path, seconds)}."""
     from monocap.detect.mediapipe_pose import detect_video
     from monocap.video import open_video
 
-    det = detect_video(open_video(video, fps=fps))
-    det.save(out / "detections")
-    _fit_and_save(det, out, per_frame, intrinsics, fov, save_vertices)
+    written: dict[str, tuple[Path, float]] = {}
+
+    def stage(name, fn):
+        t0 = time.perf_counter()
+        path = fn()
+        written[name] = (path, time.perf_counter() - t0)
+        return path
+
+    v = open_video(video, fps=fps)
+    v.save(out / "video")
+    t0 = time.perf_counter()
+    det = detect_video(v)
+    det_path = det.save(out / "detections")
+    written["detect"] = (det_path, time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    model, motion, camera = _fit(det, per_frame, intrinsics, fov, save_vertices)
+    motion_path = motion.save(out / "motion")
+    camera.save(out / "camera")
+    written["fit"] = (motion_path, time.perf_counter() - t0)
+    if "bvh" not in skip:
+        from monocap.export.bvh import export_bvh
+
+        stage("bvh", lambda: export_bvh(motion, model, out / "motion.bvh"))
+    if "glb" not in skip:
+        from monocap.export.gltf import export_glb
+
+        stage("glb", lambda: export_glb(motion, model, out / "motion.glb"))
+    if "overlay" not in skip:
+        from monocap.export.overlay import write_overlay
+
+        dets = det if keypoints else None
+        stage("overlay", lambda: (write_overlay(v, motion, camera, out / "overlay.mp4", model, overlay, dets),
+                                  out / "overlay.mp4")[1])  # fmt: skip
+    if "trajectory" not in skip:
+        from monocap.export.overlay import plot_trajectory
+
+        stage("trajectory", lambda: plot_trajectory(motion, out / "trajectory.png"))
+    metrics = None
+    if gt is not None:
+        from monocap.evaluate.motion_eval import evaluate_motion
+
+        metrics = evaluate_motion(motion, gt, model if motion.vertices_cam is not None else None)
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    if "report" not in skip:
+        from monocap.export.report import write_report
+
+        summary = {
+            "video": f"{v.source} ({v.kind}, {v.width}x{v.height}, {v.num_frames} frames at {v.fps:.3f} fps)",
+            "person detected": f"{int((det.keypoints[..., 2] > 0).any(axis=1).sum())} of {det.num_frames} frames",
+            "fit": ("per-frame" if per_frame else "temporal") + f", body model {motion.body_model}",
+            "focal length (px)": f"{motion.K[0, 0]:.1f}",
+            "outputs": ", ".join(p.name for p, _ in written.values()),
+        }
+        timings = {name: seconds for name, (_, seconds) in written.items()}
+        stage("report", lambda: write_report(out / "report.html", motion, det, timings, summary, metrics))
+    return written
+
+
+def demo(video: Pos[Path], out: Path = Path("out/demo")) -> None:
+    """`monocap run` on one video with every output (what `make demo` runs on the bundled sample), then a
+    summary of what was done and what is not built yet.
+
+    Args:
+        video: Video file, image folder or image.
+        out: Output folder.
+    """
+    t0 = time.perf_counter()
+    written = _run_pipeline(video, out, False, None, None, False, None, "mesh", True, set(), None)
+    print(f"monocap demo on {video}: {time.perf_counter() - t0:.1f} s")
+    for name, (path, seconds) in written.items():
+        print(f"  {name:<12} {seconds:6.1f} s  -> {path}")
+    print("  not built yet: appearance refinement (002) and online scene reconstruction (001)")
 
 
 def train_prior(components: int = 8, seed: int = 0, out: Path | None = None) -> None:

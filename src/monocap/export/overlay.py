@@ -1,0 +1,177 @@
+"""Pictures of a fit: the body drawn over the video, and the world trajectory seen from the side and above.
+
+``overlay.mp4``: every frame with the fitted mesh (flat-shaded by its normals, blended at 60%) or the fitted
+skeleton (the ``coco23`` limbs projected with the motion's ``K``; left limbs blue, right orange), and
+optionally the detected keypoints (green dots). ``trajectory.png``: the pelvis path and stick figures every
+second, seen from the side (x horizontal, y up) and from above (x, z), in the motion's world frame (metres).
+"""
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from monocap.body.base import BodyModel
+from monocap.layout import COCO23_NAMES
+from monocap.types import Detections, Motion, Video
+
+LIMBS = (
+    ("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"), ("left_shoulder", "left_hip"),
+    ("right_shoulder", "right_hip"), ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
+    ("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist"), ("left_hip", "left_knee"),
+    ("left_knee", "left_ankle"), ("right_hip", "right_knee"), ("right_knee", "right_ankle"),
+    ("left_ankle", "left_heel"), ("left_ankle", "left_big_toe"), ("right_ankle", "right_heel"),
+    ("right_ankle", "right_big_toe"),
+)  # fmt: skip
+LEFT, RIGHT, POINT = (80, 160, 255), (255, 120, 80), (60, 255, 60)
+
+
+def draw_keypoints(frame: np.ndarray, keypoints: np.ndarray, min_conf: float = 0.3, points: bool = True,
+                   limbs: bool = True) -> np.ndarray:  # fmt: skip
+    """A copy of an RGB frame (H, W, 3) with (23, 3) coco23 keypoints (x, y, confidence) and/or limbs drawn."""
+    import cv2
+
+    img = frame.copy()
+    idx = {n: i for i, n in enumerate(COCO23_NAMES)}
+    thick = max(1, round(img.shape[0] / 300))
+    for a, b in LIMBS if limbs else ():
+        pa, pb = keypoints[idx[a]], keypoints[idx[b]]
+        if pa[2] > min_conf and pb[2] > min_conf:
+            color = LEFT if a.startswith("left") or b.startswith("left") else RIGHT
+            cv2.line(img, (int(pa[0]), int(pa[1])), (int(pb[0]), int(pb[1])), color, thick, cv2.LINE_AA)
+    for x, y, c in keypoints if points else ():
+        if c > min_conf:
+            cv2.circle(img, (int(x), int(y)), thick + 2, POINT, -1, cv2.LINE_AA)
+    return img
+
+
+def draw_mesh(frame: np.ndarray, vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray,
+              color=(170, 200, 255), opacity: float = 0.6) -> np.ndarray:  # fmt: skip
+    """A copy of ``frame`` with the mesh (V, 3 camera-frame metres) blended over it, shaded by its normals
+    facing the camera."""
+    from monocap.synth.raster import rasterize
+
+    h, w = frame.shape[:2]
+    _, face_id, _ = rasterize(vertices_cam, faces, K, h, w)
+    hit = face_id >= 0
+    if not hit.any():
+        return frame.copy()
+    tri = vertices_cam[faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    centre = tri.mean(axis=1)
+    cos = np.abs((normal * centre).sum(1)) / np.maximum(
+        np.linalg.norm(normal, axis=1) * np.linalg.norm(centre, axis=1), 1e-12
+    )
+    shade = 0.35 + 0.65 * cos[face_id[hit]]
+    out = frame.astype(np.float32)
+    out[hit] = (1 - opacity) * out[hit] + opacity * shade[:, None] * np.asarray(color, dtype=np.float32)
+    return out.clip(0, 255).astype(np.uint8)
+
+
+def project_points(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(..., 3) camera-frame points -> (..., 2) pixels (points behind the camera map far off-screen)."""
+    z = np.where(points_cam[..., 2] > 1e-6, points_cam[..., 2], 1e-6)
+    return np.stack([K[0, 0] * points_cam[..., 0] / z + K[0, 2], K[1, 1] * points_cam[..., 1] / z + K[1, 2]], -1)
+
+
+def mesh_vertices_cam(motion: Motion, model: BodyModel, camera_R: np.ndarray, camera_t: np.ndarray,
+                      chunk: int = 64) -> Iterator[np.ndarray]:  # fmt: skip
+    """Per frame, the motion's mesh in the camera frame (V, 3): stored ``vertices_cam`` or re-posed from the
+    parameters in chunks (bounded memory). camera_R (T, 3, 3), camera_t (T, 3): world-to-camera."""
+    if motion.vertices_cam is not None:
+        yield from (v.astype(np.float64) for v in motion.vertices_cam)
+        return
+    shape = torch.as_tensor(motion.shape[:1], dtype=model.dtype)
+    for s in range(0, motion.num_frames, chunk):
+        with torch.no_grad():
+            v = model(torch.as_tensor(motion.pose[s : s + chunk], dtype=model.dtype), shape,
+                      torch.as_tensor(motion.translation[s : s + chunk], dtype=model.dtype),
+                      with_vertices=True).vertices.double().numpy()  # fmt: skip
+        cam = np.einsum("tij,tvj->tvi", camera_R[s : s + chunk], v) + camera_t[s : s + chunk, None]
+        yield from cam
+
+
+def write_overlay(video: Video, motion: Motion, camera, out: Path, model: BodyModel | None = None,
+                  mode: str = "mesh", detections: Detections | None = None, progress: bool = True) -> int:  # fmt: skip
+    """Write ``out`` (H.264): the fit drawn over every frame of ``video``; returns the frame count.
+
+    mode: ``mesh`` (needs ``model`` or stored vertices) or ``skeleton``. camera: the fit's Camera record.
+    """
+    from tqdm import tqdm
+
+    from monocap.errors import MonocapError
+    from monocap.video import iter_frames, write_video
+
+    if mode not in ("mesh", "skeleton"):
+        raise MonocapError(f"overlay mode must be mesh or skeleton, got {mode!r}")
+    K = motion.K if motion.K is not None else camera.K
+    n_kp = len(COCO23_NAMES)
+    names = motion.joint_names
+    if tuple(names[:n_kp]) != tuple(COCO23_NAMES) or motion.joints_cam is None:
+        raise MonocapError("the overlay needs a motion with coco23 joints in the camera frame (joints_cam)")
+    skeleton = np.concatenate(
+        [project_points(motion.joints_cam[:, :n_kp], K), np.ones((motion.num_frames, n_kp, 1))], -1
+    )
+    meshes = mesh_vertices_cam(motion, model, camera.rotation, camera.translation) if mode == "mesh" else None
+    faces = (motion.faces if motion.faces is not None else model.faces) if mode == "mesh" else None
+
+    def frames():
+        bar = tqdm(total=motion.num_frames, desc="overlay", unit="frame", disable=None if progress else True)
+        for i, frame in enumerate(iter_frames(video)):
+            if i >= motion.num_frames:
+                break
+            img = (
+                draw_mesh(frame, next(meshes), faces, K)
+                if mode == "mesh"
+                else draw_keypoints(frame, skeleton[i], points=False)
+            )
+            if detections is not None:
+                img = draw_keypoints(img, detections.keypoints[i], limbs=False)
+            bar.update(1)
+            yield img
+        bar.close()
+
+    return write_video(out, frames(), video.fps)
+
+
+def plot_trajectory(motion: Motion, out: Path, every_seconds: float = 1.0) -> Path:
+    """Write ``out`` (PNG): the world trajectory from the side and from above."""
+    fig = trajectory_figure(motion, every_seconds)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return out
+
+
+def trajectory_figure(motion: Motion, every_seconds: float = 1.0):
+    """A matplotlib figure: side view (x, y) and top view (x, z) of the pelvis path with stick figures."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    idx = {n: i for i, n in enumerate(motion.joint_names)}
+    root = motion.joints_world[:, idx["pelvis_joint"]] if "pelvis_joint" in idx else motion.translation
+    limbs = [(idx[a], idx[b]) for a, b in LIMBS if a in idx and b in idx]
+    step = max(1, round(every_seconds * motion.fps))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
+    for ax, (h, v, title) in zip(axes, ((0, 1, "side view (x, y up)"), (0, 2, "top view (x, z)")), strict=True):
+        ax.plot(root[:, h], root[:, v], color="0.3", lw=1.5, label="pelvis path")
+        for t in range(0, motion.num_frames, step):
+            j = motion.joints_world[t]
+            shade = plt.cm.viridis(t / max(1, motion.num_frames - 1))
+            for a, b in limbs:
+                ax.plot([j[a, h], j[b, h]], [j[a, v], j[b, v]], color=shade, lw=1)
+        ax.set_title(title)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)" if v == 1 else "z (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+    axes[0].axhline(0, color="0.6", lw=1, ls="--", label="ground")
+    axes[0].legend(loc="upper right", fontsize=8)
+    fig.suptitle(f"world trajectory: {motion.num_frames} frames, figures every {step} frames (colour = time)")
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,108 @@
+"""``report.html``: one self-contained page (inline SVG plots, no external files or scripts) about a run.
+
+Sections: the run's summary (video, frames, fit mode, outputs), the world trajectory (side and top), the
+detector's confidence per keypoint over time, the reprojection error of the fitted body over time (pixels,
+against detections with confidence > 0.3), the time of every stage, and metrics when ground truth is given.
+"""
+
+import html
+import io
+from pathlib import Path
+
+import numpy as np
+
+from monocap.export.overlay import project_points, trajectory_figure
+from monocap.layout import COCO23_NAMES
+from monocap.types import Detections, Motion
+
+MIN_CONF = 0.3
+
+
+def reprojection_error_px(motion: Motion, detections: Detections) -> np.ndarray:
+    """(T,) mean pixel distance between the fitted coco23 keypoints and the confident detections (NaN where a
+    frame has none)."""
+    n = len(COCO23_NAMES)
+    fitted = project_points(motion.joints_cam[:, :n], motion.K)
+    kp = detections.keypoints
+    err = np.linalg.norm(fitted - kp[..., :2], axis=-1)
+    use = kp[..., 2] > MIN_CONF
+    with np.errstate(invalid="ignore"):
+        return np.where(use.any(1), (err * use).sum(1) / np.maximum(use.sum(1), 1), np.nan)
+
+
+def _svg(fig) -> str:
+    import matplotlib.pyplot as plt
+
+    buf = io.StringIO()
+    fig.savefig(buf, format="svg")
+    plt.close(fig)
+    text = buf.getvalue()
+    return text[text.index("<svg") :]
+
+
+def _figures(motion: Motion, detections: Detections, timings: dict[str, float]) -> list[tuple[str, str]]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = [("World trajectory", _svg(trajectory_figure(motion)))]
+    t = detections.frame_indices / detections.fps if detections.fps else np.arange(detections.num_frames)
+    fig, ax = plt.subplots(figsize=(11, 4.2))
+    im = ax.imshow(detections.keypoints[..., 2].T, aspect="auto", cmap="magma", vmin=0, vmax=1, interpolation="nearest",
+                   extent=(t[0], t[-1] if len(t) > 1 else t[0] + 1, len(COCO23_NAMES) - 0.5, -0.5))  # fmt: skip
+    ax.set_yticks(range(len(COCO23_NAMES)), detections.keypoint_names, fontsize=7)
+    ax.set_xlabel("time (s)")
+    fig.colorbar(im, ax=ax, label="confidence")
+    fig.tight_layout()
+    out.append(("Detection confidence per keypoint", _svg(fig)))
+    err = reprojection_error_px(motion, detections)
+    fig, ax = plt.subplots(figsize=(11, 3.4))
+    ax.plot(t[: len(err)], err, lw=1, color="tab:blue", label="per frame")
+    if np.isfinite(err).any():
+        ax.axhline(np.nanmedian(err), color="tab:red", ls="--", lw=1, label=f"median {np.nanmedian(err):.1f} px")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("pixels")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    out.append(("Reprojection error of the fitted body", _svg(fig)))
+    fig, ax = plt.subplots(figsize=(8, 0.5 + 0.45 * max(1, len(timings))))
+    names = list(timings)
+    ax.barh(names, [timings[n] for n in names], color="tab:green")
+    for i, n in enumerate(names):
+        ax.text(timings[n], i, f" {timings[n]:.1f} s", va="center", fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlabel("seconds")
+    fig.tight_layout()
+    out.append(("Time per stage", _svg(fig)))
+    return out
+
+
+def write_report(out: Path, motion: Motion, detections: Detections, timings: dict[str, float],
+                 summary: dict[str, str], metrics: dict[str, float] | None = None) -> Path:  # fmt: skip
+    """Write the report to ``out`` (atomically)."""
+    rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>" for k, v in summary.items())
+    parts = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8"><title>monocap report</title>',
+        "<style>body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse}"
+        "th,td{border:1px solid #ccc;padding:3px 8px;text-align:left}figure{margin:1.5em 0}"
+        "svg{max-width:100%;height:auto}</style></head><body>",
+        "<h1>monocap report</h1>",
+        f"<table>{rows}</table>",
+    ]
+    for title, svg in _figures(motion, detections, timings):
+        parts.append(f'<figure class="plot"><h2>{html.escape(title)}</h2>{svg}</figure>')
+    if metrics:
+        mrows = "".join(f"<tr><th>{html.escape(k)}</th><td>{v:.4g}</td></tr>" for k, v in metrics.items())
+        parts.append(f'<h2>Metrics against ground truth</h2><table id="metrics">{mrows}</table>')
+    parts.append(
+        "<script>document.body.dataset.plots = String(document.querySelectorAll('figure.plot svg').length);"
+        "</script></body></html>"
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text("\n".join(parts), encoding="utf-8")
+    tmp.replace(out)
+    return out
