@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from monocap.body.base import BodyModel
 from monocap.errors import MonocapError
@@ -80,6 +81,8 @@ class FitConfig:
     stage_iterations: int = 15
     window: int = 300
     overlap: int = 30
+    #: Show a progress bar over the frames fitted (with the time left), when the output is a terminal.
+    progress: bool = True
 
 
 @dataclass(frozen=True)
@@ -238,6 +241,7 @@ def fit_sequence(
     step = max(1, config.window - config.overlap)
     begin, losses = 0, []
     shape_logit = np.zeros((1, model.shape_dim))
+    bar = tqdm(total=t, desc="fit", unit="frame", disable=None if config.progress else True)
     while True:
         end = min(t, begin + config.window)
         n = end - begin
@@ -253,7 +257,9 @@ def fit_sequence(
         )
         pose[begin:end], shape[begin:end], transl[begin:end] = p, s, tr
         shape_logit = np.log(s[:1] / (1 - s[:1]))
+        bar.update(end - max(begin, bar.n))
         if end == t:
             break
         begin += step
+    bar.close()
     return FitResult(pose, shape, transl, time.perf_counter() - start, losses)
