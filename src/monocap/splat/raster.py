@@ -36,29 +36,30 @@ POWER_MIN = -4.5  # the 3-sigma ellipse
 
 @numba.njit(cache=True)
 def _bin(order, rect, tile, ntx, nty):
-    """Tile lists: ``ids[offsets[t]:offsets[t + 1]]`` are tile t's Gaussians in depth order."""
+    """Tile lists: ``ids[offsets[t]:offsets[t + 1]]`` are tile t's Gaussians in depth order. Two passes over
+    the depth-sorted Gaussians: count per tile, then fill (each list stays in depth order)."""
     n_tiles = ntx * nty
     counts = np.zeros(n_tiles + 1, dtype=np.int64)
-    for g in order:
-        x0, x1, y0, y1 = rect[g, 0], rect[g, 1], rect[g, 2], rect[g, 3]
-        if x0 > x1 or y0 > y1:
-            continue
-        for ty in range(y0 // tile, y1 // tile + 1):
-            for tx in range(x0 // tile, x1 // tile + 1):
-                counts[ty * ntx + tx + 1] += 1
-    offsets = np.cumsum(counts)
-    fill = offsets[:-1].copy()
-    ids = np.empty(offsets[-1], dtype=np.int64)
-    for g in order:
-        x0, x1, y0, y1 = rect[g, 0], rect[g, 1], rect[g, 2], rect[g, 3]
-        if x0 > x1 or y0 > y1:
-            continue
-        for ty in range(y0 // tile, y1 // tile + 1):
-            for tx in range(x0 // tile, x1 // tile + 1):
-                t = ty * ntx + tx
-                ids[fill[t]] = g
-                fill[t] += 1
-    return offsets, ids
+    fill = counts[:-1]
+    ids = np.empty(0, dtype=np.int64)
+    for counting in (True, False):
+        if not counting:
+            offsets = np.cumsum(counts)
+            fill = offsets[:-1].copy()
+            ids = np.empty(offsets[-1], dtype=np.int64)
+        for g in order:
+            x0, x1, y0, y1 = rect[g, 0], rect[g, 1], rect[g, 2], rect[g, 3]
+            if x0 > x1 or y0 > y1:
+                continue
+            for ty in range(y0 // tile, y1 // tile + 1):
+                for tx in range(x0 // tile, x1 // tile + 1):
+                    t = ty * ntx + tx
+                    if counting:
+                        counts[t + 1] += 1
+                    else:
+                        ids[fill[t]] = g
+                        fill[t] += 1
+    return np.cumsum(counts), ids
 
 
 @numba.njit(cache=True, inline="always")
@@ -69,6 +70,26 @@ def _support_r2(o, alpha_min, power_min):
     if o < alpha_min:
         return -1.0
     return min(-2.0 * power_min, 2.0 * np.log(o / alpha_min)) * 1.001 + 1e-3
+
+
+@numba.njit(cache=True, inline="always")
+def _load(g, means2d, conics, opac, alpha_min, power_min):
+    """Gaussian g's mean, conic, opacity, squared support radius and conic determinant."""
+    a, b, c, o = conics[g, 0], conics[g, 1], conics[g, 2], opac[g]
+    return means2d[g, 0], means2d[g, 1], a, b, c, o, _support_r2(o, alpha_min, power_min), a * c - b * b
+
+
+@numba.njit(cache=True, inline="always")
+def _tile_box(t, ntx, tile, width, height):
+    """Tile t's inclusive pixel box (x0, y0, x1, y1) and its height and width."""
+    px0, py0 = (t % ntx) * tile, (t // ntx) * tile
+    px1, py1 = min(px0 + tile, width) - 1, min(py0 + tile, height) - 1
+    return px0, py0, px1, py1, py1 - py0 + 1, px1 - px0 + 1
+
+
+@numba.njit(cache=True, inline="always")
+def _power(a, b, c, dx, dy, half):
+    return -half * (a * dx * dx + c * dy * dy) - b * dx * dy
 
 
 @numba.njit(cache=True, inline="always")
@@ -92,9 +113,7 @@ def _forward(means2d, conics, opac, feats, rect, offsets, ids, width, height, ti
     coords = np.arange(max(width, height)).astype(feats.dtype)
     for w in numba.prange(n_workers):
         for t in range(w, n_tiles, n_workers):
-            px0, py0 = (t % ntx) * tile, (t // ntx) * tile
-            px1, py1 = min(px0 + tile, width) - 1, min(py0 + tile, height) - 1
-            th, tw = py1 - py0 + 1, px1 - px0 + 1
+            px0, py0, px1, py1, th, tw = _tile_box(t, ntx, tile, width, height)
             trans = np.ones((th, tw), dtype=feats.dtype)
             acc = np.zeros((th, tw, n_ch), dtype=feats.dtype)
             last = np.zeros((th, tw), dtype=np.int32)
@@ -105,12 +124,9 @@ def _forward(means2d, conics, opac, feats, rect, offsets, ids, width, height, ti
                 if n_done == th * tw:
                     break
                 g = ids[k]
-                mx, my = means2d[g, 0], means2d[g, 1]
-                a, b, c, o = conics[g, 0], conics[g, 1], conics[g, 2], opac[g]
-                r2 = _support_r2(o, alpha_min, power_min)
+                mx, my, a, b, c, o, r2, det = _load(g, means2d, conics, opac, alpha_min, power_min)
                 if r2 < 0:
                     continue
-                det = a * c - b * b
                 for y in range(max(rect[g, 2], py0), min(rect[g, 3], py1) + 1):
                     dy = my - coords[y]
                     x0, x1 = _row_span(mx, a, b, c, det, r2, dy, max(rect[g, 0], px0), min(rect[g, 1], px1))
@@ -119,7 +135,7 @@ def _forward(means2d, conics, opac, feats, rect, offsets, ids, width, height, ti
                         if done[ly, lx]:
                             continue
                         dx = mx - coords[x]
-                        power = -half * (a * dx * dx + c * dy * dy) - b * dx * dy
+                        power = _power(a, b, c, dx, dy, half)
                         if power < power_min:
                             continue
                         alpha = min(alpha_max, o * np.exp(power))
@@ -151,9 +167,7 @@ def _backward(means2d, conics, opac, feats, rect, offsets, ids, width, height, t
     coords = np.arange(max(width, height)).astype(feats.dtype)
     for w in numba.prange(n_workers):
         for t in range(w, n_tiles, n_workers):
-            px0, py0 = (t % ntx) * tile, (t // ntx) * tile
-            px1, py1 = min(px0 + tile, width) - 1, min(py0 + tile, height) - 1
-            th, tw = py1 - py0 + 1, px1 - px0 + 1
+            px0, py0, px1, py1, th, tw = _tile_box(t, ntx, tile, width, height)
             t_final = out_t[py0 : py1 + 1, px0 : px1 + 1]
             trans = t_final.copy()
             acc = np.zeros((th, tw, n_ch), dtype=feats.dtype)
@@ -162,12 +176,9 @@ def _backward(means2d, conics, opac, feats, rect, offsets, ids, width, height, t
             start = offsets[t]
             for k in range(start + contrib.max() - 1, start - 1, -1):
                 g = ids[k]
-                mx, my = means2d[g, 0], means2d[g, 1]
-                a, b, c, o = conics[g, 0], conics[g, 1], conics[g, 2], opac[g]
-                r2 = _support_r2(o, alpha_min, power_min)
+                mx, my, a, b, c, o, r2, det = _load(g, means2d, conics, opac, alpha_min, power_min)
                 if r2 < 0:
                     continue
-                det = a * c - b * b
                 gmx = gmy = ga = gb = gc = go = 0.0
                 feat_sum[:] = 0.0
                 for y in range(max(rect[g, 2], py0), min(rect[g, 3], py1) + 1):
@@ -178,7 +189,7 @@ def _backward(means2d, conics, opac, feats, rect, offsets, ids, width, height, t
                         if k - start >= contrib[ly, lx]:
                             continue
                         dx = mx - coords[x]
-                        power = -half * (a * dx * dx + c * dy * dy) - b * dx * dy
+                        power = _power(a, b, c, dx, dy, half)
                         if power < power_min:
                             continue
                         gauss = np.exp(power)
