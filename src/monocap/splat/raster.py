@@ -62,7 +62,7 @@ def _bin(order, rect, tile, ntx, nty):
     return np.cumsum(counts), ids
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _support_r2(o, alpha_min, power_min):
     """Squared Mahalanobis radius outside which a Gaussian of opacity ``o`` cannot reach ``alpha_min`` (nor
     lies inside the 3-sigma ellipse), widened a little so that rounding never drops a pixel the exact tests
@@ -72,14 +72,14 @@ def _support_r2(o, alpha_min, power_min):
     return min(-2.0 * power_min, 2.0 * np.log(o / alpha_min)) * 1.001 + 1e-3
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _load(g, means2d, conics, opac, alpha_min, power_min):
     """Gaussian g's mean, conic, opacity, squared support radius and conic determinant."""
     a, b, c, o = conics[g, 0], conics[g, 1], conics[g, 2], opac[g]
     return means2d[g, 0], means2d[g, 1], a, b, c, o, _support_r2(o, alpha_min, power_min), a * c - b * b
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _tile_box(t, ntx, tile, width, height):
     """Tile t's inclusive pixel box (x0, y0, x1, y1) and its height and width."""
     px0, py0 = (t % ntx) * tile, (t // ntx) * tile
@@ -87,12 +87,12 @@ def _tile_box(t, ntx, tile, width, height):
     return px0, py0, px1, py1, py1 - py0 + 1, px1 - px0 + 1
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _power(a, b, c, dx, dy, half):
     return -half * (a * dx * dx + c * dy * dy) - b * dx * dy
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _row_span(mx, a, b, c, det, r2, dy, x_lo, x_hi):
     """Pixel columns [x0, x1] of row offset dy = my - y inside the ellipse a dx^2 + 2b dx dy + c dy^2 <= r2."""
     disc = a * r2 - det * dy * dy
@@ -104,7 +104,7 @@ def _row_span(mx, a, b, c, det, r2, dy, x_lo, x_hi):
     return x0, x1
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, error_model="numpy")
 def _forward(means2d, conics, opac, feats, rect, offsets, ids, width, height, tile, ntx, n_workers, consts,
              out_feat, out_t, n_contrib, vis_count, vis_weight):  # fmt: skip
     n_tiles = len(offsets) - 1
@@ -158,7 +158,7 @@ def _forward(means2d, conics, opac, feats, rect, offsets, ids, width, height, ti
             n_contrib[py0 : py1 + 1, px0 : px1 + 1] = last
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, error_model="numpy")
 def _backward(means2d, conics, opac, feats, rect, offsets, ids, width, height, tile, ntx, n_workers, consts,
               out_t, n_contrib, d_feat, d_t, g_mean, g_conic, g_opac, g_feat):  # fmt: skip
     n_tiles = len(offsets) - 1
