@@ -20,6 +20,18 @@ log = logging.getLogger("monocap")
 Pos = tyro.conf.Positional
 
 
+Suite = Literal["smoke", "static", "moving", "occlusion", "distant"]
+
+
+def _print_json(report: dict, out: Path | None = None) -> None:
+    """Print ``report`` as JSON, and write it to ``out`` too when given."""
+    text = json.dumps(report, indent=2)
+    print(text)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
+
+
 def body_info(
     body_model: Literal["anny", "smpl", "smplx"] = "anny",
     model_path: Path | None = None,
@@ -166,7 +178,7 @@ def bench_body(
 
 
 def synth(
-    suite: Literal["smoke", "static", "moving", "occlusion", "distant"] = "smoke",
+    suite: Suite = "smoke",
     seed: int = 0,
     out: Path = Path("out/synth"),
     only: tuple[str, ...] = (),
@@ -324,7 +336,7 @@ def export_openpose(detections: Pos[Path], out: Path = Path("out/openpose")) -> 
 
 
 def bench_detect(
-    suite: Literal["smoke", "static", "moving", "occlusion", "distant"] = "static",
+    suite: Suite = "static",
     seed: int = 0,
     synth_dir: Path = Path("out/synth"),
     crop_ablation: bool = False,
@@ -348,15 +360,11 @@ def bench_detect(
     from monocap.evaluate.detect_bench import benchmark_detection
 
     report = benchmark_detection(suite, seed, synth_dir, crop_ablation, speed_video, speed_frames)
-    text = json.dumps(report, indent=2)
-    print(text)
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text + "\n")
+    _print_json(report, out)
 
 
 def bench_fit(
-    suite: Literal["smoke", "static", "moving", "occlusion", "distant"] = "static",
+    suite: Suite = "static",
     seed: int = 0,
     synth_dir: Path = Path("out/synth"),
     sources: tuple[Literal["gt", "noisy"], ...] = ("gt", "noisy"),
@@ -378,15 +386,11 @@ def bench_fit(
     from monocap.evaluate.fit_bench import benchmark_fitting
 
     report = benchmark_fitting(suite, seed, synth_dir, tuple(sources), stage_iterations)
-    text = json.dumps(report, indent=2)
-    print(text)
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text + "\n")
+    _print_json(report, out)
 
 
 def bench_suite(
-    suite: Literal["smoke", "static", "moving", "occlusion", "distant"] = "static",
+    suite: Suite = "static",
     seed: int = 0,
     synth_dir: Path = Path("out/synth"),
     stages: tuple[Literal["detect", "fit"], ...] = ("detect", "fit"),
@@ -421,7 +425,7 @@ def bench_raster(repeats: int = 7) -> None:
     """
     from monocap.splat.bench import benchmark_raster
 
-    print(json.dumps(benchmark_raster(repeats=repeats), indent=2))
+    _print_json(benchmark_raster(repeats=repeats))
 
 
 def bench_fit_speed(frames: int = 300, synth_dir: Path = Path("out/synth"), seed: int = 0) -> None:
@@ -435,7 +439,7 @@ def bench_fit_speed(frames: int = 300, synth_dir: Path = Path("out/synth"), seed
     """
     from monocap.evaluate.fit_bench import benchmark_fit_speed
 
-    print(json.dumps(benchmark_fit_speed(frames, synth_dir, seed), indent=2))
+    _print_json(benchmark_fit_speed(frames, synth_dir, seed))
 
 
 def evaluate(pred: Pos[Path], gt: Pos[Path], out: Path | None = None) -> None:
@@ -617,9 +621,11 @@ def _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, ov
     if "overlay" not in skip:
         from monocap.export.overlay import write_overlay
 
-        dets = det if keypoints else None
-        stage("overlay", lambda: (write_overlay(v, motion, camera, out / "overlay.mp4", model, overlay, dets),
-                                  out / "overlay.mp4")[1])  # fmt: skip
+        def draw():
+            write_overlay(v, motion, camera, out / "overlay.mp4", model, overlay, det if keypoints else None)
+            return out / "overlay.mp4"
+
+        stage("overlay", draw)
     if "trajectory" not in skip:
         from monocap.export.overlay import plot_trajectory
 

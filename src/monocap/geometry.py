@@ -3,6 +3,7 @@
 Shapes use ``...`` for any leading batch dimensions. Rotation vectors (axis-angle) are in radians.
 """
 
+import numpy as np
 import roma
 import torch
 
@@ -23,3 +24,10 @@ def rigid_to_homogeneous(rotation: torch.Tensor, translation: torch.Tensor) -> t
     bottom = torch.zeros_like(top[..., :1, :])
     bottom[..., 0, 3] = 1.0
     return torch.cat([top, bottom], dim=-2)
+
+
+def project_points(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(..., 3) camera-frame points (numpy) -> (..., 2) pixels with intrinsics K (3, 3), pixel centres at integer
+    coordinates; z is clamped at 1e-9 (points behind the camera land far off-screen)."""
+    z = np.maximum(points_cam[..., 2:3], 1e-9)
+    return points_cam[..., :2] / z * K[[0, 1], [0, 1]] + K[:2, 2]

@@ -148,6 +148,13 @@ def build_anny_model(dtype: torch.dtype = torch.float32):
     return model, AnnyBuildInfo(seconds=time.perf_counter() - start, built_cache=not had_cache)
 
 
+def _dense_skin_weights(model) -> torch.Tensor:
+    """(V, 104) float64 linear-blend-skinning weights of an Anny model (its sparse per-vertex lists, densified)."""
+    n_vert, n_bones = model.template_vertices.shape[0], len(model.bone_labels)
+    dense = torch.zeros(n_vert, n_bones, dtype=torch.float64)
+    return dense.scatter_add_(1, model.vertex_bone_indices.long(), model.vertex_bone_weights.to(torch.float64))
+
+
 class AnnyBody(BodyModel):
     """Anny behind the :class:`BodyModel` interface. Shape: (B, 6) phenotypes in [0, 1], 0.5 average."""
 
@@ -186,9 +193,8 @@ class AnnyBody(BodyModel):
         """Precompute, in float64, ``c_kb = c0_kb + sum_s coeff_s c_kbs`` and ``w_kb = sum_v w_kv a_vb``
         for the bones that influence some keypoint. Returns (bones (N,), c0 (K,N,3), c (K,N,S,3), w (K,N))."""
         reg = regression.to(torch.float64)
-        n_vert, n_bones = model.template_vertices.shape[0], len(model.bone_labels)
-        dense = torch.zeros(n_vert, n_bones, dtype=torch.float64)
-        dense.scatter_add_(1, model.vertex_bone_indices.long(), model.vertex_bone_weights.to(torch.float64))
+        n_bones = len(model.bone_labels)
+        dense = _dense_skin_weights(model)
         template = model.template_vertices.to(torch.float64)
         blend = model.blendshapes.to(torch.float64)  # (S, V, 3)
         n_shapes = blend.shape[0]
@@ -269,10 +275,7 @@ class AnnyBody(BodyModel):
         for b, node in owner.items():
             rest[node] = heads[b] - heads[0]
         rest[0] = 0.0
-        dense = np.zeros((self.num_vertices, len(labels)))
-        rows = np.repeat(np.arange(self.num_vertices), m.vertex_bone_indices.shape[1])
-        np.add.at(dense, (rows, m.vertex_bone_indices.reshape(-1).cpu().numpy()),
-                  m.vertex_bone_weights.reshape(-1).double().cpu().numpy())  # fmt: skip
+        dense = _dense_skin_weights(m).numpy()
         weights = np.zeros((self.num_vertices, len(names)))
         for node in range(len(names)):
             weights[:, node] = dense[:, bone_node == node].sum(axis=1)

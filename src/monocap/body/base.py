@@ -56,6 +56,17 @@ class SkinRig:
     weights: np.ndarray
 
 
+def posed_vertices(model: "BodyModel", pose: np.ndarray, shape: np.ndarray, translation: np.ndarray, chunk: int = 64):
+    """Yield each frame's mesh (V, 3) float64 for pose (T, J, 3), one shape (S,) and translation (T, 3), posing
+    ``chunk`` frames at a time (bounded memory on long clips)."""
+    shape_t = torch.as_tensor(shape[None], dtype=model.dtype)
+    for s in range(0, len(pose), chunk):
+        with torch.no_grad():
+            out = model(torch.as_tensor(pose[s : s + chunk], dtype=model.dtype), shape_t,
+                        torch.as_tensor(translation[s : s + chunk], dtype=model.dtype), with_vertices=True)  # fmt: skip
+        yield from out.vertices.double().numpy()
+
+
 class BodyModel(abc.ABC):
     """A stateless parametric body model. Subclasses implement :meth:`_forward_canonical`."""
 

@@ -94,19 +94,13 @@ def silhouette_metrics(motion: Motion, gt, masks_file: Path) -> dict[str, float]
 
 
 def _vertex_metrics(motion: Motion, gt, body, common: list[str]) -> dict[str, float]:
-    import torch
+    from monocap.body.base import posed_vertices
 
     if str(gt["body_model"]) != body.name or motion.vertices_cam.shape[1] != int(body.faces.max()) + 1:
         return {}
-    shape = torch.as_tensor(np.atleast_2d(gt["shape"]), dtype=body.dtype)
-    world = []
-    with torch.no_grad():
-        for s in range(0, len(gt["pose"]), 100):  # bounded memory on long clips
-            pose = torch.as_tensor(gt["pose"][s : s + 100], dtype=body.dtype)
-            tr = torch.as_tensor(gt["translation"][s : s + 100], dtype=body.dtype)
-            world.append(body(pose, shape, tr, with_vertices=True).vertices.double().numpy())
+    world = np.stack(list(posed_vertices(body, gt["pose"], np.atleast_2d(gt["shape"])[0], gt["translation"])))
     w2c = gt["world_to_cam"]
-    gt_v = np.einsum("tij,tvj->tvi", w2c[:, :3, :3], np.concatenate(world)) + w2c[:, None, :3, 3]
+    gt_v = np.einsum("tij,tvj->tvi", w2c[:, :3, :3], world) + w2c[:, None, :3, 3]
     pred_v = motion.vertices_cam.astype(np.float64)
     if "pelvis_joint" in common:
         pred_root = motion.joints_cam[:, motion.joint_names.index("pelvis_joint")]

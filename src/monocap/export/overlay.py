@@ -10,9 +10,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from monocap.body.base import BodyModel
+from monocap.body.base import BodyModel, posed_vertices
+from monocap.geometry import project_points
 from monocap.layout import COCO23_NAMES
 from monocap.types import Detections, Motion, Video
 
@@ -69,27 +69,16 @@ def draw_mesh(frame: np.ndarray, vertices_cam: np.ndarray, faces: np.ndarray, K:
     return out.clip(0, 255).astype(np.uint8)
 
 
-def project_points(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(..., 3) camera-frame points -> (..., 2) pixels (points behind the camera map far off-screen)."""
-    z = np.where(points_cam[..., 2] > 1e-6, points_cam[..., 2], 1e-6)
-    return np.stack([K[0, 0] * points_cam[..., 0] / z + K[0, 2], K[1, 1] * points_cam[..., 1] / z + K[1, 2]], -1)
-
-
-def mesh_vertices_cam(motion: Motion, model: BodyModel, camera_R: np.ndarray, camera_t: np.ndarray,
-                      chunk: int = 64) -> Iterator[np.ndarray]:  # fmt: skip
+def mesh_vertices_cam(
+    motion: Motion, model: BodyModel, camera_R: np.ndarray, camera_t: np.ndarray
+) -> Iterator[np.ndarray]:
     """Per frame, the motion's mesh in the camera frame (V, 3): stored ``vertices_cam`` or re-posed from the
-    parameters in chunks (bounded memory). camera_R (T, 3, 3), camera_t (T, 3): world-to-camera."""
+    parameters (bounded memory). camera_R (T, 3, 3), camera_t (T, 3): world-to-camera."""
     if motion.vertices_cam is not None:
         yield from (v.astype(np.float64) for v in motion.vertices_cam)
         return
-    shape = torch.as_tensor(motion.shape[:1], dtype=model.dtype)
-    for s in range(0, motion.num_frames, chunk):
-        with torch.no_grad():
-            v = model(torch.as_tensor(motion.pose[s : s + chunk], dtype=model.dtype), shape,
-                      torch.as_tensor(motion.translation[s : s + chunk], dtype=model.dtype),
-                      with_vertices=True).vertices.double().numpy()  # fmt: skip
-        cam = np.einsum("tij,tvj->tvi", camera_R[s : s + chunk], v) + camera_t[s : s + chunk, None]
-        yield from cam
+    for t, v in enumerate(posed_vertices(model, motion.pose, motion.shape[0], motion.translation)):
+        yield v @ camera_R[t].T + camera_t[t]
 
 
 def write_overlay(video: Video, motion: Motion, camera, out: Path, model: BodyModel | None = None,

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from monocap.export.overlay import project_points, trajectory_figure
+from monocap.export.overlay import trajectory_figure
+from monocap.geometry import project_points
 from monocap.layout import COCO23_NAMES
 from monocap.types import Detections, Motion
 

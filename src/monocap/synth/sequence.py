@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from monocap.body.anny_body import AnnyBody
+from monocap.geometry import project_points as project
 from monocap.layout import COCO23_NAMES, LAYOUT_COCO23
 from monocap.synth.cameras import camera_trajectory, intrinsics_from_fov
 from monocap.synth.noise import NoiseConfig, simulate_detections
@@ -72,12 +73,6 @@ def _person_mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) ->
         face_texture=np.full(len(faces), -1, dtype=np.int64),
         face_label=np.ones(len(faces), dtype=np.int8),
     )
-
-
-def project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(..., 3) camera-frame points -> (..., 2) pixels (pixel centres at integer coordinates)."""
-    z = np.maximum(points_cam[..., 2:3], 1e-9)
-    return points_cam[..., :2] / z * K[[0, 1], [0, 1]] + K[:2, 2]
 
 
 def motion_for(spec: SequenceSpec, body: AnnyBody, shape: np.ndarray, rng: np.random.Generator):
