@@ -62,3 +62,19 @@ def velocity_friction(x: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         return x.new_zeros(0)
     v = (x[1:] - x[:-1]).square().sum(-1)
     return (weights[1:] * v).sum(-1)
+
+
+def contact_sliding(x: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
+    """(T, P, 3) foot points (static camera or world frame) and (T, P) contact weights -> (T - 1,) squared
+    displacement of the points planted in both frames: sum_p c_t c_(t-1) |x_t - x_(t-1)|^2."""
+    if x.shape[0] < 2:
+        return x.new_zeros(0)
+    v = (x[1:] - x[:-1]).square().sum(-1)
+    return (contact[1:] * contact[:-1] * v).sum(-1)
+
+
+def ground_distance(x: torch.Tensor, contact: torch.Tensor, normal: torch.Tensor, offset: torch.Tensor):
+    """(T, P, 3) points, (T, P) contact weights and the plane n . x + d = 0 (``normal`` (3,), normalized
+    here; ``offset`` scalar) -> (T,) contact-weighted squared distances of the points to the plane."""
+    n = normal / normal.norm()
+    return (contact * (x @ n + offset).square()).sum(-1)

@@ -26,7 +26,16 @@ from tqdm import tqdm
 
 from monocap.body.base import BodyModel
 from monocap.errors import MonocapError
-from monocap.fit.energy import acceleration, joint_limits, reprojection, velocity_friction
+from monocap.fit.contacts import SOLE_KEYPOINTS, foot_contacts_2d
+from monocap.fit.energy import (
+    acceleration,
+    contact_sliding,
+    ground_distance,
+    joint_limits,
+    reprojection,
+    velocity_friction,
+)
+from monocap.fit.ground import fit_ground_plane
 from monocap.layout import COCO23_NAMES
 from monocap.priors.gmm import GMMPrior
 
@@ -77,6 +86,10 @@ class FitConfig:
     friction_visible: float = 0.0
     friction_occluded: float = 2.0e4
     confidence_threshold: float = 0.3
+    #: Contact terms (temporal mode): planted feet (``monocap.fit.contacts``) keep still, and lie on a
+    #: ground plane fitted with the motion from the second stage on.
+    contact_sliding: float = 1.0e6
+    ground: float = 1.0e5
     init_iterations: int = 20
     stage_iterations: int = 15
     window: int = 300
@@ -101,40 +114,94 @@ def _evidence_index(joint_names):
     return [[COCO23_NAMES.index(k) for k in JOINT_EVIDENCE.get(n, TORSO)] for n in joint_names]
 
 
-def torso_init(keypoints: np.ndarray, K: np.ndarray, model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame global orientation (T, 3) and pelvis translation (T, 3), camera frame, from the torso.
+#: Keypoints of the initialization: the torso, whose size gives the depth, and the head, whose offset in front
+#: of the shoulders tells which way the person faces.
+INIT_KEYPOINTS = TORSO + ("nose", "left_eye", "right_eye", "left_ear", "right_ear")
+#: Orientation hypotheses of the initialization: headings about the body's vertical axis (radians) and
+#: forward leans of the trunk.
+INIT_YAWS = tuple(np.deg2rad(np.arange(0, 360, 30)))
+INIT_LEANS = tuple(np.deg2rad((0.0, 35.0)))
 
-    Depth = f * torso height (model, metres) / torso height (pixels); facing the camera when the person's left
-    shoulder is on the image right. Frames without a torso take the nearest frame's values."""
+
+def _hypotheses():
+    """(H,) camera-frame orientations: a body upright in front of the camera (+Y up -> camera -Y, facing
+    the camera), turned by each of ``INIT_YAWS`` and leaning by each of ``INIT_LEANS``."""
     from scipy.spatial.transform import Rotation
 
-    idx = {n: COCO23_NAMES.index(n) for n in TORSO}
-    with torch.no_grad():
-        rest = model(model.zero_pose(1)).keypoints[0].double().numpy()
-    h3 = np.linalg.norm(
-        (rest[idx["left_shoulder"]] + rest[idx["right_shoulder"]]) / 2
-        - (rest[idx["left_hip"]] + rest[idx["right_hip"]]) / 2
-    )
-    t = len(keypoints)
-    ok = (keypoints[:, [idx[n] for n in TORSO], 2] > 0.2).all(axis=1)
-    orient = np.zeros((t, 3))
-    transl = np.zeros((t, 3))
-    f = (K[0, 0] + K[1, 1]) / 2
     facing = Rotation.from_rotvec([np.pi, 0, 0])  # canonical +Y up -> camera -Y (up), +Z facing -> camera -Z
-    away = facing * Rotation.from_rotvec([0, np.pi, 0])
-    for i in np.nonzero(ok)[0]:
-        kp = keypoints[i]
-        sh = (kp[idx["left_shoulder"], :2] + kp[idx["right_shoulder"], :2]) / 2
-        hip = (kp[idx["left_hip"], :2] + kp[idx["right_hip"], :2]) / 2
-        z = f * h3 / max(np.linalg.norm(sh - hip), 1.0)
-        transl[i] = [(hip[0] - K[0, 2]) * z / K[0, 0], (hip[1] - K[1, 2]) * z / K[1, 1], z]
-        front = (
-            kp[idx["left_shoulder"], 0] + kp[idx["left_hip"], 0]
-            >= kp[idx["right_shoulder"], 0] + kp[idx["right_hip"], 0]
-        )
-        orient[i] = (facing if front else away).as_rotvec()
+    rots = [
+        facing * Rotation.from_rotvec([0, yaw, 0]) * Rotation.from_rotvec([lean, 0, 0])
+        for yaw in INIT_YAWS
+        for lean in INIT_LEANS
+    ]
+    return Rotation.concatenate(rots)
+
+
+def _viterbi(cost: np.ndarray, transition: np.ndarray) -> np.ndarray:
+    """(T, H) per-frame costs and (H, H) transition costs -> (T,) the cheapest path of hypotheses."""
+    t, h = cost.shape
+    total = cost[0].copy()
+    back = np.zeros((t, h), dtype=np.int64)
+    for i in range(1, t):
+        step = total[:, None] + transition  # from (rows) -> to (columns)
+        back[i] = step.argmin(axis=0)
+        total = step.min(axis=0) + cost[i]
+    path = np.zeros(t, dtype=np.int64)
+    path[-1] = int(total.argmin())
+    for i in range(t - 1, 0, -1):
+        path[i - 1] = back[i, path[i]]
+    return path
+
+
+def torso_init(
+    keypoints: np.ndarray, K: np.ndarray, model: BodyModel, temporal: bool = False, switch_cost: float = 0.5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame global orientation (T, 3) and pelvis translation (T, 3), camera frame, from the torso and head.
+
+    Each orientation hypothesis (``_hypotheses``: 12 headings x 2 trunk leans) places the rest pose's
+    ``INIT_KEYPOINTS``; a weak-perspective fit in closed form (scale s and image offset, confidence-weighted)
+    scores it by the share of the keypoints' spread it leaves unexplained, and gives the depth f / s and the
+    pelvis position. The per-frame mode keeps each frame's best hypothesis (SMPLify's "try the flip" taken
+    to 24 hypotheses); the temporal mode takes the cheapest path through the hypotheses (Viterbi), where
+    changing orientation between frames costs ``switch_cost`` times the squared angle (radians), so that
+    the heading cannot flip from frame to frame. Frames without the four torso keypoints take the nearest
+    frame's values."""
+    idx = [COCO23_NAMES.index(n) for n in INIT_KEYPOINTS]
+    torso = [COCO23_NAMES.index(n) for n in TORSO]
+    ok = (keypoints[:, torso, 2] > 0.2).all(axis=1)
     if not ok.any():
         raise FitError("cannot fit: no frame has the four torso keypoints (shoulders and hips) detected")
+    with torch.no_grad():
+        rest = model(model.zero_pose(1)).keypoints[0].double().numpy()[idx]  # pelvis at the origin
+    hyps = _hypotheses()
+    points = np.einsum("hij,kj->hki", hyps.as_matrix(), rest)  # (H, P, 3)
+    f = (K[0, 0] + K[1, 1]) / 2
+    obs = keypoints[ok][:, idx]  # (N, P, 3)
+    w = np.where(obs[..., 2] > 0.2, obs[..., 2], 0.0)  # (N, P)
+    uv = (obs[..., :2] - K[:2, 2]) / f  # normalized image coordinates
+    wsum = w.sum(axis=1)[:, None]
+    u_mean = (w[..., None] * uv).sum(axis=1) / wsum  # (N, 2)
+    x_mean = np.einsum("np,hpk->nhk", w, points[..., :2]) / wsum[:, None]  # (N, H, 2)
+    du = uv - u_mean[:, None]  # (N, P, 2)
+    dx = points[None, ..., :2] - x_mean[:, :, None]  # (N, H, P, 2)
+    s = np.einsum("np,nhpk,npk->nh", w, dx, du) / np.maximum(np.einsum("np,nhpk->nh", w, dx**2), 1e-12)
+    s = np.maximum(s, 1e-3)  # a hypothesis seen mirrored gets the smallest scale (and a large residual)
+    resid = np.einsum("np,nhp->nh", w, ((du[:, None] - s[..., None, None] * dx) ** 2).sum(-1))
+    cost = resid / np.maximum((w * (du**2).sum(-1)).sum(axis=1), 1e-12)[:, None]  # (N, H)
+    if temporal:
+        mats = hyps.as_matrix()
+        cos = np.clip((np.einsum("aij,bij->ab", mats, mats) - 1) / 2, -1, 1)
+        choice = _viterbi(cost, switch_cost * np.arccos(cos) ** 2)
+    else:
+        choice = cost.argmin(axis=1)
+    rows = np.arange(len(choice))
+    z = 1.0 / s[rows, choice]  # weak perspective: s = 1 / z in normalized coordinates
+    centre = u_mean - s[rows, choice, None] * x_mean[rows, choice]  # where the pelvis (origin) projects
+    t = len(keypoints)
+    orient = np.zeros((t, 3))
+    transl = np.zeros((t, 3))
+    orient[ok] = hyps[choice].as_rotvec()
+    transl[ok] = np.concatenate([centre * z[:, None], z[:, None]], axis=1)
     good = np.nonzero(ok)[0]
     for i in np.nonzero(~ok)[0]:
         j = good[np.argmin(np.abs(good - i))]
@@ -147,7 +214,7 @@ def _lbfgs(params, closure, iterations: int) -> None:
     opt.step(closure)
 
 
-def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, init_shape, config):
+def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, init_shape, config, contacts=None):
     dtype = model.dtype
     t = observed.shape[0]
     kp_obs = torch.as_tensor(observed, dtype=dtype)
@@ -163,8 +230,13 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
         joint_conf > config.confidence_threshold, config.friction_visible, config.friction_occluded
     )
     torso = torch.zeros(len(COCO23_NAMES), dtype=dtype)
-    torso[[COCO23_NAMES.index(n) for n in TORSO]] = 1
+    torso[[COCO23_NAMES.index(n) for n in INIT_KEYPOINTS]] = 1
     n_obs = max(float((kp_obs[..., 2] > 0).sum()), 1.0)
+    sole = [COCO23_NAMES.index(n) for side in SOLE_KEYPOINTS for n in side]
+    planted = None
+    if config.temporal and contacts is not None and contacts.any():
+        planted = torch.as_tensor(np.repeat(contacts, len(SOLE_KEYPOINTS[0]), axis=1), dtype=dtype)  # (T, 6)
+    plane: list[torch.Tensor] = []
 
     def forward():
         pose = torch.cat([orient[:, None], body], dim=1)
@@ -191,6 +263,11 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
                     e = e + config.acceleration * acceleration(rel).sum() / t
                     e = e + velocity_friction(rel, friction_w).sum() / t
                     e = e + config.root_acceleration * acceleration(transl).sum() / t
+                    if planted is not None:
+                        feet = out.keypoints[:, sole]
+                        e = e + config.contact_sliding * contact_sliding(feet, planted).sum() / t
+                        if plane:
+                            e = e + config.ground * ground_distance(feet, planted, *plane).sum() / t
             if e.requires_grad:
                 e.backward()
             return e
@@ -201,7 +278,9 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
 
     run(None, [orient, transl], config.init_iterations)
     for stage in range(4):
-        run(stage, [orient, transl, body, shape_logit], config.stage_iterations)
+        if stage == 1 and planted is not None and config.ground > 0:
+            plane = _initial_plane(forward()[1].keypoints[:, sole], planted)
+        run(stage, [orient, transl, body, shape_logit, *plane], config.stage_iterations)
     with torch.no_grad():
         pose, _ = forward()
         shape = torch.sigmoid(shape_logit).expand(t, -1)
@@ -213,6 +292,16 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
     )
 
 
+def _initial_plane(feet: torch.Tensor, planted: torch.Tensor) -> list[torch.Tensor]:
+    """[normal (3,), offset ()] leaf tensors of the plane fitted to the planted (T, P, 3) foot points, or []
+    when fewer than 3 are planted."""
+    points = feet.detach().double().numpy()[planted.numpy() > 0]
+    if len(points) < 3:
+        return []
+    n, d = fit_ground_plane(points)
+    return [torch.tensor(v, dtype=feet.dtype, requires_grad=True) for v in (n, d)]
+
+
 def fit_sequence(
     keypoints: np.ndarray, K: np.ndarray, model: BodyModel, prior: GMMPrior, config: FitConfig | None = None
 ) -> FitResult:
@@ -220,7 +309,8 @@ def fit_sequence(
     config = config or FitConfig()
     start = time.perf_counter()
     t = len(keypoints)
-    orient0, transl0 = torso_init(keypoints, K, model)
+    orient0, transl0 = torso_init(keypoints, K, model, temporal=config.temporal)
+    contacts = foot_contacts_2d(keypoints) if config.temporal else None
     nj = model.num_joints
     if not config.temporal:
         pose, shape, transl, losses = _fit_window(
@@ -253,7 +343,16 @@ def fit_sequence(
             init_body[:ov] = pose[begin : begin + ov, 1:]
             init_body[ov:] = pose[begin + ov - 1, 1:]
         p, s, tr, losses = _fit_window(
-            model, prior, keypoints[begin:end], K, init_orient, init_transl, init_body, shape_logit, config
+            model,
+            prior,
+            keypoints[begin:end],
+            K,
+            init_orient,
+            init_transl,
+            init_body,
+            shape_logit,
+            config,
+            contacts[begin:end],
         )
         pose[begin:end], shape[begin:end], transl[begin:end] = p, s, tr
         shape_logit = np.log(s[:1] / (1 - s[:1]))

@@ -6,7 +6,8 @@ about Z for the left arm and negative for the right, leg abduction likewise.
 
 Every generator returns local rotations (T, J, 3) with ``pose[:, 0]`` the heading (a rotation about +Y), the
 pelvis's horizontal path (T, 3) with y = 0, and an "air" offset (T,) for jumps; :func:`place_on_ground` then
-sets the pelvis height so the lowest foot point touches the ground in every frame (plus the air offset).
+sets the pelvis height so the lowest foot point touches the ground in every frame (plus the air offset), and
+moves the pelvis horizontally so that the stance foot does not slide.
 """
 
 from collections.abc import Callable
@@ -181,14 +182,32 @@ GENERATORS: dict[str, Callable[..., Procedural]] = {
 }
 
 
-def place_on_ground(model: BodyModel, shape: np.ndarray, raw: Procedural) -> np.ndarray:
-    """(T, 3) pelvis translation: ``raw.path`` horizontally, and per frame the height that puts the lowest
-    foot keypoint (ankles, toes, heels) on y = 0, plus ``raw.air``."""
+def place_on_ground(model: BodyModel, shape: np.ndarray, raw: Procedural, air_tolerance: float = 0.005) -> np.ndarray:
+    """(T, 3) pelvis translation that grounds the motion without foot skating.
+
+    Vertically: per frame, the height that puts the lowest foot keypoint (ankles, toes, heels) on y = 0,
+    plus ``raw.air``. Horizontally: while the body is on the ground (air under ``air_tolerance``), the
+    stance foot (the one with the lowest sole point) stays where it is, so the pelvis moves by minus the
+    stance foot's displacement relative to it (walking advances by pushing off the planted foot, a squat
+    sits back over fixed feet); in the air, the pelvis follows ``raw.path``'s velocity."""
     with torch.no_grad():
         out = model(torch.as_tensor(raw.pose, dtype=model.dtype), torch.as_tensor(shape[None], dtype=model.dtype))
-    lowest = out.keypoints[:, 15:, 1].min(dim=1).values.double().numpy()  # pelvis at the origin
+    kp = out.keypoints.double().numpy()  # pelvis at the origin, world orientation
+    lowest = kp[:, 15:, 1].min(axis=1)
+    soles = (kp[:, [17, 19, 21]], kp[:, [18, 20, 22]])  # left, right: big toe, small toe, heel
+    sole_low = np.stack([s[..., 1].min(axis=1) for s in soles], axis=1)  # (T, 2)
+    anchor = np.stack([s[..., [0, 2]].mean(axis=1) for s in soles], axis=1)  # (T, 2, 2) horizontal
+    stance = sole_low.argmin(axis=1)
+    grounded = raw.air < air_tolerance
     translation = raw.path.copy()
     translation[:, 1] = -lowest + raw.air
+    for t in range(1, len(translation)):
+        if grounded[t] and grounded[t - 1]:
+            s = stance[t]
+            translation[t, [0, 2]] = translation[t - 1, [0, 2]] + anchor[t - 1, s] - anchor[t, s]
+        else:
+            translation[t, [0, 2]] = translation[t - 1, [0, 2]] + raw.path[t, [0, 2]] - raw.path[t - 1, [0, 2]]
+    translation[:, [0, 2]] -= translation[:, [0, 2]].mean(axis=0) - raw.path[:, [0, 2]].mean(axis=0)
     return translation
 
 

@@ -1,0 +1,70 @@
+"""Foot contacts from 2D keypoints seen by a static camera.
+
+A planted foot does not move in the image. Per frame and foot (left, right), the foot's keypoints (ankle,
+big toe, small toe, heel) are displaced over ``window`` frames before and after; a foot is in contact when
+the median displacement of its confident keypoints, in both halves, stays under ``threshold`` times the
+person's height in pixels. Taking both halves (not the displacement across the whole window) keeps the top
+of a jump, where the foot turns around in mid-air, from looking planted. The person's height is the median
+over the clip of the keypoints' vertical extent, so that crouching does not shrink the threshold.
+
+These labels drive the fit's contact terms (``monocap.fit.energy.contact_sliding`` and
+``ground_distance``): planted feet keep still in 3D and lie on a common ground plane, which ties the depth
+of the legs from frame to frame.
+"""
+
+import numpy as np
+
+from monocap.errors import ShapeError
+from monocap.layout import COCO23_NAMES
+
+#: coco23 keypoints of each foot, left then right.
+FOOT_KEYPOINTS = (
+    ("left_ankle", "left_big_toe", "left_small_toe", "left_heel"),
+    ("right_ankle", "right_big_toe", "right_small_toe", "right_heel"),
+)
+#: The sole's keypoints (those that touch the ground), per foot.
+SOLE_KEYPOINTS = (
+    ("left_big_toe", "left_small_toe", "left_heel"),
+    ("right_big_toe", "right_small_toe", "right_heel"),
+)
+
+
+def foot_contacts_2d(
+    keypoints: np.ndarray,
+    window: int = 4,
+    threshold: float = 0.035,
+    min_confidence: float = 0.3,
+) -> np.ndarray:
+    """(T, 23, 3) ``coco23`` keypoints (pixels + confidence) -> (T, 2) bool contacts of the left and right foot.
+
+    A foot with fewer than two confident keypoints in a frame is not in contact there (no evidence).
+    ``window``: frames on each side; ``threshold``: displacement over ``window`` frames, as a fraction of
+    the person's height in pixels."""
+    if keypoints.ndim != 3 or keypoints.shape[1:] != (len(COCO23_NAMES), 3):
+        raise ShapeError(f"keypoints must be (T, {len(COCO23_NAMES)}, 3), got {keypoints.shape}")
+    t = len(keypoints)
+    conf = keypoints[..., 2] >= min_confidence
+    ys = np.where(conf, keypoints[..., 1], np.nan)
+    with np.errstate(all="ignore"):
+        extent = np.nanmax(ys, axis=1) - np.nanmin(ys, axis=1)
+    extent = extent[np.isfinite(extent) & (extent > 0)]
+    height = float(np.median(extent)) if len(extent) else 1.0
+    limit = threshold * max(height, 1.0)
+    out = np.zeros((t, 2), dtype=bool)
+    if t <= window:
+        return out
+    for side, names in enumerate(FOOT_KEYPOINTS):
+        idx = [COCO23_NAMES.index(n) for n in names]
+        xy, ok = keypoints[:, idx, :2], conf[:, idx]
+        for i in range(t):
+            halves = []
+            for a, b in ((max(0, i - window), i), (i, min(t - 1, i + window))):
+                if a == b:
+                    continue
+                both = ok[a] & ok[b]
+                if both.sum() < 2:
+                    halves.append(np.inf)
+                else:
+                    halves.append(float(np.median(np.linalg.norm(xy[b, both] - xy[a, both], axis=-1))))
+            out[i, side] = ok[i].sum() >= 2 and max(halves) < limit
+    return out
