@@ -34,12 +34,16 @@ def foot_contacts_2d(
     window: int = 4,
     threshold: float = 0.035,
     min_confidence: float = 0.3,
+    smooth: int = 2,
+    close_gaps: int = 3,
 ) -> np.ndarray:
     """(T, 23, 3) ``coco23`` keypoints (pixels + confidence) -> (T, 2) bool contacts of the left and right foot.
 
     A foot with fewer than two confident keypoints in a frame is not in contact there (no evidence).
     ``window``: frames on each side; ``threshold``: displacement over ``window`` frames, as a fraction of
-    the person's height in pixels."""
+    the person's height in pixels; ``smooth``: the keypoints are first averaged over +-``smooth`` frames
+    (confident ones only), against detector jitter; ``close_gaps``: non-contact runs of at most this many
+    frames between two contacts are filled."""
     if keypoints.ndim != 3 or keypoints.shape[1:] != (len(COCO23_NAMES), 3):
         raise ShapeError(f"keypoints must be (T, {len(COCO23_NAMES)}, 3), got {keypoints.shape}")
     t = len(keypoints)
@@ -55,7 +59,7 @@ def foot_contacts_2d(
         return out
     for side, names in enumerate(FOOT_KEYPOINTS):
         idx = [COCO23_NAMES.index(n) for n in names]
-        xy, ok = keypoints[:, idx, :2], conf[:, idx]
+        xy, ok = _smoothed(keypoints[:, idx, :2], conf[:, idx], smooth), conf[:, idx]
         for i in range(t):
             halves = []
             for a, b in ((max(0, i - window), i), (i, min(t - 1, i + window))):
@@ -67,4 +71,30 @@ def foot_contacts_2d(
                 else:
                     halves.append(float(np.median(np.linalg.norm(xy[b, both] - xy[a, both], axis=-1))))
             out[i, side] = ok[i].sum() >= 2 and max(halves) < limit
+        out[:, side] = _close(out[:, side], close_gaps)
+    return out
+
+
+def _smoothed(xy: np.ndarray, ok: np.ndarray, radius: int) -> np.ndarray:
+    """(T, P, 2) positions averaged over +-``radius`` frames where ``ok`` (T, P); unchanged where none is."""
+    if radius <= 0:
+        return xy
+    w = ok.astype(float)
+    kernel = np.ones(2 * radius + 1)
+
+    def box(a):
+        return np.apply_along_axis(lambda v: np.convolve(v, kernel, mode="same"), 0, a)
+
+    num = box(xy * w[..., None])
+    den = box(w)[..., None]
+    return np.where(den > 0, num / np.maximum(den, 1e-12), xy)
+
+
+def _close(flags: np.ndarray, gap: int) -> np.ndarray:
+    """(T,) bool with runs of False of length <= ``gap`` between two True filled."""
+    out = flags.copy()
+    true = np.nonzero(flags)[0]
+    for a, b in zip(true[:-1], true[1:], strict=True):
+        if 1 < b - a <= gap + 1:
+            out[a:b] = True
     return out

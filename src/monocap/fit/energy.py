@@ -78,3 +78,19 @@ def ground_distance(x: torch.Tensor, contact: torch.Tensor, normal: torch.Tensor
     here; ``offset`` scalar) -> (T,) contact-weighted squared distances of the points to the plane."""
     n = normal / normal.norm()
     return (contact * (x @ n + offset).square()).sum(-1)
+
+
+def balance(
+    pelvis: torch.Tensor, feet: torch.Tensor, contact: torch.Tensor, normal: torch.Tensor, margin: float = 0.25
+) -> torch.Tensor:
+    """Static balance: the pelvis stays over its planted feet. pelvis (T, 3), feet (T, P, 3) points with (T, P)
+    contact weights, ``normal`` (3,) the ground's up -> (T,) squared excess over ``margin`` metres of the
+    horizontal (along the ground) distance from the pelvis to the planted points' weighted centroid;
+    0 in frames with no planted point."""
+    n = normal / normal.norm()
+    w = contact.sum(-1)
+    centre = (contact[..., None] * feet).sum(1) / w.clamp_min(1e-9)[:, None]
+    d = pelvis - centre
+    horizontal = d - (d @ n)[:, None] * n
+    dist = horizontal.square().sum(-1).add(1e-12).sqrt()
+    return torch.where(w > 0, torch.relu(dist - margin).square(), torch.zeros_like(dist))

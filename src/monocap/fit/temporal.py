@@ -29,6 +29,7 @@ from monocap.errors import MonocapError
 from monocap.fit.contacts import SOLE_KEYPOINTS, foot_contacts_2d
 from monocap.fit.energy import (
     acceleration,
+    balance,
     contact_sliding,
     ground_distance,
     joint_limits,
@@ -90,6 +91,10 @@ class FitConfig:
     #: ground plane fitted with the motion from the second stage on.
     contact_sliding: float = 1.0e6
     ground: float = 1.0e5
+    #: Static balance (temporal mode, with the ground plane): the pelvis over the planted feet, and the
+    #: ground's normal kept near the camera's up (-Y): cameras are seldom tilted far.
+    balance: float = 1.0e5
+    level: float = 1.0e3
     init_iterations: int = 20
     stage_iterations: int = 15
     window: int = 300
@@ -268,6 +273,9 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
                         e = e + config.contact_sliding * contact_sliding(feet, planted).sum() / t
                         if plane:
                             e = e + config.ground * ground_distance(feet, planted, *plane).sum() / t
+                            e = e + config.balance * balance(out.joints[:, 0], feet, planted, plane[0]).sum() / t
+                            up = plane[0] / plane[0].norm()
+                            e = e + config.level * (1 + up[1]).square()
             if e.requires_grad:
                 e.backward()
             return e
