@@ -120,3 +120,36 @@ def test_fitting_without_a_person_fails_clearly(anny_body):
     K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
     with pytest.raises(FitError, match="no frame has the four torso keypoints"):
         fit_sequence(empty, K, anny_body, GMMPrior.load(default_prior_path("anny")))
+
+
+def test_fit_recovers_a_known_motion_from_exact_2d(anny_body):
+    """A procedural walk of the average body (the shape prior's centre), seen by a known static camera,
+    exact 2D keypoints: both modes recover it to about 30-45 mm MPJPE (measured 33 / 43 mm). Not zero:
+    from one view the depth of each limb is decided by the pose prior, which does not know this walk."""
+    from monocap.fit.temporal import FitConfig, fit_sequence
+    from monocap.synth.motions import procedural_motion
+
+    shape = np.full(6, 0.5)
+    pose, tr = procedural_motion("walk", anny_body, shape, 40, 30.0, np.random.default_rng(1))
+    with torch.no_grad():
+        out = anny_body(torch.as_tensor(pose, dtype=torch.float32), torch.as_tensor(shape[None], dtype=torch.float32),
+                        torch.as_tensor(tr, dtype=torch.float32))  # fmt: skip
+    eye = tr.mean(0) + [0, 0.3, -4.0]
+    rot = np.diag([-1.0, -1.0, 1.0])  # the camera looks along world +Z, upright
+    kp_cam = (out.keypoints.double().numpy() - eye) @ rot.T
+    joints_cam = (out.joints.double().numpy() - eye) @ rot.T
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    uv = kp_cam[..., :2] / kp_cam[..., 2:] * 600 + [320, 240]
+    keypoints = np.concatenate([uv, np.ones(uv.shape[:2] + (1,))], -1)
+    prior = GMMPrior.load(default_prior_path("anny"))
+    for temporal in (False, True):
+        r = fit_sequence(keypoints, K, anny_body, prior, FitConfig(temporal=temporal, progress=False))
+        with torch.no_grad():
+            fit = anny_body(torch.as_tensor(r.pose, dtype=torch.float32), torch.as_tensor(r.shape, dtype=torch.float32),
+                            torch.as_tensor(r.translation, dtype=torch.float32))  # fmt: skip
+        m = joint_metrics(fit.joints.double().numpy(), joints_cam)
+        assert m["mpjpe_mm"] < 60 and m["pa_mpjpe_mm"] < 50 and m["pck150"] > 0.97, (temporal, m)
+        px = project(fit.keypoints, torch.as_tensor(K, dtype=torch.float32)).numpy() - uv
+        assert np.linalg.norm(px, axis=-1).mean() < 2.5
+        depth = np.abs(fit.joints[:, 0, 2].double().numpy() - joints_cam[:, 0, 2])
+        assert depth.mean() < 0.06  # the pelvis depth to about 1.5% at 4 m

@@ -12,6 +12,8 @@ These labels drive the fit's contact terms (``monocap.fit.energy.contact_sliding
 of the legs from frame to frame.
 """
 
+from itertools import pairwise
+
 import numpy as np
 
 from monocap.errors import ShapeError
@@ -94,7 +96,7 @@ def _close(flags: np.ndarray, gap: int) -> np.ndarray:
     """(T,) bool with runs of False of length <= ``gap`` between two True filled."""
     out = flags.copy()
     true = np.nonzero(flags)[0]
-    for a, b in zip(true[:-1], true[1:], strict=True):
+    for a, b in pairwise(true):
         if 1 < b - a <= gap + 1:
             out[a:b] = True
     return out

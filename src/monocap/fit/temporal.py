@@ -3,15 +3,20 @@
 Energy (per frame, summed): confidence-weighted Geman-McClure reprojection of the ``coco23`` keypoints
 + lambda_pose * GMM pose prior + lambda_shape * |shape|^2 + lambda_limits * joint limits, and in temporal mode
 + lambda_acc * joint acceleration (root-relative) + lambda_vel * velocity friction (larger where a joint's
-2D confidence is under a threshold) + lambda_root * acceleration of the pelvis path. The shape is shared by
-the whole clip (the limit of the paper's shape-consistency term).
+2D confidence is under a threshold) + lambda_root * acceleration of the pelvis path, and the contact terms:
+feet found planted from their 2D stationarity (``monocap.fit.contacts``) keep still in 3D, lie on a ground
+plane fitted with the motion, and carry the pelvis over them (static balance), the plane's normal held
+near the camera's up. The shape is shared by the whole clip (the limit of the paper's shape-consistency
+term).
 
-Schedule: a torso-based initialization (depth from the focal length and the torso's pixel size, facing
-from the order of the shoulders) refined on the torso keypoints with only the global orientation and
-translation free, then four stages with all parameters free and the prior weights relaxed coarse to fine.
-Long clips are solved in overlapping windows; each window starts from the previous window's solution
-(warm start). The per-frame baseline (``temporal=False``) drops the temporal terms and the warm start, and
-fits a shape per frame.
+Schedule: an initialization from the torso and head (``torso_init``: 24 orientation hypotheses scored in
+closed form under weak perspective, which also give the depth from the focal length and the torso's pixel
+size; the temporal mode takes a Viterbi path through them so the heading cannot flip between frames),
+refined on those keypoints with only the global orientation and translation free, then four stages with
+all parameters free and the prior weights relaxed coarse to fine (the ground plane joins from the second
+stage). Long clips are solved in overlapping windows; each window starts from the previous window's
+solution (warm start). The per-frame baseline (``temporal=False``) drops the temporal and contact terms and
+the warm start, picks each frame's best orientation hypothesis, and fits a shape per frame.
 
 Solver: L-BFGS (strong Wolfe line search) over all parameters of a window at once, on the body model's
 mesh-free fast path.

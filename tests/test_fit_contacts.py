@@ -1,0 +1,138 @@
+"""Foot contacts from 2D, the contact / ground / balance terms, the orientation hypotheses of the
+initialization, and the grounded procedural motions that produce planted feet in the first place."""
+
+import numpy as np
+import pytest
+import torch
+
+from monocap.errors import ShapeError
+from monocap.fit.contacts import FOOT_KEYPOINTS, foot_contacts_2d
+from monocap.fit.energy import balance, contact_sliding, ground_distance
+from monocap.layout import COCO23_NAMES
+
+
+def _person(t: int) -> np.ndarray:
+    """(T, 23, 3) keypoints of a still person 300 px tall, confidence 1."""
+    kp = np.zeros((t, len(COCO23_NAMES), 3))
+    kp[..., 0] = 320 + np.linspace(-30, 30, len(COCO23_NAMES))
+    kp[..., 1] = np.linspace(100, 400, len(COCO23_NAMES))
+    kp[..., 2] = 1.0
+    return kp
+
+
+def test_contacts_from_2d_stationarity():
+    t = 60
+    kp = _person(t)
+    left = [COCO23_NAMES.index(n) for n in FOOT_KEYPOINTS[0]]
+    right = [COCO23_NAMES.index(n) for n in FOOT_KEYPOINTS[1]]
+    # The right foot swings (60 px per frame) in frames 20-39, up then down: a jump-like apex at frame 30.
+    swing = np.zeros(t)
+    swing[20:40] = np.minimum(np.arange(20), np.arange(20)[::-1]) * 6.0
+    kp[:, right, 1] -= swing[:, None]
+    c = foot_contacts_2d(kp, smooth=0)
+    assert c.shape == (t, 2) and c.dtype == bool
+    assert c[:, 0].all()  # the left foot never moves
+    assert c[:10, 1].all() and c[-10:, 1].all()
+    assert not c[24:37, 1].any()  # in the air, the apex (frame 30) included
+    # Jitter of 1% of the height does not break a planted foot once smoothed.
+    rng = np.random.default_rng(0)
+    noisy = kp.copy()
+    noisy[..., :2] += rng.normal(0, 3.0, noisy[..., :2].shape)
+    assert foot_contacts_2d(noisy)[:, 0].mean() > 0.9
+    # No evidence, no contact; bad shapes are refused.
+    kp[:, left, 2] = 0.0
+    assert not foot_contacts_2d(kp)[:, 0].any()
+    with pytest.raises(ShapeError):
+        foot_contacts_2d(np.zeros((5, 17, 3)))
+
+
+def test_contact_terms_hand_values():
+    x = torch.tensor([[[0.0, 0, 0], [1.0, 0, 0]], [[0.0, 0.1, 0], [1.0, 0, 2]], [[0.0, 0.4, 0], [1.0, 0, 2]]])
+    c = torch.tensor([[1.0, 1.0], [1.0, 0.0], [1.0, 1.0]])
+    # Point 0 planted throughout: 0.1^2 then 0.3^2; point 1 leaves contact at frame 1: nothing counts.
+    np.testing.assert_allclose(contact_sliding(x, c).numpy(), [0.01, 0.09], rtol=1e-6)
+    # Plane y = 0.1 (normal given unnormalized): distances 0.1, 0.0, 0.3 for point 0; point 1's 0.1 where planted.
+    d = ground_distance(x, c, torch.tensor([0.0, 2.0, 0.0]), torch.tensor(-0.1))
+    np.testing.assert_allclose(d.numpy(), [0.01 + 0.01, 0.0, 0.09 + 0.01], rtol=1e-6, atol=1e-9)
+    pelvis = torch.tensor([[0.5, 1.0, 0.0], [0.0, 1.0, 0.0], [0.5, 5.0, 1.0]])
+    b = balance(pelvis, x, c, torch.tensor([0.0, 1.0, 0.0]), margin=0.25)
+    # Frame 0: centroid (0.5, 0, 0), horizontal distance 0; frame 1: only point 0 -> 0; frame 2: centroid
+    # (0.5, 0.2, 1) -> horizontal 0 (the vertical offset is not counted).
+    np.testing.assert_allclose(b.numpy(), [0.0, 0.0, 0.0], atol=1e-9)
+    far = balance(torch.tensor([[1.5, 1.0, 0.0]]), x[:1], c[:1], torch.tensor([0.0, 1.0, 0.0]), margin=0.25)
+    assert far.item() == pytest.approx((1.0 - 0.25) ** 2)
+    none = balance(pelvis[:1], x[:1], torch.zeros(1, 2), torch.tensor([0.0, 1.0, 0.0]))
+    assert none.item() == 0.0
+
+
+def test_contact_terms_gradients_float64():
+    torch.manual_seed(0)
+    x = torch.randn(6, 4, 3, dtype=torch.float64, requires_grad=True)
+    c = (torch.rand(6, 4, dtype=torch.float64) > 0.3).double()
+    n = torch.randn(3, dtype=torch.float64, requires_grad=True)
+    d = torch.randn((), dtype=torch.float64, requires_grad=True)
+    p = (torch.randn(6, 3, dtype=torch.float64) * 2).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda y: contact_sliding(y, c), (x,))
+    assert torch.autograd.gradcheck(lambda y, nn, dd: ground_distance(y, c, nn, dd), (x, n, d))
+    assert torch.autograd.gradcheck(lambda pp, y, nn: balance(pp, y, c, nn, margin=0.1), (p, x, n))
+
+
+def test_initialization_finds_the_heading(anny_body):
+    """Rest-pose keypoints seen at known headings: the closed-form hypotheses find each heading within the
+    30-degree grid's half step, and the temporal (Viterbi) path does not flip on a frame with a bad guess."""
+    from scipy.spatial.transform import Rotation
+
+    from monocap.fit.temporal import torso_init
+
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    yaws = np.deg2rad(np.array([-100.0, -40, 0, 25, 70, 150, 200]))
+    with torch.no_grad():
+        rest = anny_body(anny_body.zero_pose(1)).keypoints[0].double().numpy()
+    facing = Rotation.from_rotvec([np.pi, 0, 0])
+    frames = []
+    for yaw in yaws:
+        cam = (facing * Rotation.from_rotvec([0, yaw, 0])).apply(rest) + [0.2, 0.1, 4.0]
+        uv = cam[:, :2] / cam[:, 2:] * 600 + 320 - [0, 80]
+        frames.append(np.concatenate([uv, np.ones((len(uv), 1))], 1))
+    kp = np.stack(frames)
+    orient, transl = torso_init(kp, K, anny_body)
+    for yaw, rv in zip(yaws, orient, strict=True):
+        got = (facing.inv() * Rotation.from_rotvec(rv)).apply([0, 0, 1.0])
+        err = np.degrees(np.arccos(np.clip(got @ [np.sin(yaw), 0, np.cos(yaw)], -1, 1)))
+        assert err < 16, (np.degrees(yaw), err)
+    np.testing.assert_allclose(transl[:, 2], 4.0, rtol=0.08)
+    # A still person, one frame's head keypoints mirrored: per frame it may flip, the temporal path does not.
+    still = np.repeat(kp[3:4], 9, axis=0)
+    head = [COCO23_NAMES.index(n) for n in ("nose", "left_eye", "right_eye", "left_ear", "right_ear")]
+    centre = still[4, [5, 6], 0].mean()
+    still[4, head, 0] = 2 * centre - still[4, head, 0]
+    o_f, _ = torso_init(still, K, anny_body)
+    o_t, _ = torso_init(still, K, anny_body, temporal=True)
+    assert not np.allclose(o_f[4], o_f[3], atol=1e-3)  # the per-frame choice follows the mirrored head
+    assert np.allclose(o_t, o_t[0], atol=1e-9)
+
+
+def test_procedural_motions_keep_the_stance_foot_planted(anny_body):
+    from monocap.synth.motions import procedural_motion
+
+    shape = np.full(6, 0.5)
+    for kind in ("walk", "squat"):
+        pose, tr = procedural_motion(kind, anny_body, shape, 60, 30.0, np.random.default_rng(2))
+        with torch.no_grad():
+            kp = (
+                anny_body(
+                    torch.as_tensor(pose, dtype=anny_body.dtype),
+                    torch.as_tensor(shape[None], dtype=anny_body.dtype),
+                    torch.as_tensor(tr, dtype=anny_body.dtype),
+                )
+                .keypoints.double()
+                .numpy()
+            )
+        soles = np.stack([kp[:, [17, 19, 21]], kp[:, [18, 20, 22]]], 1)  # (T, 2, 3, 3)
+        stance = soles[..., 1].min(-1).argmin(1)
+        centre = soles.mean(2)
+        rows = np.arange(1, len(stance))
+        slide = np.linalg.norm((centre[rows, stance[1:]] - centre[rows - 1, stance[1:]])[:, [0, 2]], axis=-1)
+        assert np.abs(soles[..., 1].min(axis=(1, 2))).max() < 1e-3  # on the ground
+        assert np.median(slide) < 1e-4 and slide.max() < 0.02, (kind, slide.max())
+    assert np.ptp(tr[:, [0, 2]], axis=0).max() < 0.5  # a squat stays (about) on the spot
