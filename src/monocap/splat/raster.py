@@ -32,6 +32,11 @@ ALPHA_MIN = 1.0 / 255.0
 ALPHA_MAX = 0.99
 T_MIN = 1e-4
 POWER_MIN = -4.5  # the 3-sigma ellipse
+#: LLVM fast-math flags of the blending kernels: fused multiply-add, approximate exp, reciprocals; no flag that
+#: assumes away NaN or infinity.
+FASTMATH = {"contract", "afn", "arcp", "nsz", "reassoc"}
+#: Channels the kernels blend: RGB and camera depth. A compile-time count lets LLVM unroll the channel loops.
+N_CHANNELS = 4
 
 
 @numba.njit(cache=True)
@@ -72,11 +77,20 @@ def _support_r2(o, alpha_min, power_min):
     return min(-2.0 * power_min, 2.0 * np.log(o / alpha_min)) * 1.001 + 1e-3
 
 
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def _prepare(conics, opac, alpha_min, power_min, out):
+    """Per Gaussian, once per call: ``out[g] = (squared support radius, conic determinant)``."""
+    for g in numba.prange(len(opac)):
+        a, b, c = conics[g, 0], conics[g, 1], conics[g, 2]
+        out[g, 0] = _support_r2(opac[g], alpha_min, power_min)
+        out[g, 1] = a * c - b * b
+
+
 @numba.njit(cache=True, inline="always", error_model="numpy")
-def _load(g, means2d, conics, opac, alpha_min, power_min):
+def _load(g, means2d, conics, opac, support):
     """Gaussian g's mean, conic, opacity, squared support radius and conic determinant."""
-    a, b, c, o = conics[g, 0], conics[g, 1], conics[g, 2], opac[g]
-    return means2d[g, 0], means2d[g, 1], a, b, c, o, _support_r2(o, alpha_min, power_min), a * c - b * b
+    return (means2d[g, 0], means2d[g, 1], conics[g, 0], conics[g, 1], conics[g, 2], opac[g],
+            support[g, 0], support[g, 1])  # fmt: skip
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
@@ -104,11 +118,11 @@ def _row_span(mx, a, b, c, det, r2, dy, x_lo, x_hi):
     return x0, x1
 
 
-@numba.njit(cache=True, parallel=True, error_model="numpy")
-def _forward(means2d, conics, opac, feats, rect, offsets, ids, width, height, tile, ntx, n_workers, consts,
+@numba.njit(cache=True, parallel=True, error_model="numpy", fastmath=FASTMATH)
+def _forward(means2d, conics, opac, support, feats, rect, offsets, ids, width, height, tile, ntx, n_workers, consts,
              out_feat, out_t, n_contrib, vis_count, vis_weight):  # fmt: skip
     n_tiles = len(offsets) - 1
-    n_ch = feats.shape[1]
+    n_ch = N_CHANNELS
     half, power_min, alpha_max, alpha_min, t_min, one = consts[0], consts[1], consts[2], consts[3], consts[4], consts[5]
     coords = np.arange(max(width, height)).astype(feats.dtype)
     for w in numba.prange(n_workers):
@@ -124,9 +138,11 @@ def _forward(means2d, conics, opac, feats, rect, offsets, ids, width, height, ti
                 if n_done == th * tw:
                     break
                 g = ids[k]
-                mx, my, a, b, c, o, r2, det = _load(g, means2d, conics, opac, alpha_min, power_min)
+                mx, my, a, b, c, o, r2, det = _load(g, means2d, conics, opac, support)
                 if r2 < 0:
                     continue
+                f0, f1, f2, f3 = feats[g, 0], feats[g, 1], feats[g, 2], feats[g, 3]
+                count, total = 0, one - one
                 for y in range(max(rect[g, 2], py0), min(rect[g, 3], py1) + 1):
                     dy = my - coords[y]
                     x0, x1 = _row_span(mx, a, b, c, det, r2, dy, max(rect[g, 0], px0), min(rect[g, 1], px1))
@@ -147,22 +163,26 @@ def _forward(means2d, conics, opac, feats, rect, offsets, ids, width, height, ti
                             n_done += 1
                             continue
                         weight = alpha * trans[ly, lx]
-                        for ch in range(n_ch):
-                            acc[ly, lx, ch] += feats[g, ch] * weight
+                        acc[ly, lx, 0] += f0 * weight
+                        acc[ly, lx, 1] += f1 * weight
+                        acc[ly, lx, 2] += f2 * weight
+                        acc[ly, lx, 3] += f3 * weight
                         trans[ly, lx] = test_t
                         last[ly, lx] = k - start + 1
-                        vis_count[w, g] += 1
-                        vis_weight[w, g] += weight
+                        count += 1
+                        total += weight
+                vis_count[w, g] += count
+                vis_weight[w, g] += total
             out_feat[py0 : py1 + 1, px0 : px1 + 1] = acc
             out_t[py0 : py1 + 1, px0 : px1 + 1] = trans
             n_contrib[py0 : py1 + 1, px0 : px1 + 1] = last
 
 
-@numba.njit(cache=True, parallel=True, error_model="numpy")
-def _backward(means2d, conics, opac, feats, rect, offsets, ids, width, height, tile, ntx, n_workers, consts,
+@numba.njit(cache=True, parallel=True, error_model="numpy", fastmath=FASTMATH)
+def _backward(means2d, conics, opac, support, feats, rect, offsets, ids, width, height, tile, ntx, n_workers, consts,
               out_t, n_contrib, d_feat, d_t, g_mean, g_conic, g_opac, g_feat):  # fmt: skip
     n_tiles = len(offsets) - 1
-    n_ch = feats.shape[1]
+    n_ch = N_CHANNELS
     half, power_min, alpha_max, alpha_min, one = consts[0], consts[1], consts[2], consts[3], consts[5]
     coords = np.arange(max(width, height)).astype(feats.dtype)
     for w in numba.prange(n_workers):
@@ -172,15 +192,15 @@ def _backward(means2d, conics, opac, feats, rect, offsets, ids, width, height, t
             trans = t_final.copy()
             acc = np.zeros((th, tw, n_ch), dtype=feats.dtype)
             contrib = n_contrib[py0 : py1 + 1, px0 : px1 + 1]
-            feat_sum = np.zeros(n_ch)
             start = offsets[t]
             for k in range(start + contrib.max() - 1, start - 1, -1):
                 g = ids[k]
-                mx, my, a, b, c, o, r2, det = _load(g, means2d, conics, opac, alpha_min, power_min)
+                mx, my, a, b, c, o, r2, det = _load(g, means2d, conics, opac, support)
                 if r2 < 0:
                     continue
                 gmx = gmy = ga = gb = gc = go = 0.0
-                feat_sum[:] = 0.0
+                s0 = s1 = s2 = s3 = 0.0
+                f0, f1, f2, f3 = feats[g, 0], feats[g, 1], feats[g, 2], feats[g, 3]
                 for y in range(max(rect[g, 2], py0), min(rect[g, 3], py1) + 1):
                     dy = my - coords[y]
                     x0, x1 = _row_span(mx, a, b, c, det, r2, dy, max(rect[g, 0], px0), min(rect[g, 1], px1))
@@ -199,12 +219,20 @@ def _backward(means2d, conics, opac, feats, rect, offsets, ids, width, height, t
                         inv = one / (one - alpha)
                         t_i = trans[ly, lx] * inv
                         weight = alpha * t_i
-                        d_alpha = one - one
-                        for ch in range(n_ch):
-                            df = d_feat[y, x, ch]
-                            feat_sum[ch] += weight * df
-                            d_alpha += (feats[g, ch] - acc[ly, lx, ch]) * df
-                            acc[ly, lx, ch] += alpha * (feats[g, ch] - acc[ly, lx, ch])
+                        d0, d1, d2, d3 = d_feat[y, x, 0], d_feat[y, x, 1], d_feat[y, x, 2], d_feat[y, x, 3]
+                        s0 += weight * d0
+                        s1 += weight * d1
+                        s2 += weight * d2
+                        s3 += weight * d3
+                        e0 = f0 - acc[ly, lx, 0]  # this Gaussian's colour minus what lies behind it
+                        e1 = f1 - acc[ly, lx, 1]
+                        e2 = f2 - acc[ly, lx, 2]
+                        e3 = f3 - acc[ly, lx, 3]
+                        d_alpha = e0 * d0 + e1 * d1 + e2 * d2 + e3 * d3
+                        acc[ly, lx, 0] += alpha * e0
+                        acc[ly, lx, 1] += alpha * e1
+                        acc[ly, lx, 2] += alpha * e2
+                        acc[ly, lx, 3] += alpha * e3
                         d_alpha = d_alpha * t_i - t_final[ly, lx] * inv * d_t[y, x]
                         trans[ly, lx] = t_i
                         if o * gauss < alpha_max:  # no gradient through the clamp
@@ -221,8 +249,10 @@ def _backward(means2d, conics, opac, feats, rect, offsets, ids, width, height, t
                 g_conic[w, g, 1] += gb
                 g_conic[w, g, 2] += gc
                 g_opac[w, g] += go
-                for ch in range(n_ch):
-                    g_feat[w, g, ch] += feat_sum[ch]
+                g_feat[w, g, 0] += s0
+                g_feat[w, g, 1] += s1
+                g_feat[w, g, 2] += s2
+                g_feat[w, g, 3] += s3
 
 
 def _pixel_rects(means2d: np.ndarray, extents: np.ndarray, valid: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -242,6 +272,8 @@ class _Rasterize(torch.autograd.Function):
     @staticmethod
     def forward(ctx, means2d, conics, opacities, features, rect, order, width, height):
         dev = means2d.device
+        if features.shape[1] != N_CHANNELS:
+            raise ShapeError(f"the kernels blend {N_CHANNELS} channels (RGB, depth), got {features.shape[1]}")
         arrays = [x.detach().cpu().contiguous().numpy() for x in (means2d, conics, opacities, features)]
         m2, cn, op, ft = arrays
         rect_np, order_np = rect.numpy(), order.numpy()
@@ -255,9 +287,11 @@ class _Rasterize(torch.autograd.Function):
         vis_count = np.zeros((n_workers, n), dtype=np.int64)
         vis_weight = np.zeros((n_workers, n), dtype=np.float64)
         consts = np.array([0.5, POWER_MIN, ALPHA_MAX, ALPHA_MIN, T_MIN, 1.0], dtype=ft.dtype)
-        _forward(m2, cn, op, ft, rect_np, offsets, ids, width, height, TILE, ntx, n_workers, consts,
+        support = np.empty((n, 2), dtype=ft.dtype)
+        _prepare(cn, op, consts[3], consts[1], support)
+        _forward(m2, cn, op, support, ft, rect_np, offsets, ids, width, height, TILE, ntx, n_workers, consts,
                  out_feat, out_t, n_contrib, vis_count, vis_weight)  # fmt: skip
-        ctx.saved = (m2, cn, op, ft, rect_np, offsets, ids, width, height, ntx, n_workers, out_t, n_contrib)
+        ctx.saved = (m2, cn, op, support, ft, rect_np, offsets, ids, width, height, ntx, n_workers, out_t, n_contrib)
         ctx.device = dev
         count = torch.from_numpy(vis_count.sum(0))
         weight = torch.from_numpy(vis_weight.sum(0)).to(features.dtype)
@@ -266,7 +300,7 @@ class _Rasterize(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, d_feat, d_t, _d_count, _d_weight):
-        m2, cn, op, ft, rect_np, offsets, ids, width, height, ntx, n_workers, out_t, n_contrib = ctx.saved
+        m2, cn, op, support, ft, rect_np, offsets, ids, width, height, ntx, n_workers, out_t, n_contrib = ctx.saved
         n, n_ch = ft.shape
         dt = ft.dtype
         g_mean = np.zeros((n_workers, n, 2), dtype=dt)
@@ -276,7 +310,7 @@ class _Rasterize(torch.autograd.Function):
         d_feat = np.ascontiguousarray(d_feat.detach().cpu().numpy(), dtype=dt)
         d_t = np.ascontiguousarray(d_t.detach().cpu().numpy(), dtype=dt)
         consts = np.array([0.5, POWER_MIN, ALPHA_MAX, ALPHA_MIN, T_MIN, 1.0], dtype=dt)
-        _backward(m2, cn, op, ft, rect_np, offsets, ids, width, height, TILE, ntx, n_workers, consts,
+        _backward(m2, cn, op, support, ft, rect_np, offsets, ids, width, height, TILE, ntx, n_workers, consts,
                   out_t, n_contrib, d_feat, d_t, g_mean, g_conic, g_opac, g_feat)  # fmt: skip
         grads = [torch.from_numpy(x.sum(0)).to(ctx.device) for x in (g_mean, g_conic, g_opac, g_feat)]
         return (*grads, None, None, None, None)
