@@ -50,10 +50,10 @@ def foot_contacts_2d(
         raise ShapeError(f"keypoints must be (T, {len(COCO23_NAMES)}, 3), got {keypoints.shape}")
     t = len(keypoints)
     conf = keypoints[..., 2] >= min_confidence
-    ys = np.where(conf, keypoints[..., 1], np.nan)
-    with np.errstate(all="ignore"):
-        extent = np.nanmax(ys, axis=1) - np.nanmin(ys, axis=1)
-    extent = extent[np.isfinite(extent) & (extent > 0)]
+    seen = conf.any(axis=1)
+    ys = np.where(conf, keypoints[..., 1], np.nan)[seen]
+    extent = np.nanmax(ys, axis=1) - np.nanmin(ys, axis=1) if len(ys) else np.zeros(0)
+    extent = extent[extent > 0]
     height = float(np.median(extent)) if len(extent) else 1.0
     limit = threshold * max(height, 1.0)
     out = np.zeros((t, 2), dtype=bool)
