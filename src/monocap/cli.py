@@ -367,19 +367,20 @@ def bench_fit(
     suite: Suite = "static",
     seed: int = 0,
     synth_dir: Path = Path("out/synth"),
-    sources: tuple[Literal["gt", "noisy"], ...] = ("gt", "noisy"),
+    sources: tuple[Literal["gt", "noisy", "mediapipe"], ...] = ("gt", "noisy"),
     stage_iterations: int = 15,
     out: Path | None = None,
 ) -> None:
-    """Score the fitter (work in progress) on a synthetic suite: per-frame baseline against temporal fitting,
-    from the suite's exact (gt) and simulated-noisy 2D detections; prints JSON with MPJPE, PA-MPJPE, PCK@150 mm,
+    """Score the fitter on a synthetic suite: per-frame baseline against temporal fitting, from the suite's
+    exact (gt) or simulated-noisy 2D detections, or MediaPipe's; prints JSON with MPJPE, PA-MPJPE, PCK@150 mm,
     AUC, acceleration error (mm) and frames/s.
 
     Args:
         suite: Synthetic suite (rendered first if missing).
         seed: Suite seed.
         synth_dir: Where suites are (or get) rendered.
-        sources: Which detections to fit: gt, noisy.
+        sources: Which detections to fit: gt (exact), noisy (simulated), mediapipe (MediaPipe on the rendered
+            frames, detected once and kept beside the sequence).
         stage_iterations: L-BFGS iterations per stage.
         out: Also write the JSON report to this file.
     """

@@ -1,5 +1,7 @@
 """The fitting benchmark behind ``monocap bench fit``: per-frame baseline against temporal fitting on a
-synthetic suite's ground-truth and simulated-noisy detections, scored on the 22 fitting joints."""
+synthetic suite's ground-truth (``gt``) and simulated-noisy (``noisy``) detections, or MediaPipe's on the
+rendered frames (``mediapipe``, detected once and kept as ``detections_mediapipe`` in the sequence's folder),
+scored on the 22 fitting joints."""
 
 from pathlib import Path
 
@@ -8,6 +10,18 @@ import torch
 
 from monocap.evaluate.metrics3d import joint_metrics
 from monocap.types import Detections
+
+
+def _detections(seq: Path, source: str) -> Detections:
+    """The sequence's ``gt`` / ``noisy`` detections, or MediaPipe's (detected on first use, then kept)."""
+    if source != "mediapipe" or (seq / "detections_mediapipe.json").is_file():
+        return Detections.load(seq / f"detections_{source}")
+    from monocap.detect.mediapipe_pose import detect_video
+    from monocap.video import open_video
+
+    det = detect_video(open_video(seq / "frames.mp4"), progress=False)
+    det.save(seq / "detections_mediapipe")
+    return det
 
 
 def benchmark_fitting(suite: str, seed: int, synth_dir: Path, sources: tuple[str, ...], stage_iterations: int) -> dict:
@@ -27,7 +41,7 @@ def benchmark_fitting(suite: str, seed: int, synth_dir: Path, sources: tuple[str
         names = list(gt["joint_names"])
         gt_joints = gt["joints_cam"][:, [names.index(f"{n}_joint") for n in body.joint_names]]
         for source in sources:
-            keypoints = Detections.load(seq / f"detections_{source}").keypoints
+            keypoints = _detections(seq, source).keypoints
             for temporal in (False, True):
                 config = FitConfig(temporal=temporal, stage_iterations=stage_iterations)
                 r = fit_sequence(keypoints, gt["K"], body, prior, config)
