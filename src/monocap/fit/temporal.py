@@ -292,7 +292,9 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
     run(None, [orient, transl], config.init_iterations)
     for stage in range(4):
         if stage == 1 and planted is not None and config.ground > 0:
-            plane = _initial_plane(forward()[1].keypoints[:, sole], planted)
+            with torch.no_grad():
+                feet_now = forward()[1].keypoints[:, sole]
+            plane = _initial_plane(feet_now, planted)
         run(stage, [orient, transl, body, shape_logit, *plane], config.stage_iterations)
     with torch.no_grad():
         pose, _ = forward()
