@@ -48,6 +48,11 @@ FOOT_NAMES: tuple[str, ...] = (
 )
 
 COCO23_NAMES: tuple[str, ...] = COCO17_NAMES + FOOT_NAMES
+#: The sole's ``coco23`` keypoints (those that touch the ground), left foot then right.
+SOLE_NAMES: tuple[tuple[str, ...], tuple[str, ...]] = (
+    ("left_big_toe", "left_small_toe", "left_heel"),
+    ("right_big_toe", "right_small_toe", "right_heel"),
+)
 LAYOUT_COCO23 = "coco23"
 LAYOUTS: dict[str, tuple[str, ...]] = {LAYOUT_COCO23: COCO23_NAMES, "coco17": COCO17_NAMES}
 

@@ -15,20 +15,13 @@ of the legs from frame to frame.
 from itertools import pairwise
 
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 
 from monocap.errors import ShapeError
-from monocap.layout import COCO23_NAMES
+from monocap.layout import COCO23_NAMES, SOLE_NAMES
 
-#: coco23 keypoints of each foot, left then right.
-FOOT_KEYPOINTS = (
-    ("left_ankle", "left_big_toe", "left_small_toe", "left_heel"),
-    ("right_ankle", "right_big_toe", "right_small_toe", "right_heel"),
-)
-#: The sole's keypoints (those that touch the ground), per foot.
-SOLE_KEYPOINTS = (
-    ("left_big_toe", "left_small_toe", "left_heel"),
-    ("right_big_toe", "right_small_toe", "right_heel"),
-)
+#: coco23 keypoints of each foot, left then right: the ankle and the sole.
+FOOT_KEYPOINTS = tuple((f"{side}_ankle", *sole) for side, sole in zip(("left", "right"), SOLE_NAMES, strict=True))
 
 
 def foot_contacts_2d(
@@ -82,14 +75,10 @@ def _smoothed(xy: np.ndarray, ok: np.ndarray, radius: int) -> np.ndarray:
     if radius <= 0:
         return xy
     w = ok.astype(float)
-    kernel = np.ones(2 * radius + 1)
-
-    def box(a):
-        return np.apply_along_axis(lambda v: np.convolve(v, kernel, mode="same"), 0, a)
-
-    num = box(xy * w[..., None])
-    den = box(w)[..., None]
-    return np.where(den > 0, num / np.maximum(den, 1e-12), xy)
+    size = 2 * radius + 1
+    num = uniform_filter1d(xy * w[..., None], size, axis=0, mode="constant")
+    den = uniform_filter1d(w, size, axis=0, mode="constant")[..., None]
+    return np.where(den > 1e-9, num / np.maximum(den, 1e-12), xy)
 
 
 def _close(flags: np.ndarray, gap: int) -> np.ndarray:

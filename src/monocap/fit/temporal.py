@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 from monocap.body.base import BodyModel
 from monocap.errors import MonocapError
-from monocap.fit.contacts import SOLE_KEYPOINTS, foot_contacts_2d
+from monocap.fit.contacts import foot_contacts_2d
 from monocap.fit.energy import (
     acceleration,
     balance,
@@ -42,7 +42,7 @@ from monocap.fit.energy import (
     velocity_friction,
 )
 from monocap.fit.ground import fit_ground_plane
-from monocap.layout import COCO23_NAMES
+from monocap.layout import COCO23_NAMES, SOLE_NAMES
 from monocap.priors.gmm import GMMPrior
 
 
@@ -242,10 +242,10 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
     torso = torch.zeros(len(COCO23_NAMES), dtype=dtype)
     torso[[COCO23_NAMES.index(n) for n in INIT_KEYPOINTS]] = 1
     n_obs = max(float((kp_obs[..., 2] > 0).sum()), 1.0)
-    sole = [COCO23_NAMES.index(n) for side in SOLE_KEYPOINTS for n in side]
+    sole = [COCO23_NAMES.index(n) for side in SOLE_NAMES for n in side]
     planted = None
     if config.temporal and contacts is not None and contacts.any():
-        planted = torch.as_tensor(np.repeat(contacts, len(SOLE_KEYPOINTS[0]), axis=1), dtype=dtype)  # (T, 6)
+        planted = torch.as_tensor(np.repeat(contacts, len(SOLE_NAMES[0]), axis=1), dtype=dtype)  # (T, 6)
     plane: list[torch.Tensor] = []
 
     def forward():

@@ -18,6 +18,7 @@ import torch
 from scipy.ndimage import uniform_filter1d
 
 from monocap.body.base import BodyModel
+from monocap.layout import COCO23_NAMES, SOLE_NAMES
 
 PROCEDURAL = ("walk", "turn", "wave", "squat", "jumping_jacks", "crouch")
 
@@ -194,7 +195,7 @@ def place_on_ground(model: BodyModel, shape: np.ndarray, raw: Procedural, air_to
         out = model(torch.as_tensor(raw.pose, dtype=model.dtype), torch.as_tensor(shape[None], dtype=model.dtype))
     kp = out.keypoints.double().numpy()  # pelvis at the origin, world orientation
     lowest = kp[:, 15:, 1].min(axis=1)
-    soles = (kp[:, [17, 19, 21]], kp[:, [18, 20, 22]])  # left, right: big toe, small toe, heel
+    soles = tuple(kp[:, [COCO23_NAMES.index(n) for n in names]] for names in SOLE_NAMES)  # left, right
     sole_low = np.stack([s[..., 1].min(axis=1) for s in soles], axis=1)  # (T, 2)
     anchor = np.stack([s[..., [0, 2]].mean(axis=1) for s in soles], axis=1)  # (T, 2, 2) horizontal
     stance = sole_low.argmin(axis=1)
