@@ -95,7 +95,7 @@ def test_initialization_finds_the_heading(anny_body):
         uv = cam[:, :2] / cam[:, 2:] * 600 + 320 - [0, 80]
         frames.append(np.concatenate([uv, np.ones((len(uv), 1))], 1))
     kp = np.stack(frames)
-    orient, transl = torso_init(kp, K, anny_body)
+    orient, transl, _ = torso_init(kp, K, anny_body)
     for yaw, rv in zip(yaws, orient, strict=True):
         got = (facing.inv() * Rotation.from_rotvec(rv)).apply([0, 0, 1.0])
         err = np.degrees(np.arccos(np.clip(got @ [np.sin(yaw), 0, np.cos(yaw)], -1, 1)))
@@ -106,8 +106,8 @@ def test_initialization_finds_the_heading(anny_body):
     head = [COCO23_NAMES.index(n) for n in ("nose", "left_eye", "right_eye", "left_ear", "right_ear")]
     centre = still[4, [5, 6], 0].mean()
     still[4, head, 0] = 2 * centre - still[4, head, 0]
-    o_f, _ = torso_init(still, K, anny_body)
-    o_t, _ = torso_init(still, K, anny_body, temporal=True)
+    o_f, _, _ = torso_init(still, K, anny_body)
+    o_t, _, _ = torso_init(still, K, anny_body, temporal=True)
     assert not np.allclose(o_f[4], o_f[3], atol=1e-3)  # the per-frame choice follows the mirrored head
     assert np.allclose(o_t, o_t[0], atol=1e-9)
 

@@ -670,7 +670,8 @@ def demo(video: Pos[Path], out: Path = Path("out/demo")) -> None:
 
 def train_prior(components: int = 8, seed: int = 0, out: Path | None = None) -> None:
     """Train the Gaussian-mixture pose prior on the train clips of data/mocap/split.json (never the score
-    clips), retargeted to Anny's fitting skeleton at 30 fps, and save it (default: data/priors/anny_gmm8.npz).
+    clips), retargeted to Anny's fitting skeleton at 30 fps, with their mirror images and the covariance ridge
+    chosen by leaving one train clip out, and save it (default: data/priors/anny_gmm8.npz).
 
     Args:
         components: Mixture components.
@@ -679,7 +680,9 @@ def train_prior(components: int = 8, seed: int = 0, out: Path | None = None) -> 
     """
     from monocap.priors.gmm import default_prior_path, train_pose_prior
 
-    prior, n = train_pose_prior(k=components, seed=seed)
+    prior, n, scores = train_pose_prior(k=components, seed=seed)
+    for ridge, score in scores.items():
+        print(f"ridge {ridge:g}: held-out log-likelihood {score:.1f} per pose (leave one train clip out)")
     path = prior.save(out or default_prior_path("anny"))
     print(f"wrote {path}: {components} components over {prior.dim} dims from {n} poses ({prior.source})")
 

@@ -353,6 +353,8 @@ class Motion(_Record):
     K: optional (3, 3) intrinsics of the camera the motion was fitted in.
     vertices_cam: optional (T, V, 3) float32 body-model vertices in the camera frame, metres.
     faces: optional (F, 3) int64 triangles of the vertices.
+    observed: optional (T,) bool, whether the person was detected in the frame (their torso keypoints); the
+    fit fills the other frames from their neighbours (held still before the first and after the last).
     """
 
     KIND: ClassVar[str] = "motion"
@@ -366,6 +368,7 @@ class Motion(_Record):
         "K",
         "vertices_cam",
         "faces",
+        "observed",
     )
 
     body_model: str
@@ -380,9 +383,13 @@ class Motion(_Record):
     K: np.ndarray | None = None
     vertices_cam: np.ndarray | None = None
     faces: np.ndarray | None = None
+    observed: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t = len(self.pose)
+        if self.observed is not None:
+            check_shape("observed", self.observed, (t,))
+            object.__setattr__(self, "observed", np.asarray(self.observed, dtype=bool))
         if self.vertices_cam is not None:
             check_shape("vertices_cam", self.vertices_cam, (t, None, 3))
             if self.faces is None:

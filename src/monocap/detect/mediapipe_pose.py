@@ -4,6 +4,10 @@ One ``Pose`` instance per stream, in video (tracking) mode with segmentation on.
 small in the frame (box height under ``small_fraction`` of the image height), a second stream runs on a
 fixed-size square crop around the person's box from the previous frame and its landmarks and mask are mapped
 back; the crop result is kept when its mean confidence is at least the full frame's.
+
+One person: the first person tracked is followed (``monocap.detect.identity``). When the tracker's detection
+is someone else (it jumped away from the person's box and the clothes differ), a crop around the person's last
+box is tried; when that fails too, the frame has no detection (confidence 0) rather than another person's.
 """
 
 import contextlib
@@ -15,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from monocap.detect.blazepose import blazepose_to_coco23
+from monocap.detect.identity import IdentityGate, person_box
 from monocap.errors import MonocapError
 from monocap.layout import LAYOUT_COCO23
 from monocap.types import Detections, Video
@@ -38,6 +43,8 @@ class DetectConfig:
     person in overlapping square tiles of ``search_tile`` x the image height (the full-frame detector misses
     people under about a fifth of the image height).
     masks: keep the person mask of every frame; mask_threshold: on MediaPipe's soft mask.
+    one_person: follow the first person tracked and drop detections of anyone else; recover_frames: for this
+    many frames after losing the person, look for them in a crop around their last box.
     """
 
     min_detection_confidence: float = 0.5
@@ -50,6 +57,8 @@ class DetectConfig:
     mask_threshold: float = 0.5
     search_every: int = 10
     search_tile: float = 0.55
+    one_person: bool = True
+    recover_frames: int = 30
 
 
 def _new_pose(config: DetectConfig, static: bool = False):
@@ -79,14 +88,6 @@ def _landmarks(result, width: int, height: int) -> np.ndarray | None:
     return np.array([[p.x * width, p.y * height, p.visibility] for p in lm], dtype=np.float64)
 
 
-def _box(keypoints: np.ndarray, min_conf: float = 0.3) -> tuple[float, float, float, float] | None:
-    good = keypoints[keypoints[:, 2] > min_conf]
-    if len(good) < 4:
-        return None
-    (x0, y0), (x1, y1) = good[:, :2].min(0), good[:, :2].max(0)
-    return float(x0), float(y0), float(x1), float(y1)
-
-
 class _Tracker:
     """Holds the MediaPipe streams of one video and the state that links frames."""
 
@@ -97,6 +98,7 @@ class _Tracker:
         self.search = None
         self.box: tuple[float, float, float, float] | None = None
         self.frame = 0
+        self.gate = IdentityGate() if config.one_person else None
 
     def close(self) -> None:
         for pose in (self.full, self.crop, self.search):
@@ -104,9 +106,9 @@ class _Tracker:
                 with contextlib.suppress(ValueError):
                     pose.close()
 
-    def _crop_transform(self) -> np.ndarray:
-        """2x3 affine taking frame pixels to crop pixels, for the current box."""
-        x0, y0, x1, y1 = self.box
+    def _crop_transform(self, box) -> np.ndarray:
+        """2x3 affine taking frame pixels to crop pixels, for a box (x0, y0, x1, y1)."""
+        x0, y0, x1, y1 = box
         side = max(x1 - x0, y1 - y0) * self.config.crop_margin
         side = max(side, 32.0)
         cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
@@ -114,8 +116,6 @@ class _Tracker:
         return np.array([[s, 0, self.config.crop_size / 2 - s * cx], [0, s, self.config.crop_size / 2 - s * cy]])
 
     def step(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        import cv2
-
         size = (self.width, self.height)
         result = self.full.process(frame)
         lm = _landmarks(result, self.width, self.height)
@@ -125,31 +125,60 @@ class _Tracker:
             mask = result.segmentation_mask > self.config.mask_threshold
         small = self.box is not None and (self.box[3] - self.box[1]) < self.config.small_fraction * self.height
         if self.config.crop_small and small:
-            if self.crop is None:
-                self.crop = _new_pose(self.config)
-            affine = self._crop_transform()
-            n = self.config.crop_size
-            patch = cv2.warpAffine(frame, affine, (n, n), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-            r = self.crop.process(patch)
-            lm_crop = _landmarks(r, n, n)
-            if lm_crop is not None:
-                inv = cv2.invertAffineTransform(affine)
-                xy = lm_crop[:, :2] @ inv[:, :2].T + inv[:, 2]
-                candidate = blazepose_to_coco23(np.c_[xy, lm_crop[:, 2]], size)
-                if candidate[:, 2].mean() >= keypoints[:, 2].mean():
-                    keypoints = candidate
-                    if self.config.masks and r.segmentation_mask is not None:
-                        back = cv2.warpAffine(
-                            r.segmentation_mask, inv, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
-                        )
-                        mask = back > self.config.mask_threshold
+            found = self._in_crop(frame, self.box)
+            if found is not None and found[0][:, 2].mean() >= keypoints[:, 2].mean():
+                keypoints, mask = found
         if self.config.crop_small and (keypoints[:, 2] > 0.3).sum() < 4 and self.frame % self.config.search_every == 0:
             found = self._search(frame)
             if found is not None:
                 keypoints = found
-        box = _box(keypoints)
-        self.box = box if box is not None else None
+        if self.gate is not None:
+            keypoints, mask = self._main_person(frame, keypoints, mask)
+            self.box = self.gate.box if self.gate.lost == 0 else None
+        else:
+            self.box = person_box(keypoints)
         self.frame += 1
+        return keypoints, mask
+
+    def _main_person(self, frame, keypoints, mask):
+        """The detection if it is the main person; else theirs in a crop around their last box, if found
+        there; else no detection."""
+        gate = self.gate
+        if gate.check(frame, keypoints):
+            gate.commit()
+            return keypoints, mask
+        if gate.box is not None and gate.lost < self.config.recover_frames:
+            found = self._in_crop(frame, gate.box)
+            if found is not None and gate.check(frame, found[0]):
+                gate.commit()
+                return found
+        gate.miss()
+        return np.zeros_like(keypoints), None
+
+    def _in_crop(self, frame: np.ndarray, box) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """The crop stream on a square crop around ``box``: (keypoints (23, 3), mask or None) in frame
+        pixels, or None when it finds nobody."""
+        import cv2
+
+        if self.crop is None:
+            self.crop = _new_pose(self.config)
+        size = (self.width, self.height)
+        affine = self._crop_transform(box)
+        n = self.config.crop_size
+        patch = cv2.warpAffine(frame, affine, (n, n), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        r = self.crop.process(patch)
+        lm_crop = _landmarks(r, n, n)
+        if lm_crop is None:
+            return None
+        inv = cv2.invertAffineTransform(affine)
+        xy = lm_crop[:, :2] @ inv[:, :2].T + inv[:, 2]
+        keypoints = blazepose_to_coco23(np.c_[xy, lm_crop[:, 2]], size)
+        mask = None
+        if self.config.masks and r.segmentation_mask is not None:
+            back = cv2.warpAffine(
+                r.segmentation_mask, inv, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+            )
+            mask = back > self.config.mask_threshold
         return keypoints, mask
 
     def _search(self, frame: np.ndarray) -> np.ndarray | None:

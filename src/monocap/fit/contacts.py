@@ -31,6 +31,7 @@ def foot_contacts_2d(
     min_confidence: float = 0.3,
     smooth: int = 2,
     close_gaps: int = 3,
+    per_point: bool = False,
 ) -> np.ndarray:
     """(T, 23, 3) ``coco23`` keypoints (pixels + confidence) -> (T, 2) bool contacts of the left and right foot.
 
@@ -49,10 +50,12 @@ def foot_contacts_2d(
     extent = extent[extent > 0]
     height = float(np.median(extent)) if len(extent) else 1.0
     limit = threshold * max(height, 1.0)
-    out = np.zeros((t, 2), dtype=bool)
+    groups = FOOT_KEYPOINTS if not per_point else tuple((n,) for side in SOLE_NAMES for n in side)
+    out = np.zeros((t, len(groups)), dtype=bool)
     if t <= window:
         return out
-    for side, names in enumerate(FOOT_KEYPOINTS):
+    need = 2 if not per_point else 1
+    for g, names in enumerate(groups):
         idx = [COCO23_NAMES.index(n) for n in names]
         xy, ok = _smoothed(keypoints[:, idx, :2], conf[:, idx], smooth), conf[:, idx]
         for i in range(t):
@@ -61,12 +64,12 @@ def foot_contacts_2d(
                 if a == b:
                     continue
                 both = ok[a] & ok[b]
-                if both.sum() < 2:
+                if both.sum() < need:
                     halves.append(np.inf)
                 else:
                     halves.append(float(np.median(np.linalg.norm(xy[b, both] - xy[a, both], axis=-1))))
-            out[i, side] = ok[i].sum() >= 2 and max(halves) < limit
-        out[:, side] = _close(out[:, side], close_gaps)
+            out[i, g] = ok[i].sum() >= need and max(halves) < limit
+        out[:, g] = _close(out[:, g], close_gaps)
     return out
 
 

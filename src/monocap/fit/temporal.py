@@ -89,12 +89,15 @@ class FitConfig:
     joint_limits: float = 300.0
     acceleration: float = 4.0e5
     root_acceleration: float = 2.0e5
+    #: Per-stage factor on the smoothness terms (acceleration, friction, root acceleration): weak while the
+    #: pose is still far off, so that each frame first moves towards its own evidence.
+    temporal_ramp: tuple[float, ...] = (0.1, 0.3, 1.0, 1.0)
     friction_visible: float = 0.0
     friction_occluded: float = 2.0e4
     confidence_threshold: float = 0.3
     #: Contact terms (temporal mode): planted feet (``monocap.fit.contacts``) keep still, and lie on a
     #: ground plane fitted with the motion from the second stage on.
-    contact_sliding: float = 1.0e6
+    contact_sliding: float = 1.0e5
     ground: float = 1.0e5
     #: Static balance (temporal mode, with the ground plane): the pelvis over the planted feet, and the
     #: ground's normal kept near the camera's up (-Y): cameras are seldom tilted far.
@@ -111,13 +114,14 @@ class FitConfig:
 @dataclass(frozen=True)
 class FitResult:
     """pose (T, J, 3): ``pose[:, 0]`` in the camera frame; shape (T, S); translation (T, 3) camera frame;
-    seconds; losses: the final energy per stage of the last window."""
+    seconds; losses: the final energy per stage of the last window; terms: its final energy term by term."""
 
     pose: np.ndarray
     shape: np.ndarray
     translation: np.ndarray
     seconds: float
     losses: list = field(default_factory=list)
+    terms: dict = field(default_factory=dict)
 
 
 def _evidence_index(joint_names):
@@ -163,22 +167,29 @@ def _viterbi(cost: np.ndarray, transition: np.ndarray) -> np.ndarray:
     return path
 
 
+def observed_frames(keypoints: np.ndarray, min_conf: float = 0.2) -> np.ndarray:
+    """(T, 23, 3) keypoints -> (T,) bool: the frames whose four torso keypoints are detected."""
+    torso = [COCO23_NAMES.index(n) for n in TORSO]
+    return (keypoints[:, torso, 2] > min_conf).all(axis=1)
+
+
 def torso_init(
     keypoints: np.ndarray, K: np.ndarray, model: BodyModel, temporal: bool = False, switch_cost: float = 0.5
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame global orientation (T, 3) and pelvis translation (T, 3), camera frame, from the torso and head.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-frame global orientation (T, 3) and pelvis translation (T, 3), camera frame, and body pose
+    (T, J - 1, 3), from the torso and head.
 
     Each orientation hypothesis (``_hypotheses``: 12 headings x 2 trunk leans) places the rest pose's
-    ``INIT_KEYPOINTS``; a weak-perspective fit in closed form (scale s and image offset, confidence-weighted)
-    scores it by the share of the keypoints' spread it leaves unexplained, and gives the depth f / s and the
+    ``INIT_KEYPOINTS``; a lean bends the body at the hips (``leaning_body``), so the legs stay upright. A
+    weak-perspective fit in closed form (scale s and image offset, confidence-weighted) scores each
+    hypothesis by the share of the keypoints' spread it leaves unexplained, and gives the depth f / s and the
     pelvis position. The per-frame mode keeps each frame's best hypothesis (SMPLify's "try the flip" taken
     to 24 hypotheses); the temporal mode takes the cheapest path through the hypotheses (Viterbi), where
     changing orientation between frames costs ``switch_cost`` times the squared angle (radians), so that
     the heading cannot flip from frame to frame. Frames without the four torso keypoints take the nearest
     frame's values."""
     idx = [COCO23_NAMES.index(n) for n in INIT_KEYPOINTS]
-    torso = [COCO23_NAMES.index(n) for n in TORSO]
-    ok = (keypoints[:, torso, 2] > 0.2).all(axis=1)
+    ok = observed_frames(keypoints)
     if not ok.any():
         raise FitError("cannot fit: no frame has the four torso keypoints (shoulders and hips) detected")
     with torch.no_grad():
@@ -210,13 +221,24 @@ def torso_init(
     t = len(keypoints)
     orient = np.zeros((t, 3))
     transl = np.zeros((t, 3))
+    lean = np.zeros(t)
     orient[ok] = hyps[choice].as_rotvec()
+    lean[ok] = np.array([lean for _ in INIT_YAWS for lean in INIT_LEANS])[choice]
     transl[ok] = np.concatenate([centre * z[:, None], z[:, None]], axis=1)
     good = np.nonzero(ok)[0]
     for i in np.nonzero(~ok)[0]:
         j = good[np.argmin(np.abs(good - i))]
-        orient[i], transl[i] = orient[j], transl[j]
-    return orient, transl
+        orient[i], transl[i], lean[i] = orient[j], transl[j], lean[j]
+    return orient, transl, leaning_body(lean, model.joint_names)
+
+
+def leaning_body(lean: np.ndarray, joint_names: tuple[str, ...]) -> np.ndarray:
+    """(T,) trunk leans (radians, forward) -> (T, J - 1, 3) body poses whose hips flex by the lean, so that a
+    pelvis turned forward by it keeps its legs upright: a person bowing, not falling."""
+    body = np.zeros((len(lean), len(joint_names) - 1, 3))
+    for side in ("left", "right"):
+        body[:, joint_names.index(f"{side}_hip") - 1, 0] = -lean  # negative about x flexes the hip
+    return body
 
 
 def _lbfgs(params, closure, iterations: int) -> None:
@@ -254,40 +276,56 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
         out = model(pose, shape, transl)
         return pose, out
 
-    losses = []
+    losses, final_terms = [], {}
 
     def run(stage: int | None, params, iterations):
-        def closure():
+        def closure(report=False):
             if torch.is_grad_enabled():
                 for p in params:
                     p.grad = None
             pose, out = forward()
             obs = kp_obs if stage is not None else torch.cat([kp_obs[..., :2], kp_obs[..., 2:] * torso[:, None]], -1)
-            e = reprojection(out.keypoints, obs, k, config.sigma).sum() / n_obs * 1000.0
+            terms = {"reprojection": reprojection(out.keypoints, obs, k, config.sigma).sum() / n_obs * 1000.0}
             if stage is not None:
-                e = e + config.pose_prior[stage] * prior.energy(body.reshape(t, -1)).mean()
-                e = e + config.shape_prior[stage] * shape_logit.square().sum() / shape_logit.shape[0]
-                e = e + config.joint_limits * joint_limits(pose, names).mean()
+                terms["pose_prior"] = config.pose_prior[stage] * prior.energy(body.reshape(t, -1)).mean()
+                terms["shape_prior"] = config.shape_prior[stage] * shape_logit.square().sum() / shape_logit.shape[0]
+                terms["joint_limits"] = config.joint_limits * joint_limits(pose, names).mean()
                 if config.temporal:
                     rel = out.joints - out.joints[:, :1]
-                    e = e + config.acceleration * acceleration(rel).sum() / t
-                    e = e + velocity_friction(rel, friction_w).sum() / t
-                    e = e + config.root_acceleration * acceleration(transl).sum() / t
+                    ramp = config.temporal_ramp[stage]
+                    terms["acceleration"] = ramp * config.acceleration * acceleration(rel).sum() / t
+                    # the pelvis row of rel is zero: its friction weight goes to the root's path instead, which
+                    # holds an unseen person still rather than letting them drift on at their last velocity
+                    terms["friction"] = (
+                        ramp
+                        * (
+                            velocity_friction(rel, friction_w) + velocity_friction(transl[:, None], friction_w[:, :1])
+                        ).sum()
+                        / t
+                    )
+                    terms["root_acceleration"] = ramp * config.root_acceleration * acceleration(transl).sum() / t
                     if planted is not None:
                         feet = out.keypoints[:, sole]
-                        e = e + config.contact_sliding * contact_sliding(feet, planted).sum() / t
+                        terms["contact_sliding"] = config.contact_sliding * contact_sliding(feet, planted).sum() / t
                         if plane:
-                            e = e + config.ground * ground_distance(feet, planted, *plane).sum() / t
-                            e = e + config.balance * balance(out.joints[:, 0], feet, planted, plane[0]).sum() / t
+                            terms["ground"] = config.ground * ground_distance(feet, planted, *plane).sum() / t
+                            terms["balance"] = (
+                                config.balance * balance(out.joints[:, 0], feet, planted, plane[0]).sum() / t
+                            )
                             up = plane[0] / plane[0].norm()
-                            e = e + config.level * (1 + up[1]).square()
+                            terms["level"] = config.level * (1 + up[1]).square()
+            if report:
+                return {n: float(v) for n, v in terms.items()}
+            e = sum(terms.values())
             if e.requires_grad:
                 e.backward()
             return e
 
         _lbfgs(params, closure, iterations)
         with torch.no_grad():
-            losses.append(float(closure()))
+            final_terms.clear()
+            final_terms.update(closure(report=True))
+            losses.append(sum(final_terms.values()))
 
     run(None, [orient, transl], config.init_iterations)
     for stage in range(4):
@@ -304,6 +342,7 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
         shape.numpy().astype(np.float64),
         transl.detach().numpy().astype(np.float64),
         losses,
+        dict(final_terms),
     )
 
 
@@ -324,22 +363,22 @@ def fit_sequence(
     config = config or FitConfig()
     start = time.perf_counter()
     t = len(keypoints)
-    orient0, transl0 = torso_init(keypoints, K, model, temporal=config.temporal)
+    orient0, transl0, body0 = torso_init(keypoints, K, model, temporal=config.temporal)
     contacts = foot_contacts_2d(keypoints) if config.temporal else None
     nj = model.num_joints
     if not config.temporal:
-        pose, shape, transl, losses = _fit_window(
+        pose, shape, transl, losses, terms = _fit_window(
             model,
             prior,
             keypoints,
             K,
             orient0,
             transl0,
-            np.zeros((t, nj - 1, 3)),
+            body0,
             np.zeros((t, model.shape_dim)),
             config,
         )
-        return FitResult(pose, shape, transl, time.perf_counter() - start, losses)
+        return FitResult(pose, shape, transl, time.perf_counter() - start, losses, terms)
     pose = np.zeros((t, nj, 3))
     shape = np.zeros((t, model.shape_dim))
     transl = np.zeros((t, 3))
@@ -351,13 +390,13 @@ def fit_sequence(
         end = min(t, begin + config.window)
         n = end - begin
         init_orient, init_transl = orient0[begin:end].copy(), transl0[begin:end].copy()
-        init_body = np.zeros((n, nj - 1, 3))
+        init_body = body0[begin:end].copy()
         if begin > 0:  # warm start: overlapping frames from the previous window, the rest from its last frame
             ov = min(config.overlap, n)
             init_orient[:ov], init_transl[:ov] = pose[begin : begin + ov, 0], transl[begin : begin + ov]
             init_body[:ov] = pose[begin : begin + ov, 1:]
             init_body[ov:] = pose[begin + ov - 1, 1:]
-        p, s, tr, losses = _fit_window(
+        p, s, tr, losses, terms = _fit_window(
             model,
             prior,
             keypoints[begin:end],
@@ -376,4 +415,4 @@ def fit_sequence(
             break
         begin += step
     bar.close()
-    return FitResult(pose, shape, transl, time.perf_counter() - start, losses)
+    return FitResult(pose, shape, transl, time.perf_counter() - start, losses, terms)

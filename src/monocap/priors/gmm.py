@@ -8,7 +8,10 @@ The pose vector is the fitting skeleton's local joint rotations without the glob
 
 with P_k = Sigma_k^-1 and c the minimum of the constant part, so a pose at the best component's mean has
 energy 0. Training (:func:`fit_gmm`) is plain EM with k-means++ initialisation and a ridge on the
-covariances; :func:`train_pose_prior` reads the split's train clips only.
+covariances; :func:`train_pose_prior` reads the split's train clips only, adds their mirror images, and picks
+the ridge by leaving one training clip out at a time (:func:`choose_ridge`): with a few thousand poses in 63
+dimensions, a small ridge makes a prior that knows only its training clips (every unseen pose, the rest pose
+included, costs hundreds).
 """
 
 from dataclasses import dataclass
@@ -111,26 +114,74 @@ def fit_gmm(x: np.ndarray, k: int = 8, iterations: int = 100, ridge: float = 1e-
     return weights, means, cov
 
 
-def train_pose_prior(k: int = 8, seed: int = 0, stride: int = 1):
-    """Retarget the split's *train* clips to Anny and fit the mixture. Returns a :class:`GMMPrior`."""
+def mirror_body_pose(pose_body: np.ndarray, joint_names: tuple[str, ...]) -> np.ndarray:
+    """(..., J, 3) local joint rotations (rotation vectors) of the joints ``joint_names`` -> the left-right
+    mirror image of the pose: left and right joints swap, and the rotations about the body's up (y) and
+    forward (z) axes change sign (the skeleton's rest frames are mirror-symmetric)."""
+    other = [n.replace("left", "@").replace("right", "left").replace("@", "right") for n in joint_names]
+    swap = [joint_names.index(n) for n in other]
+    return pose_body[..., swap, :] * np.array([1.0, -1.0, -1.0])
+
+
+def log_likelihood(x: np.ndarray, weights: np.ndarray, means: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """(N, D) points -> (N,) log densities under the full mixture."""
+    log_p = np.empty((len(x), len(weights)))
+    for j in range(len(weights)):
+        _, logdet = np.linalg.slogdet(cov[j])
+        d = x - means[j]
+        maha = (d * np.linalg.solve(cov[j], d.T).T).sum(1)
+        log_p[:, j] = np.log(weights[j]) - 0.5 * (logdet + maha + x.shape[1] * np.log(2 * np.pi))
+    top = log_p.max(1, keepdims=True)
+    return top[:, 0] + np.log(np.exp(log_p - top).sum(1))
+
+
+#: Candidate covariance ridges (radians^2) for the leave-one-clip-out choice.
+RIDGES = (1e-3, 3e-3, 1e-2, 3e-2, 1e-1)
+
+
+def choose_ridge(clips: list[np.ndarray], k: int, seed: int = 0, ridges=RIDGES) -> tuple[float, dict]:
+    """The covariance ridge with the best held-out likelihood, leaving out each training clip in turn (train
+    clips only; the score clips never enter). clips: a list of (N_i, D) pose arrays. Returns the ridge and
+    {ridge: mean held-out log-likelihood per pose}."""
+    if len(clips) < 2:
+        raise ValueError("choosing the ridge by leaving a clip out needs at least two training clips")
+    scores = {}
+    for ridge in ridges:
+        held = []
+        for i, clip in enumerate(clips):
+            rest = np.concatenate([c for j, c in enumerate(clips) if j != i])
+            weights, means, cov = fit_gmm(rest, k=k, ridge=ridge, seed=seed)
+            held.append(log_likelihood(clip, weights, means, cov).mean())
+        scores[ridge] = float(np.mean(held))
+    return max(scores, key=scores.get), scores
+
+
+def train_pose_prior(k: int = 8, seed: int = 0, stride: int = 1, ridge: float | None = None):
+    """Retarget the split's *train* clips to Anny, add each pose's mirror image, and fit the mixture, with the
+    covariance ridge chosen by :func:`choose_ridge` unless given. Returns a :class:`GMMPrior`, the number of
+    poses and the held-out scores per ridge ({} when the ridge was given)."""
     from monocap.body import load_body_model
     from monocap.mocap.bvh import read_bvh
     from monocap.mocap.retarget import retarget_bvh
     from monocap.mocap.split import load_split
 
     body = load_body_model("anny")
+    names = tuple(body.joint_names[1:])
     split = load_split()
-    poses = []
+    clips = []
     for path in split.paths("train"):
         motion = retarget_bvh(read_bvh(path), body, np.full(body.shape_dim, 0.5), fps=30.0, name=path.stem)
-        poses.append(motion.pose[::stride, 1:].reshape(len(motion.pose[::stride]), -1))
-    x = np.concatenate(poses)
-    weights, means, cov = fit_gmm(x, k=k, seed=seed)
+        pose = motion.pose[::stride, 1:]
+        clips.append(np.concatenate([pose, mirror_body_pose(pose, names)]).reshape(2 * len(pose), -1))
+    scores = {}
+    if ridge is None:
+        ridge, scores = choose_ridge(clips, k, seed)
+    x = np.concatenate(clips)
+    weights, means, cov = fit_gmm(x, k=k, seed=seed, ridge=ridge)
     precisions = np.linalg.inv(cov)
     log_norm = -np.log(weights) + 0.5 * np.linalg.slogdet(cov)[1]
-    return GMMPrior(
-        weights, means, precisions, log_norm, tuple(body.joint_names[1:]), "train: " + ", ".join(split.train)
-    ), len(x)
+    source = f"train: {', '.join(split.train)} and their mirror images; ridge {ridge:g}"
+    return GMMPrior(weights, means, precisions, log_norm, names, source), len(x), scores
 
 
 def default_prior_path(body_model: str = "anny") -> Path:

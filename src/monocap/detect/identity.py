@@ -1,0 +1,154 @@
+"""Keeping the detector on one person: the main person of a video is the first one tracked.
+
+A single-person tracker (MediaPipe's) jumps to whoever is most visible when its person is hidden or leaves,
+and nothing in its output says so. Two cues tell the same person from another:
+
+- **Where**: between consecutive frames a person's box moves by a fraction of its height (``box_jump``).
+- **What they wear**: the colours of the torso and of the legs (``appearance``: hue-saturation-value
+  histograms of the regions between the shoulder, hip and knee keypoints), compared by the Bhattacharyya
+  coefficient (``similarity``, 1 for identical histograms).
+
+:class:`IdentityGate` combines them: a detection near the previous frame's box is the same person unless its
+clothes clearly differ; a detection elsewhere (a jump), or after frames without the person, is the same person
+only if its clothes match the reference, the running mean of the person's accepted appearances. When in doubt
+the frame gets no detection: a gap is filled by the fit, another person's pose is not.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from monocap.layout import COCO23_NAMES
+
+_SHOULDERS = [COCO23_NAMES.index(n) for n in ("left_shoulder", "right_shoulder")]
+_HIPS = [COCO23_NAMES.index(n) for n in ("left_hip", "right_hip")]
+_KNEES = [COCO23_NAMES.index(n) for n in ("left_knee", "right_knee")]
+#: Histogram bins of hue, saturation and value.
+BINS = (8, 4, 4)
+_N = BINS[0] * BINS[1] * BINS[2]
+
+
+def person_box(keypoints: np.ndarray, min_conf: float = 0.3) -> tuple[float, float, float, float] | None:
+    """(23, 3) keypoints -> the box (x0, y0, x1, y1) of the confident ones, pixels; None with fewer than 4."""
+    good = keypoints[keypoints[:, 2] > min_conf]
+    if len(good) < 4:
+        return None
+    (x0, y0), (x1, y1) = good[:, :2].min(0), good[:, :2].max(0)
+    return float(x0), float(y0), float(x1), float(y1)
+
+
+def box_jump(previous: tuple[float, float, float, float], box: tuple[float, float, float, float]) -> float:
+    """Distance between the boxes' centres over the previous box's height (at least 10 pixels)."""
+    (a0, b0, a1, b1), (c0, d0, c1, d1) = previous, box
+    shift = np.hypot((c0 + c1 - a0 - a1) / 2, (d0 + d1 - b0 - b1) / 2)
+    return float(shift / max(b1 - b0, 10.0))
+
+
+def _region_histogram(hsv: np.ndarray, top: np.ndarray, bottom: np.ndarray) -> np.ndarray | None:
+    """Hue-saturation-value histogram (prod(BINS),) of the box spanned by two pairs of points (2, 2)
+    (shrunk by a quarter of its width on each side, to stay on the person); None if it is under 4 pixels."""
+    pts = np.concatenate([top, bottom])
+    x0, x1 = pts[:, 0].min(), pts[:, 0].max()
+    y0, y1 = top[:, 1].mean(), bottom[:, 1].mean()
+    if y1 < y0:
+        y0, y1 = y1, y0
+    inset = (x1 - x0) / 4
+    h, w = hsv.shape[:2]
+    xa, xb = int(np.clip(x0 + inset, 0, w)), int(np.clip(x1 - inset, 0, w))
+    ya, yb = int(np.clip(y0, 0, h)), int(np.clip(y1, 0, h))
+    patch = hsv[ya:yb, xa:xb].reshape(-1, 3).astype(int)
+    if len(patch) < 4:
+        return None
+    hue = patch[:, 0] * BINS[0] // 180  # OpenCV's hue is 0..179
+    sat, val = patch[:, 1] * BINS[1] // 256, patch[:, 2] * BINS[2] // 256
+    hist = np.bincount((hue * BINS[1] + sat) * BINS[2] + val, minlength=_N).astype(float)
+    return hist / hist.sum()
+
+
+def appearance(frame: np.ndarray, keypoints: np.ndarray, min_conf: float = 0.3) -> np.ndarray | None:
+    """(H, W, 3) uint8 RGB frame and (23, 3) keypoints -> (2 * prod(BINS),) the torso's histogram
+    (shoulders to hips) then the legs' (hips to knees); a region whose keypoints are not confident gets
+    zeros. None when neither region is seen."""
+    import cv2
+
+    hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
+    parts = []
+    for top, bottom in ((_SHOULDERS, _HIPS), (_HIPS, _KNEES)):
+        seen = (keypoints[top + bottom, 2] > min_conf).all()
+        hist = _region_histogram(hsv, keypoints[top, :2], keypoints[bottom, :2]) if seen else None
+        parts.append(np.zeros(_N) if hist is None else hist)
+    if not any(p.any() for p in parts):
+        return None
+    return np.concatenate(parts)
+
+
+def similarity(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Bhattacharyya coefficient of two appearances, averaged over the regions both have (0..1); None when
+    they share none (no evidence either way)."""
+    if a.shape != b.shape or len(a) % _N:
+        raise ValueError(f"appearances must both be (k * {_N},), got {a.shape} and {b.shape}")
+    scores = []
+    for i in range(len(a) // _N):
+        pa, pb = a[i * _N : (i + 1) * _N], b[i * _N : (i + 1) * _N]
+        if pa.sum() > 0 and pb.sum() > 0:
+            scores.append(float(np.sqrt(pa / pa.sum() * pb / pb.sum()).sum()))
+    return float(np.mean(scores)) if scores else None
+
+
+@dataclass
+class IdentityGate:
+    """Decides, frame by frame, whether a detection is the main person (see the module docstring).
+
+    max_jump: box jump accepted from one frame to the next, in box heights; same_person: similarity above
+    which clothes match (needed after a jump or a lost frame); different_person: similarity under which a
+    detection that continues the track is someone else; learn: the reference's update rate; warmup:
+    accepted frames averaged into the first reference (no jump is accepted before)."""
+
+    max_jump: float = 0.6
+    same_person: float = 0.7
+    different_person: float = 0.45
+    learn: float = 0.05
+    warmup: int = 10
+    reference: np.ndarray | None = None
+    box: tuple[float, float, float, float] | None = None
+    lost: int = 0
+    seen: int = 0
+    _pending: tuple | None = field(default=None, repr=False)
+
+    def check(self, frame: np.ndarray, keypoints: np.ndarray) -> bool:
+        """Whether (23, 3) ``keypoints`` detected on ``frame`` are the main person; records the decision but
+        changes no state (call :meth:`commit` with the detection kept, or :meth:`miss`)."""
+        box = person_box(keypoints)
+        if box is None:
+            return False
+        look = appearance(frame, keypoints)
+        match = similarity(look, self.reference) if look is not None and self.reference is not None else None
+        if self.box is None:
+            ok = True  # the first person seen is the main person
+        elif self.lost == 0 and box_jump(self.box, box) <= self.max_jump:
+            ok = match is None or self.seen < self.warmup or match >= self.different_person
+        else:  # a jump, or the person found again after being lost: the clothes must match
+            ok = match is not None and self.seen >= self.warmup and match >= self.same_person
+        self._pending = (box, look, match) if ok else None
+        return ok
+
+    def commit(self) -> None:
+        """Keep the detection that :meth:`check` last accepted: it becomes the last box and updates the
+        reference appearance."""
+        if self._pending is None:
+            raise ValueError("commit() without a detection accepted by check()")
+        (box, look, match), self._pending = self._pending, None
+        self.box, self.lost = box, 0
+        learn = self.seen < self.warmup or (match is not None and match >= self.same_person)
+        if look is not None and learn:  # only clear matches teach the reference, so that it cannot drift
+            if self.reference is None:
+                self.reference = look
+            else:
+                rate = 1.0 / (self.seen + 1) if self.seen < self.warmup else self.learn
+                self.reference = (1 - rate) * self.reference + rate * look
+            self.seen += 1
+
+    def miss(self) -> None:
+        """No detection of the main person in this frame."""
+        self._pending = None
+        self.lost += 1
