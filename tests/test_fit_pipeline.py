@@ -58,6 +58,7 @@ def test_run_writes_a_motion_in_a_gravity_aligned_world(smoke, tmp_path, capsys)
     camera = Camera.load(tmp_path / "camera")
     Detections.load(tmp_path / "detections")
     assert motion.num_frames == 30 and motion.vertices_cam.shape == (30, 13718, 3) and camera.static
+    assert motion.observed.dtype == bool and motion.observed.all()  # the person is in every frame
     feet = [motion.joint_names.index(n) for n in ("left_heel", "right_heel", "left_big_toe", "right_big_toe")]
     lowest = motion.joints_world[:, feet, 1].min(axis=1)
     assert np.median(np.abs(lowest)) < 0.05  # feet on the estimated ground

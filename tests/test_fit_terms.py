@@ -4,7 +4,7 @@ import torch
 
 from monocap.evaluate.metrics3d import joint_metrics, procrustes_align
 from monocap.fit.energy import acceleration, geman_mcclure, joint_limits, project, reprojection, velocity_friction
-from monocap.priors.gmm import GMMPrior, default_prior_path, fit_gmm
+from monocap.priors.gmm import GMMPrior, choose_ridge, default_prior_path, fit_gmm, mirror_body_pose
 
 
 def test_geman_mcclure_hand_values():
@@ -74,6 +74,60 @@ def test_trained_pose_prior_prefers_real_poses():
     assert (prior.energy(wild) > prior.energy(mild)).all()
 
 
+def test_trained_pose_prior_knows_the_held_out_clip():
+    """Poses the prior never saw cost tens, not hundreds: with a ridge of 1e-3 (no mirror images) the score
+    clip's median energy was 152 and the rest pose's 805; now they are 35 and 71."""
+    from monocap.body import load_body_model
+    from monocap.mocap.bvh import read_bvh
+    from monocap.mocap.retarget import retarget_bvh
+    from monocap.mocap.split import load_split
+
+    body = load_body_model("anny")
+    prior = GMMPrior.load(default_prior_path("anny"))
+    split = load_split()
+
+    def median_energy(which):
+        path = split.paths(which)[0]
+        motion = retarget_bvh(read_bvh(path), body, np.full(6, 0.5), fps=30.0, name=path.stem)
+        x = torch.as_tensor(motion.pose[::3, 1:].reshape(len(motion.pose[::3]), -1))
+        return float(prior.energy(x).median())
+
+    train, score = median_energy("train"), median_energy("score")
+    assert train < score < 60, (train, score)
+    assert float(prior.energy(torch.zeros(1, 63))[0]) < 100
+    assert "mirror" in prior.source and "ridge" in prior.source
+
+
+def test_mirror_body_pose_mirrors_the_skeleton(anny_body):
+    """Posing the mirrored pose gives the mirror image (x -> -x, left <-> right) of the posed joints."""
+    names = anny_body.joint_names
+    rng = np.random.default_rng(0)
+    pose = np.zeros((2, len(names), 3))
+    pose[:, 1:] = rng.normal(0, 0.3, (2, len(names) - 1, 3))
+    mirrored = pose.copy()
+    mirrored[:, 1:] = mirror_body_pose(pose[:, 1:], names[1:])
+    np.testing.assert_allclose(mirror_body_pose(mirrored[:, 1:], names[1:]), pose[:, 1:])
+    with torch.no_grad():
+        a = anny_body(torch.as_tensor(pose, dtype=torch.float32)).joints.double().numpy()
+        b = anny_body(torch.as_tensor(mirrored, dtype=torch.float32)).joints.double().numpy()
+    swap = [names.index(n.replace("left", "@").replace("right", "left").replace("@", "right")) for n in names]
+    expected = a[:, swap] * np.array([-1.0, 1.0, 1.0])
+    assert np.abs(b - expected).max() < 0.01  # 1 cm: the rest skeleton is symmetric to within that
+
+
+def test_choose_ridge_prefers_the_ridge_that_generalizes():
+    """Clips from different regions of the space: a tiny ridge overfits each clip's thin spread and the
+    left-out clip costs it dearly, so a larger ridge wins."""
+    rng = np.random.default_rng(0)
+    clips = [
+        rng.normal(c, [0.5, 0.01], (200, 2)) @ np.array([[1.0, 0.0], [0.0, 1.0]]) for c in ((0, 0), (0, 0.3), (0, -0.3))
+    ]
+    ridge, scores = choose_ridge(clips, k=1, ridges=(1e-6, 1e-2))
+    assert ridge == 1e-2 and scores[1e-2] > scores[1e-6]
+    with pytest.raises(ValueError, match="two training clips"):
+        choose_ridge(clips[:1], k=1)
+
+
 def test_joint_metrics_known_values_and_invariances():
     rng = np.random.default_rng(0)
     gt = rng.normal(size=(4, 10, 3))
@@ -122,15 +176,13 @@ def test_fitting_without_a_person_fails_clearly(anny_body):
         fit_sequence(empty, K, anny_body, GMMPrior.load(default_prior_path("anny")))
 
 
-def test_fit_recovers_a_known_motion_from_exact_2d(anny_body):
-    """A procedural walk of the average body (the shape prior's centre), seen by a known static camera,
-    exact 2D keypoints: both modes recover it to about 30-45 mm MPJPE (measured 33 / 43 mm). Not zero:
-    from one view the depth of each limb is decided by the pose prior, which does not know this walk."""
-    from monocap.fit.temporal import FitConfig, fit_sequence
+def _walk_seen_exactly(anny_body, frames=40):
+    """A procedural walk of the average body seen by a known static camera: (keypoints (T, 23, 3) exact
+    pixels, K, uv (T, 23, 2), joints_cam (T, J, 3))."""
     from monocap.synth.motions import procedural_motion
 
     shape = np.full(6, 0.5)
-    pose, tr = procedural_motion("walk", anny_body, shape, 40, 30.0, np.random.default_rng(1))
+    pose, tr = procedural_motion("walk", anny_body, shape, frames, 30.0, np.random.default_rng(1))
     with torch.no_grad():
         out = anny_body(torch.as_tensor(pose, dtype=torch.float32), torch.as_tensor(shape[None], dtype=torch.float32),
                         torch.as_tensor(tr, dtype=torch.float32))  # fmt: skip
@@ -141,6 +193,16 @@ def test_fit_recovers_a_known_motion_from_exact_2d(anny_body):
     K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
     uv = kp_cam[..., :2] / kp_cam[..., 2:] * 600 + [320, 240]
     keypoints = np.concatenate([uv, np.ones(uv.shape[:2] + (1,))], -1)
+    return keypoints, K, uv, joints_cam
+
+
+def test_fit_recovers_a_known_motion_from_exact_2d(anny_body):
+    """A procedural walk of the average body (the shape prior's centre), seen by a known static camera,
+    exact 2D keypoints: both modes recover it to about 30-45 mm MPJPE (measured 33 / 43 mm). Not zero:
+    from one view the depth of each limb is decided by the pose prior, which does not know this walk."""
+    from monocap.fit.temporal import FitConfig, fit_sequence
+
+    keypoints, K, uv, joints_cam = _walk_seen_exactly(anny_body)
     prior = GMMPrior.load(default_prior_path("anny"))
     for temporal in (False, True):
         r = fit_sequence(keypoints, K, anny_body, prior, FitConfig(temporal=temporal, progress=False))
@@ -153,3 +215,17 @@ def test_fit_recovers_a_known_motion_from_exact_2d(anny_body):
         assert np.linalg.norm(px, axis=-1).mean() < 2.5
         depth = np.abs(fit.joints[:, 0, 2].double().numpy() - joints_cam[:, 0, 2])
         assert depth.mean() < 0.06  # the pelvis depth to about 1.5% at 4 m
+
+
+def test_a_person_no_longer_seen_is_held_still(anny_body):
+    """The last 15 of 45 frames have no detection (the person left or is hidden): the temporal fit holds the
+    body near its last seen place (measured: 1 cm) instead of carrying it on (12 cm without root_friction)."""
+    from monocap.fit.temporal import FitConfig, fit_sequence, observed_frames
+
+    keypoints, K, _, _ = _walk_seen_exactly(anny_body, frames=45)
+    keypoints[30:] = 0
+    assert observed_frames(keypoints).tolist() == [True] * 30 + [False] * 15
+    r = fit_sequence(keypoints, K, anny_body, GMMPrior.load(default_prior_path("anny")), FitConfig(progress=False))
+    walked = np.linalg.norm(r.translation[29] - r.translation[14])  # over the last 15 seen frames
+    drift = np.linalg.norm(r.translation[30:] - r.translation[29], axis=1).max()
+    assert walked > 0.2 and drift < 0.1 * walked, (walked, drift)  # 0.36 walked without root_friction

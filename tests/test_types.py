@@ -41,6 +41,7 @@ def _motion(t=3):
         rng.normal(size=(t, 2, 3)),
         rng.normal(size=(t, 2, 3)),
         np.eye(3),
+        observed=np.arange(t) > 0,
     )
 
 
@@ -132,3 +133,13 @@ def test_flip_indices_pairs_left_and_right():
     assert flip[0] == 0  # nose
     assert COCO23_NAMES[flip[COCO23_NAMES.index("left_heel")]] == "right_heel"
     assert all(flip[flip[i]] == i for i in range(len(flip)))
+
+
+def test_motion_observed_flags_are_checked():
+    m = _motion()
+    with pytest.raises(ShapeError, match="observed"):
+        Motion("anny", 30.0, m.frame_indices, m.pose, m.shape, m.translation, m.joint_names, m.joints_world,
+               observed=np.ones(m.num_frames + 1, bool))  # fmt: skip
+    again = Motion("anny", 30.0, m.frame_indices, m.pose, m.shape, m.translation, m.joint_names, m.joints_world,
+                   observed=np.array([0, 1, 1]))  # fmt: skip
+    assert again.observed.dtype == bool and again.observed.tolist() == [False, True, True]

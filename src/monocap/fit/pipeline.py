@@ -6,7 +6,7 @@ import torch
 from monocap.body.base import BodyModel
 from monocap.errors import MonocapError
 from monocap.fit.ground import fit_ground_plane, world_from_ground
-from monocap.fit.temporal import FitConfig, fit_sequence
+from monocap.fit.temporal import FitConfig, fit_sequence, observed_frames
 from monocap.layout import COCO23_NAMES
 from monocap.priors.gmm import GMMPrior
 from monocap.types import Camera, Detections, Motion
@@ -84,6 +84,7 @@ def fit_detections(
         K=K,
         vertices_cam=out.vertices.numpy().astype(np.float32) if save_vertices else None,
         faces=model.faces if save_vertices else None,
+        observed=observed_frames(detections.keypoints),
     )
     t_frames = detections.num_frames
     camera = Camera(K, np.repeat(rot[None], t_frames, 0), np.repeat(t[None], t_frames, 0), detections.image_size, True)

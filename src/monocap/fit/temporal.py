@@ -95,6 +95,8 @@ class FitConfig:
     friction_visible: float = 0.0
     friction_occluded: float = 2.0e4
     confidence_threshold: float = 0.3
+    #: Velocity friction on the pelvis path in frames where the person is not detected (temporal mode).
+    root_friction: float = 1.0e7
     #: Contact terms (temporal mode): planted feet (``monocap.fit.contacts``) keep still, and lie on a
     #: ground plane fitted with the motion from the second stage on.
     contact_sliding: float = 1.0e5
@@ -261,6 +263,7 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
     friction_w = torch.where(
         joint_conf > config.confidence_threshold, config.friction_visible, config.friction_occluded
     )
+    unseen = torch.as_tensor(~observed_frames(observed), dtype=dtype)[:, None]  # (T, 1)
     torso = torch.zeros(len(COCO23_NAMES), dtype=dtype)
     torso[[COCO23_NAMES.index(n) for n in INIT_KEYPOINTS]] = 1
     n_obs = max(float((kp_obs[..., 2] > 0).sum()), 1.0)
@@ -294,15 +297,10 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
                     rel = out.joints - out.joints[:, :1]
                     ramp = config.temporal_ramp[stage]
                     terms["acceleration"] = ramp * config.acceleration * acceleration(rel).sum() / t
-                    # the pelvis row of rel is zero: its friction weight goes to the root's path instead, which
-                    # holds an unseen person still rather than letting them drift on at their last velocity
-                    terms["friction"] = (
-                        ramp
-                        * (
-                            velocity_friction(rel, friction_w) + velocity_friction(transl[:, None], friction_w[:, :1])
-                        ).sum()
-                        / t
-                    )
+                    terms["friction"] = ramp * velocity_friction(rel, friction_w).sum() / t
+                    # a person not detected is held still, not carried on at their last velocity
+                    root_friction = velocity_friction(transl[:, None], unseen).sum() / t
+                    terms["root_friction"] = config.root_friction * root_friction
                     terms["root_acceleration"] = ramp * config.root_acceleration * acceleration(transl).sum() / t
                     if planted is not None:
                         feet = out.keypoints[:, sole]

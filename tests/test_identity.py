@@ -1,0 +1,93 @@
+"""Keeping the detector on one person (monocap.detect.identity), on drawn frames: no detector involved."""
+
+import numpy as np
+import pytest
+
+from monocap.detect.identity import IdentityGate, appearance, box_jump, person_box, similarity
+from monocap.layout import COCO23_NAMES
+
+W, H = 640, 480
+
+
+def _keypoints(cx: float, top: float = 100.0, height: float = 300.0) -> np.ndarray:
+    """A standing person's (23, 3) keypoints centred at x = cx: shoulders, hips, knees, ankles and the head."""
+    kp = np.zeros((len(COCO23_NAMES), 3))
+    rows = {"nose": 0.05, "shoulder": 0.2, "hip": 0.5, "knee": 0.75, "ankle": 0.95}
+    for name, frac in rows.items():
+        for side, dx in (("left", 30.0), ("right", -30.0)):
+            key = name if name == "nose" else f"{side}_{name}"
+            kp[COCO23_NAMES.index(key)] = (cx + (0 if name == "nose" else dx), top + frac * height, 0.9)
+    return kp
+
+
+def _frame(people: list[tuple[float, tuple, tuple]]) -> np.ndarray:
+    """A grey frame with each person (cx, shirt RGB, trousers RGB) drawn as a shirt and trousers."""
+    frame = np.full((H, W, 3), 128, np.uint8)
+    for cx, shirt, trousers in people:
+        x0, x1 = int(cx - 40), int(cx + 40)
+        frame[160:250, x0:x1] = shirt
+        frame[250:400, x0:x1] = trousers
+    return frame
+
+
+RED, BLUE, GREEN, YELLOW = (200, 30, 30), (30, 40, 160), (40, 170, 60), (220, 210, 40)
+
+
+def test_boxes_jumps_and_similarity():
+    kp = _keypoints(200)
+    box = person_box(kp)
+    assert box == pytest.approx((170, 115, 230, 385))
+    assert box_jump(box, box) == 0.0
+    assert box_jump(box, person_box(_keypoints(200 + 135))) == pytest.approx(0.5)
+    kp[:, 2] = 0.1
+    assert person_box(kp) is None
+    a = appearance(_frame([(200, RED, BLUE)]), _keypoints(200))
+    b = appearance(_frame([(200, GREEN, YELLOW)]), _keypoints(200))
+    assert similarity(a, a) == pytest.approx(1.0)
+    assert similarity(a, b) < 0.1
+    legs_only = a.copy()
+    legs_only[: len(a) // 2] = 0  # torso not seen: only the legs compare
+    assert similarity(legs_only, a) == pytest.approx(1.0)
+    torso_only = a.copy()
+    torso_only[len(a) // 2 :] = 0
+    assert similarity(legs_only, torso_only) is None  # nothing shared: no evidence
+    with pytest.raises(ValueError, match="appearances"):
+        similarity(a, a[:10])
+
+
+def test_gate_follows_the_first_person_and_refuses_another():
+    gate = IdentityGate()
+    keep = []
+
+    def step(frame, kp):
+        ok = gate.check(frame, kp)
+        gate.commit() if ok else gate.miss()
+        keep.append(ok)
+
+    # the main person (red shirt, blue trousers) walks right, with a second person standing on the right
+    for i in range(15):
+        step(_frame([(150 + 4 * i, RED, BLUE), (500, GREEN, YELLOW)]), _keypoints(150 + 4 * i))
+    assert all(keep)
+    # the tracker jumps to the other person: refused, frame after frame
+    for _ in range(5):
+        step(_frame([(500, GREEN, YELLOW)]), _keypoints(500))
+    assert not any(keep[15:])
+    # the main person comes back elsewhere: the clothes match, accepted again
+    step(_frame([(350, RED, BLUE), (500, GREEN, YELLOW)]), _keypoints(350))
+    assert keep[-1] and gate.lost == 0
+    # a different person where the main person stands: the clothes differ, refused
+    step(_frame([(352, GREEN, YELLOW)]), _keypoints(352))
+    assert not keep[-1]
+    # the main person right after: accepted (close to the last box, clothes match)
+    step(_frame([(354, RED, BLUE)]), _keypoints(354))
+    assert keep[-1]
+
+
+def test_no_jump_is_accepted_before_the_reference_is_learnt():
+    gate = IdentityGate(warmup=10)
+    assert gate.check(_frame([(150, RED, BLUE)]), _keypoints(150))
+    gate.commit()
+    assert not gate.check(_frame([(450, RED, BLUE)]), _keypoints(450))  # a jump on the second frame
+    gate.miss()
+    with pytest.raises(ValueError, match="commit"):
+        gate.commit()
