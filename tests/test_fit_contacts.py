@@ -112,6 +112,33 @@ def test_initialization_finds_the_heading(anny_body):
     assert np.allclose(o_t, o_t[0], atol=1e-9)
 
 
+def test_initialization_tells_squatting_from_standing(anny_body):
+    """Keypoints of a squat and of a stand, facing the camera at 4 m: the hypotheses pick each posture (the
+    knees bent or straight) and the depth within 5%; with the standing posture alone the squat's depth is
+    more than twice as far off (the folded body looks small, so far away)."""
+    from scipy.spatial.transform import Rotation
+
+    from monocap.fit.temporal import POSTURES, posture_body, torso_init
+
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    names = anny_body.joint_names
+    squat = posture_body(POSTURES[1], names) * 1.1  # a little deeper than the hypothesis
+    pose = np.zeros((2, len(names), 3))
+    pose[:, 0] = Rotation.from_rotvec([np.pi, 0, 0]).as_rotvec()
+    pose[0, 1:] = squat
+    with torch.no_grad():
+        cam = anny_body(torch.as_tensor(pose, dtype=torch.float32), translation=torch.tensor([[0.1, 0.2, 4.0]] * 2))
+    kp_cam = cam.keypoints.double().numpy()
+    uv = kp_cam[..., :2] / kp_cam[..., 2:] * 600 + [320, 240]
+    kp = np.concatenate([uv, np.ones(uv.shape[:2] + (1,))], -1)
+    _, transl, body = torso_init(kp, K, anny_body)
+    knee = names.index("left_knee") - 1
+    assert body[0, knee, 0] > 1.0 and abs(body[1, knee, 0]) < 1e-9  # squatting, then standing
+    np.testing.assert_allclose(transl[:, 2], 4.0, rtol=0.05)
+    _, alone, _ = torso_init(kp, K, anny_body, postures=POSTURES[:1])
+    assert abs(alone[0, 2] - 4.0) > 2 * abs(transl[0, 2] - 4.0)  # measured: 4.31 m alone, 4.10 m with the squat
+
+
 def test_procedural_motions_keep_the_stance_foot_planted(anny_body):
     from monocap.synth.motions import procedural_motion
 

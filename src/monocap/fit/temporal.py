@@ -9,9 +9,10 @@ plane fitted with the motion, and carry the pelvis over them (static balance), t
 near the camera's up. The shape is shared by the whole clip (the limit of the paper's shape-consistency
 term).
 
-Schedule: an initialization from the torso and head (``torso_init``: 24 orientation hypotheses scored in
-closed form under weak perspective, which also give the depth from the focal length and the torso's pixel
-size; the temporal mode takes a Viterbi path through them so the heading cannot flip between frames),
+Schedule: an initialization from the torso, head and legs (``torso_init``: 24 orientations x 2 postures,
+standing and squatting, scored in closed form under weak perspective, which also gives the depth from the
+focal length and the body's pixel size; the temporal mode takes a Viterbi path through them so the heading
+cannot flip between frames),
 refined on those keypoints with only the global orientation and translation free, then four stages with
 all parameters free and the prior weights relaxed coarse to fine (the ground plane joins from the second
 stage). Long clips are solved in overlapping windows; each window starts from the previous window's
@@ -176,28 +177,44 @@ def observed_frames(keypoints: np.ndarray, min_conf: float = 0.2) -> np.ndarray:
 
 
 def torso_init(
-    keypoints: np.ndarray, K: np.ndarray, model: BodyModel, temporal: bool = False, switch_cost: float = 0.5
+    keypoints: np.ndarray,
+    K: np.ndarray,
+    model: BodyModel,
+    temporal: bool = False,
+    switch_cost: float = 0.5,
+    posture_switch_cost: float = 0.05,
+    postures: tuple[dict, ...] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-frame global orientation (T, 3) and pelvis translation (T, 3), camera frame, and body pose
-    (T, J - 1, 3), from the torso and head.
+    (T, J - 1, 3), from the torso, head and legs.
 
-    Each orientation hypothesis (``_hypotheses``: 12 headings x 2 trunk leans) places the rest pose's
-    ``INIT_KEYPOINTS``; a lean bends the body at the hips (``leaning_body``), so the legs stay upright. A
-    weak-perspective fit in closed form (scale s and image offset, confidence-weighted) scores each
-    hypothesis by the share of the keypoints' spread it leaves unexplained, and gives the depth f / s and the
-    pelvis position. The per-frame mode keeps each frame's best hypothesis (SMPLify's "try the flip" taken
-    to 24 hypotheses); the temporal mode takes the cheapest path through the hypotheses (Viterbi), where
-    changing orientation between frames costs ``switch_cost`` times the squared angle (radians), so that
-    the heading cannot flip from frame to frame. Frames without the four torso keypoints take the nearest
-    frame's values."""
-    idx = [COCO23_NAMES.index(n) for n in INIT_KEYPOINTS]
+    Hypotheses: each of ``postures`` (default ``POSTURES``: standing and squatting) under each orientation of
+    ``_hypotheses`` (12 headings x 2 trunk leans; a lean bends the body at the hips, ``leaning_body``, so
+    the legs keep their posture). A weak-perspective fit in closed form (scale s and image offset,
+    confidence-weighted) of the ``INIT_KEYPOINTS`` (and the knees and ankles, with several postures) scores
+    each hypothesis by the share of the keypoints' spread it leaves unexplained, and gives the depth f / s
+    and the pelvis position. A folded body seen as standing looks small, hence far: the postures keep a
+    squat's depth right. The per-frame mode keeps each frame's best hypothesis (SMPLify's "try the flip"
+    widened); the temporal mode takes the cheapest path through the hypotheses (Viterbi), where changing
+    orientation between frames costs ``switch_cost`` times the squared angle (radians) and changing posture
+    ``posture_switch_cost``, so that the heading cannot flip from frame to frame. Frames without the four
+    torso keypoints take the nearest frame's values."""
+    postures = POSTURES if postures is None else postures
+    names = INIT_KEYPOINTS + (LEG_KEYPOINTS if len(postures) > 1 else ())
+    idx = [COCO23_NAMES.index(n) for n in names]
     ok = observed_frames(keypoints)
     if not ok.any():
         raise FitError("cannot fit: no frame has the four torso keypoints (shoulders and hips) detected")
+    postures = np.stack([posture_body(p, model.joint_names) for p in postures])  # (P, J - 1, 3)
+    n_p, n_l, n_y = len(postures), len(INIT_LEANS), len(INIT_YAWS)
+    bodies = np.stack([postures + leaning_body(np.full(n_p, lean), model.joint_names) for lean in INIT_LEANS])
+    pose = np.concatenate([np.zeros((n_l * n_p, 1, 3)), bodies.reshape(n_l * n_p, -1, 3)], axis=1)
     with torch.no_grad():
-        rest = model(model.zero_pose(1)).keypoints[0].double().numpy()[idx]  # pelvis at the origin
-    hyps = _hypotheses()
-    points = np.einsum("hij,kj->hki", hyps.as_matrix(), rest)  # (H, P, 3)
+        rest = model(torch.as_tensor(pose, dtype=model.dtype)).keypoints.double().numpy()[:, idx]
+    rest = rest.reshape(n_l, n_p, len(idx), 3)  # pelvis at the origin
+    hyps = _hypotheses()  # (Y * L,), the lean fastest
+    mats = hyps.as_matrix().reshape(n_y, n_l, 3, 3)
+    points = np.einsum("ylij,lpkj->ylpki", mats, rest).reshape(n_y * n_l * n_p, len(idx), 3)  # (H, K, 3)
     f = (K[0, 0] + K[1, 1]) / 2
     obs = keypoints[ok][:, idx]  # (N, P, 3)
     w = np.where(obs[..., 2] > 0.2, obs[..., 2], 0.0)  # (N, P)
@@ -211,10 +228,15 @@ def torso_init(
     s = np.maximum(s, 1e-3)  # a hypothesis seen mirrored gets the smallest scale (and a large residual)
     resid = np.einsum("np,nhp->nh", w, ((du[:, None] - s[..., None, None] * dx) ** 2).sum(-1))
     cost = resid / np.maximum((w * (du**2).sum(-1)).sum(axis=1), 1e-12)[:, None]  # (N, H)
+    orient_of = np.repeat(np.arange(n_y * n_l), n_p)
+    posture_of = np.tile(np.arange(n_p), n_y * n_l)
+    lean_of = orient_of % n_l
     if temporal:
-        mats = hyps.as_matrix()
-        cos = np.clip((np.einsum("aij,bij->ab", mats, mats) - 1) / 2, -1, 1)
-        choice = _viterbi(cost, switch_cost * np.arccos(cos) ** 2)
+        m = hyps.as_matrix()
+        cos = np.clip((np.einsum("aij,bij->ab", m, m) - 1) / 2, -1, 1)
+        turn = switch_cost * np.arccos(cos) ** 2
+        change = posture_switch_cost * (posture_of[:, None] != posture_of[None])
+        choice = _viterbi(cost, turn[orient_of][:, orient_of] + change)
     else:
         choice = cost.argmin(axis=1)
     rows = np.arange(len(choice))
@@ -223,15 +245,43 @@ def torso_init(
     t = len(keypoints)
     orient = np.zeros((t, 3))
     transl = np.zeros((t, 3))
-    lean = np.zeros(t)
-    orient[ok] = hyps[choice].as_rotvec()
-    lean[ok] = np.array([lean for _ in INIT_YAWS for lean in INIT_LEANS])[choice]
+    body = np.zeros((t, *postures.shape[1:]))
+    orient[ok] = hyps[orient_of[choice]].as_rotvec()
+    body[ok] = bodies[lean_of[choice], posture_of[choice]]
     transl[ok] = np.concatenate([centre * z[:, None], z[:, None]], axis=1)
     good = np.nonzero(ok)[0]
     for i in np.nonzero(~ok)[0]:
         j = good[np.argmin(np.abs(good - i))]
-        orient[i], transl[i], lean[i] = orient[j], transl[j], lean[j]
-    return orient, transl, leaning_body(lean, model.joint_names)
+        orient[i], transl[i], body[i] = orient[j], transl[j], body[j]
+    return orient, transl, body
+
+
+#: Postures of the initialization (leg joint -> rotation vector, radians): standing, and squatting as in the
+#: training clips (the mean of their 42 frames with both knees bent over 70 degrees, left and right averaged).
+POSTURES = (
+    {},
+    {
+        "hip": (-0.79, 0.03, 0.07),
+        "knee": (1.48, 0.0, 0.0),
+        "ankle": (-0.44, 0.0, 0.0),
+        "spine1": (0.37, 0, 0),
+        "spine2": (0.37, 0, 0),
+    },
+)
+LEG_KEYPOINTS = ("left_knee", "right_knee", "left_ankle", "right_ankle")
+
+
+def posture_body(posture: dict, joint_names: tuple[str, ...]) -> np.ndarray:
+    """A posture (``POSTURES``) -> its (J - 1, 3) body pose: hip, knee and ankle both sides (the left's
+    rotation mirrored on the right), other joints as named."""
+    body = np.zeros((len(joint_names) - 1, 3))
+    for name, rotvec in posture.items():
+        if name in ("hip", "knee", "ankle"):
+            body[joint_names.index(f"left_{name}") - 1] = rotvec
+            body[joint_names.index(f"right_{name}") - 1] = np.array(rotvec) * [1, -1, -1]
+        else:
+            body[joint_names.index(name) - 1] = rotvec
+    return body
 
 
 def leaning_body(lean: np.ndarray, joint_names: tuple[str, ...]) -> np.ndarray:
