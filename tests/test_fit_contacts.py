@@ -136,7 +136,7 @@ def test_initialization_tells_squatting_from_standing(anny_body):
     assert body[0, knee, 0] > 1.0 and abs(body[1, knee, 0]) < 1e-9  # squatting, then standing
     np.testing.assert_allclose(transl[:, 2], 4.0, rtol=0.05)
     _, alone, _ = torso_init(kp, K, anny_body, postures=POSTURES[:1])
-    assert abs(alone[0, 2] - 4.0) > 2 * abs(transl[0, 2] - 4.0)  # measured: 4.31 m alone, 4.10 m with the squat
+    assert abs(alone[0, 2] - 4.0) > 2 * abs(transl[0, 2] - 4.0)  # measured: 4.31 m alone, 4.00 m with the squat
 
 
 def test_procedural_motions_keep_the_stance_foot_planted(anny_body):

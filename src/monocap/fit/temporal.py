@@ -170,6 +170,25 @@ def _viterbi(cost: np.ndarray, transition: np.ndarray) -> np.ndarray:
     return path
 
 
+def _weak_perspective(uv: np.ndarray, w: np.ndarray, points: np.ndarray):
+    """Closed-form weak-perspective fits of model points to image points, per frame and hypothesis.
+
+    uv: (N, P, 2) normalized image coordinates; w: (N, P) weights; points: (N or 1, H, P, 2) the
+    hypotheses' camera-frame x, y (pelvis at the origin). Fits uv ~ s x + c (s > 0) by weighted least
+    squares. Returns the scales s (N, H), the offsets c (N, H, 2) (where the origin projects) and the costs
+    (N, H): the share of the keypoints' weighted spread left unexplained."""
+    wsum = np.maximum(w.sum(axis=1), 1e-12)[:, None]
+    u_mean = (w[..., None] * uv).sum(axis=1) / wsum  # (N, 2)
+    x_mean = np.einsum("np,nhpk->nhk", w, np.broadcast_to(points, (len(uv), *points.shape[1:]))) / wsum[:, None]
+    du = uv - u_mean[:, None]  # (N, P, 2)
+    dx = points - x_mean[:, :, None]  # (N, H, P, 2)
+    s = np.einsum("np,nhpk,npk->nh", w, dx, du) / np.maximum(np.einsum("np,nhpk->nh", w, dx**2), 1e-12)
+    s = np.maximum(s, 1e-3)  # a hypothesis seen mirrored gets the smallest scale (and a large residual)
+    resid = np.einsum("np,nhp->nh", w, ((du[:, None] - s[..., None, None] * dx) ** 2).sum(-1))
+    cost = resid / np.maximum((w * (du**2).sum(-1)).sum(axis=1), 1e-12)[:, None]
+    return s, u_mean[:, None] - s[..., None] * x_mean, cost
+
+
 def observed_frames(keypoints: np.ndarray, min_conf: float = 0.2) -> np.ndarray:
     """(T, 23, 3) keypoints -> (T,) bool: the frames whose four torso keypoints are detected."""
     torso = [COCO23_NAMES.index(n) for n in TORSO]
@@ -192,10 +211,11 @@ def torso_init(
     ``_hypotheses`` (12 headings x 2 trunk leans; a lean bends the body at the hips, ``leaning_body``, so
     the legs keep their posture). A weak-perspective fit in closed form (scale s and image offset,
     confidence-weighted) of the ``INIT_KEYPOINTS`` (and the knees and ankles, with several postures) scores
-    each hypothesis by the share of the keypoints' spread it leaves unexplained, and gives the depth f / s
-    and the pelvis position. A folded body seen as standing looks small, hence far: the postures keep a
-    squat's depth right. The per-frame mode keeps each frame's best hypothesis (SMPLify's "try the flip"
-    widened); the temporal mode takes the cheapest path through the hypotheses (Viterbi), where changing
+    each hypothesis by the share of the keypoints' spread it leaves unexplained; the same fit on the
+    ``INIT_KEYPOINTS`` alone, for the chosen hypothesis, gives the depth f / s and the pelvis position (a
+    folded body seen as standing looks small, hence far; and even a posture near the truth sizes the legs
+    poorly). The per-frame mode keeps each frame's best hypothesis (SMPLify's "try the flip" widened); the
+    temporal mode takes the cheapest path through the hypotheses (Viterbi), where changing
     orientation between frames costs ``switch_cost`` times the squared angle (radians) and changing posture
     ``posture_switch_cost``, so that the heading cannot flip from frame to frame. Frames without the four
     torso keypoints take the nearest frame's values."""
@@ -219,15 +239,7 @@ def torso_init(
     obs = keypoints[ok][:, idx]  # (N, P, 3)
     w = np.where(obs[..., 2] > 0.2, obs[..., 2], 0.0)  # (N, P)
     uv = (obs[..., :2] - K[:2, 2]) / f  # normalized image coordinates
-    wsum = w.sum(axis=1)[:, None]
-    u_mean = (w[..., None] * uv).sum(axis=1) / wsum  # (N, 2)
-    x_mean = np.einsum("np,hpk->nhk", w, points[..., :2]) / wsum[:, None]  # (N, H, 2)
-    du = uv - u_mean[:, None]  # (N, P, 2)
-    dx = points[None, ..., :2] - x_mean[:, :, None]  # (N, H, P, 2)
-    s = np.einsum("np,nhpk,npk->nh", w, dx, du) / np.maximum(np.einsum("np,nhpk->nh", w, dx**2), 1e-12)
-    s = np.maximum(s, 1e-3)  # a hypothesis seen mirrored gets the smallest scale (and a large residual)
-    resid = np.einsum("np,nhp->nh", w, ((du[:, None] - s[..., None, None] * dx) ** 2).sum(-1))
-    cost = resid / np.maximum((w * (du**2).sum(-1)).sum(axis=1), 1e-12)[:, None]  # (N, H)
+    _, _, cost = _weak_perspective(uv, w, points[None, ..., :2])  # (N, H)
     orient_of = np.repeat(np.arange(n_y * n_l), n_p)
     posture_of = np.tile(np.arange(n_p), n_y * n_l)
     lean_of = orient_of % n_l
@@ -239,9 +251,12 @@ def torso_init(
         choice = _viterbi(cost, turn[orient_of][:, orient_of] + change)
     else:
         choice = cost.argmin(axis=1)
-    rows = np.arange(len(choice))
-    z = 1.0 / s[rows, choice]  # weak perspective: s = 1 / z in normalized coordinates
-    centre = u_mean - s[rows, choice, None] * x_mean[rows, choice]  # where the pelvis (origin) projects
+    # the depth from the torso and head alone: the legs pick the posture, but a posture near the truth
+    # still sizes a folded body poorly
+    torso_w = w * np.isin(idx, [COCO23_NAMES.index(n) for n in INIT_KEYPOINTS])[None]
+    scale, centre, _ = _weak_perspective(uv, torso_w, points[choice][:, None, :, :2])
+    z = 1.0 / scale[:, 0]  # weak perspective: s = 1 / z in normalized coordinates
+    centre = centre[:, 0]  # where the pelvis (the origin) projects
     t = len(keypoints)
     orient = np.zeros((t, 3))
     transl = np.zeros((t, 3))
