@@ -173,3 +173,17 @@ def test_run_writes_every_output_and_the_report_loads_in_chromium(smoke, tmp_pat
     subprocess.run([*base, f"--screenshot={shot}", "--window-size=1200,2400", url], capture_output=True, timeout=120)
     assert shot.stat().st_size > 20_000
     assert re.search(r"Metrics against ground truth", dom.stdout)
+
+
+def test_frames_without_the_person_are_marked_in_the_overlay():
+    from monocap.export.overlay import _greyed, _label
+
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 255, (60, 80, 3), dtype=np.uint8)
+    grey = _greyed(frame)
+    assert grey.shape == frame.shape and (grey == grey[..., :1]).all()
+    labelled = _label(grey, "not detected")
+    changed = (labelled != grey).any(axis=2)
+    assert changed[40:].any() and not changed[:20].any()  # the text at the bottom only
+    assert (labelled[changed][:, 0] > labelled[changed][:, 2]).all()  # in red
+    assert (grey != _greyed(frame)).sum() == 0 and not np.shares_memory(labelled, grey)

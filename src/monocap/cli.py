@@ -253,6 +253,7 @@ def detect(
     fps: float | None = None,
     no_crop: bool = False,
     no_masks: bool = False,
+    any_person: bool = False,
     openpose: bool = False,
 ) -> None:
     """Detect one tracked person's 2D keypoints (coco23) and mask per frame with MediaPipe Pose.
@@ -269,6 +270,8 @@ def detect(
         fps: Image folders: their frame rate (default 30). Video files: a target rate (sets the stride).
         no_crop: Do not re-run on a crop around small (distant) people.
         no_masks: Do not keep person masks.
+        any_person: Keep whoever MediaPipe tracks, even when it jumps to another person (by default the
+            first person tracked is followed and frames with only someone else get no detection).
         openpose: Also write OpenPose BODY_25 JSON files.
     """
     from monocap.detect.interop import write_openpose
@@ -277,7 +280,7 @@ def detect(
 
     v = open_video(video, start=start, stop=stop, stride=stride, fps=fps)
     t0 = time.perf_counter()
-    det = detect_video(v, DetectConfig(crop_small=not no_crop, masks=not no_masks))
+    det = detect_video(v, DetectConfig(crop_small=not no_crop, masks=not no_masks, one_person=not any_person))
     seconds = time.perf_counter() - t0
     path = det.save(out / "detections")
     found = int((det.keypoints[..., 2] > 0).any(axis=1).sum())

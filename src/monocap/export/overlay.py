@@ -81,11 +81,30 @@ def mesh_vertices_cam(
         yield v @ camera_R[t].T + camera_t[t]
 
 
+def _greyed(frame: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 RGB -> the same frame in grey (three equal channels)."""
+    import cv2
+
+    return np.repeat(cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)[..., None], 3, axis=2)
+
+
+def _label(img: np.ndarray, text: str) -> np.ndarray:
+    """``text`` written in red at the bottom left of a copy of ``img``."""
+    import cv2
+
+    img = img.copy()
+    size = max(0.6, img.shape[0] / 600)
+    cv2.putText(img, text, (10, img.shape[0] - int(15 * size)), cv2.FONT_HERSHEY_SIMPLEX, size, (255, 60, 60), 2)
+    return img
+
+
 def write_overlay(video: Video, motion: Motion, camera, out: Path, model: BodyModel | None = None,
                   mode: str = "mesh", detections: Detections | None = None, progress: bool = True) -> int:  # fmt: skip
     """Write ``out`` (H.264): the fit drawn over every frame of ``video``; returns the frame count.
 
     mode: ``mesh`` (needs ``model`` or stored vertices) or ``skeleton``. camera: the fit's Camera record.
+    Frames where the person was not detected (``motion.observed`` False) show the fill-in over the frame in
+    grey, with "not detected" written on them.
     """
     from tqdm import tqdm
 
@@ -110,11 +129,15 @@ def write_overlay(video: Video, motion: Motion, camera, out: Path, model: BodyMo
         for i, frame in enumerate(iter_frames(video)):
             if i >= motion.num_frames:
                 break
+            unseen = motion.observed is not None and not motion.observed[i]
+            frame = _greyed(frame) if unseen else frame
             img = (
                 draw_mesh(frame, next(meshes), faces, K)
                 if mode == "mesh"
                 else draw_keypoints(frame, skeleton[i], points=False)
             )
+            if unseen:
+                img = _label(img, "not detected")
             if detections is not None:
                 img = draw_keypoints(img, detections.keypoints[i], limbs=False)
             bar.update(1)
