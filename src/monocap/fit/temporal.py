@@ -6,18 +6,18 @@ Energy (per frame, summed): confidence-weighted Geman-McClure reprojection of th
 2D confidence is under a threshold) + lambda_root * acceleration of the pelvis path, and the contact terms:
 feet found planted from their 2D stationarity (``monocap.fit.contacts``) keep still in 3D, lie on a ground
 plane fitted with the motion, and carry the pelvis over them (static balance), the plane's normal held
-near the camera's up. The shape is shared by the whole clip (the limit of the paper's shape-consistency
-term).
+near the camera's up; and where the person is not detected, a velocity friction on the pelvis path that
+holds them still. The shape is shared by the whole clip (the limit of the paper's shape-consistency term).
 
 Schedule: an initialization from the torso, head and legs (``torso_init``: 24 orientations x 2 postures,
-standing and squatting, scored in closed form under weak perspective, which also gives the depth from the
-focal length and the body's pixel size; the temporal mode takes a Viterbi path through them so the heading
-cannot flip between frames),
-refined on those keypoints with only the global orientation and translation free, then four stages with
-all parameters free and the prior weights relaxed coarse to fine (the ground plane joins from the second
-stage). Long clips are solved in overlapping windows; each window starts from the previous window's
-solution (warm start). The per-frame baseline (``temporal=False``) drops the temporal and contact terms and
-the warm start, picks each frame's best orientation hypothesis, and fits a shape per frame.
+standing and squatting, scored in closed form under weak perspective; the torso's pixel size gives the
+depth; the temporal mode takes a Viterbi path through them so the heading cannot flip between frames),
+refined on the torso and head with only the global orientation and translation free, then four stages with
+all parameters free, the prior weights relaxed coarse to fine and the smoothness terms ramped up (the
+ground plane joins from the second stage). Long clips are solved in overlapping windows; each window
+starts from the previous window's solution (warm start). The per-frame baseline (``temporal=False``) drops
+the temporal and contact terms and the warm start, picks each frame's best hypothesis, and fits a shape per
+frame.
 
 Solver: L-BFGS (strong Wolfe line search) over all parameters of a window at once, on the body model's
 mesh-free fast path.
