@@ -54,6 +54,11 @@ def test_contact_terms_hand_values():
     # Plane y = 0.1 (normal given unnormalized): distances 0.1, 0.0, 0.3 for point 0; point 1's 0.1 where planted.
     d = ground_distance(x, c, torch.tensor([0.0, 2.0, 0.0]), torch.tensor(-0.1))
     np.testing.assert_allclose(d.numpy(), [0.01 + 0.01, 0.0, 0.09 + 0.01], rtol=1e-6, atol=1e-9)
+    robust = ground_distance(x, c, torch.tensor([0.0, 2.0, 0.0]), torch.tensor(-0.1), sigma=0.1)
+    gm = lambda r2: 0.01 * r2 / (0.01 + r2)  # noqa: E731 - Geman-McClure at sigma = 0.1 m
+    np.testing.assert_allclose(robust.numpy(), [2 * gm(0.01), 0.0, gm(0.09) + gm(0.01)], rtol=1e-6, atol=1e-9)
+    step = ground_distance(x + torch.tensor([0.0, 2.5, 0.0]), c, torch.tensor([0.0, 1.0, 0.0]), torch.tensor(0.0), 0.1)
+    assert (step <= 2 * 0.01 + 1e-9).all()  # contacts on a level 2.5 m away cost at most sigma^2 each
     pelvis = torch.tensor([[0.5, 1.0, 0.0], [0.0, 1.0, 0.0], [0.5, 5.0, 1.0]])
     b = balance(pelvis, x, c, torch.tensor([0.0, 1.0, 0.0]), margin=0.25)
     # Frame 0: centroid (0.5, 0, 0), horizontal distance 0; frame 1: only point 0 -> 0; frame 2: centroid
@@ -74,6 +79,7 @@ def test_contact_terms_gradients_float64():
     p = (torch.randn(6, 3, dtype=torch.float64) * 2).requires_grad_(True)
     assert torch.autograd.gradcheck(lambda y: contact_sliding(y, c), (x,))
     assert torch.autograd.gradcheck(lambda y, nn, dd: ground_distance(y, c, nn, dd), (x, n, d))
+    assert torch.autograd.gradcheck(lambda y, nn, dd: ground_distance(y, c, nn, dd, sigma=0.5), (x, n, d))
     assert torch.autograd.gradcheck(lambda pp, y, nn: balance(pp, y, c, nn, margin=0.1), (p, x, n))
 
 

@@ -83,11 +83,48 @@ def test_gate_follows_the_first_person_and_refuses_another():
     assert keep[-1]
 
 
-def test_no_jump_is_accepted_before_the_reference_is_learnt():
-    gate = IdentityGate(warmup=10)
+def test_a_jump_before_the_reference_is_learnt_restarts_the_track():
+    """An early false detection must not lock the identity: until ``warmup`` frames are seen, a jump
+    follows the new detection and forgets the old reference; after it, the same jump is refused."""
+    gate = IdentityGate(warmup=3)
     assert gate.check(_frame([(150, RED, BLUE)]), _keypoints(150))
     gate.commit()
-    assert not gate.check(_frame([(450, RED, BLUE)]), _keypoints(450))  # a jump on the second frame
+    assert gate.check(_frame([(450, GREEN, YELLOW)]), _keypoints(450))  # a jump on the second frame
+    gate.commit()
+    assert (
+        gate.seen == 1
+        and similarity(gate.reference, appearance(_frame([(450, GREEN, YELLOW)]), _keypoints(450))) > 0.99
+    )
+    for _ in range(3):
+        assert gate.check(_frame([(450, GREEN, YELLOW)]), _keypoints(450))
+        gate.commit()
+    assert not gate.check(_frame([(150, RED, BLUE)]), _keypoints(150))  # now the identity holds
     gate.miss()
     with pytest.raises(ValueError, match="commit"):
         gate.commit()
+
+
+def test_a_person_lost_for_a_while_is_found_again_nearby():
+    """After frames without the person, a detection a little farther than one frame's jump (the person
+    walked on while missed) is still within reach; far beyond it the clothes decide."""
+    gate = IdentityGate()
+    for i in range(12):
+        assert gate.check(_frame([(150 + 2 * i, RED, BLUE)]), _keypoints(150 + 2 * i))
+        gate.commit()
+    for _ in range(10):
+        gate.miss()
+    near = 172 + 300 * 0.9  # 0.9 box heights: beyond one frame's 0.6, within 0.6 + 10 x 0.05
+    assert gate.check(_frame([(near, GREEN, YELLOW)]), _keypoints(near)) is False  # different clothes
+    assert gate.check(_frame([(near, RED, BLUE)]), _keypoints(near))
+    # without the clothes to tell (no torso or thighs seen), reach alone decides
+    gate.commit()
+    for _ in range(10):
+        gate.miss()
+    x = gate.box[0] + 30
+    faceless = _keypoints(x + 300 * 0.9)
+    faceless[[COCO23_NAMES.index(n) for n in ("left_hip", "right_hip")], 2] = 0.0
+    assert appearance(_frame([(x, RED, BLUE)]), faceless) is None
+    assert gate.check(_frame([]), faceless)
+    far = _keypoints(x + 300 * 3.0)
+    far[[COCO23_NAMES.index(n) for n in ("left_hip", "right_hip")], 2] = 0.0
+    assert not gate.check(_frame([]), far)

@@ -3,14 +3,16 @@
 A single-person tracker (MediaPipe's) jumps to whoever is most visible when its person is hidden or leaves,
 and nothing in its output says so. Two cues tell the same person from another:
 
-- **Where**: between consecutive frames a person's box moves by a fraction of its height (``box_jump``).
+- **Where**: between consecutive frames a person's box moves by a fraction of its height (``box_jump``);
+  after frames without the person, by about a box height per second more.
 - **What they wear**: the colours of the torso and of the legs (``appearance``: hue-saturation-value
   histograms of the regions between the shoulder, hip and knee keypoints), compared by the Bhattacharyya
   coefficient (``similarity``, 1 for identical histograms).
 
-:class:`IdentityGate` combines them: a detection near the previous frame's box is the same person unless its
-clothes clearly differ; a detection elsewhere (a jump), or after frames without the person, is the same person
-only if its clothes match the reference, the running mean of the person's accepted appearances. When in doubt
+:class:`IdentityGate` combines them: a detection within reach of the person's last box is the same person unless
+its clothes clearly differ; a detection beyond it (a jump) is the same person only if its clothes match the
+reference, the running mean of the person's accepted appearances. Until that reference is learnt (the first
+``warmup`` frames), a jump starts the track afresh: an early false detection does not lock the identity. When in doubt
 the frame gets no detection: a gap is filled by the fit, another person's pose is not.
 """
 
@@ -99,12 +101,15 @@ def similarity(a: np.ndarray, b: np.ndarray) -> float | None:
 class IdentityGate:
     """Decides, frame by frame, whether a detection is the main person (see the module docstring).
 
-    max_jump: box jump accepted from one frame to the next, in box heights; same_person: similarity above
-    which clothes match (needed after a jump or a lost frame); different_person: similarity under which a
-    detection that continues the track is someone else; learn: the reference's update rate; warmup:
-    accepted frames averaged into the first reference (no jump is accepted before)."""
+    max_jump: box jump accepted from one frame to the next, in box heights, plus ``jump_per_lost_frame`` per
+    frame the person has been lost, up to ``max_reach``; same_person: similarity above which clothes match
+    (needed for a longer jump); different_person: similarity under which a detection within reach is someone
+    else; learn: the reference's update rate; warmup: accepted frames averaged into the first reference
+    (before that a jump starts the track afresh on the new detection)."""
 
     max_jump: float = 0.6
+    jump_per_lost_frame: float = 0.05
+    max_reach: float = 2.0
     same_person: float = 0.7
     different_person: float = 0.45
     learn: float = 0.05
@@ -123,13 +128,14 @@ class IdentityGate:
             return False
         look = appearance(frame, keypoints)
         match = similarity(look, self.reference) if look is not None and self.reference is not None else None
-        if self.box is None:
-            ok = True  # the first person seen is the main person
-        elif self.lost == 0 and box_jump(self.box, box) <= self.max_jump:
-            ok = match is None or self.seen < self.warmup or match >= self.different_person
-        else:  # a jump, or the person found again after being lost: the clothes must match
-            ok = match is not None and self.seen >= self.warmup and match >= self.same_person
-        self._pending = (box, look, match) if ok else None
+        reach = min(self.max_jump + self.jump_per_lost_frame * self.lost, self.max_reach)
+        if self.box is None or self.seen < self.warmup:
+            ok, restart = True, self.box is not None and box_jump(self.box, box) > reach
+        elif box_jump(self.box, box) <= reach:  # where the person was (or could have walked to since)
+            ok, restart = match is None or match >= self.different_person, False
+        else:  # a jump: the clothes must match
+            ok, restart = match is not None and match >= self.same_person, False
+        self._pending = (box, look, match, restart) if ok else None
         return ok
 
     def commit(self) -> None:
@@ -137,7 +143,9 @@ class IdentityGate:
         reference appearance."""
         if self._pending is None:
             raise ValueError("commit() without a detection accepted by check()")
-        (box, look, match), self._pending = self._pending, None
+        (box, look, match, restart), self._pending = self._pending, None
+        if restart:  # a jump before the person's clothes are known: follow the new detection from scratch
+            self.reference, self.seen = None, 0
         self.box, self.lost = box, 0
         learn = self.seen < self.warmup or (match is not None and match >= self.same_person)
         if look is not None and learn:  # only clear matches teach the reference, so that it cannot drift

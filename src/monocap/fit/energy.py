@@ -73,11 +73,16 @@ def contact_sliding(x: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
     return (contact[1:] * contact[:-1] * v).sum(-1)
 
 
-def ground_distance(x: torch.Tensor, contact: torch.Tensor, normal: torch.Tensor, offset: torch.Tensor):
+def ground_distance(
+    x: torch.Tensor, contact: torch.Tensor, normal: torch.Tensor, offset: torch.Tensor, sigma: float | None = None
+):
     """(T, P, 3) points, (T, P) contact weights and the plane n . x + d = 0 (``normal`` (3,), normalized
-    here; ``offset`` scalar) -> (T,) contact-weighted squared distances of the points to the plane."""
+    here; ``offset`` scalar) -> (T,) contact-weighted squared distances of the points to the plane; with
+    ``sigma`` (metres) their Geman-McClure penalty instead, so that contacts on another level (a step, a box)
+    cost a bounded amount rather than tilting the plane."""
     n = normal / normal.norm()
-    return (contact * (x @ n + offset).square()).sum(-1)
+    d2 = (x @ n + offset).square()
+    return (contact * (d2 if sigma is None else geman_mcclure(d2, sigma))).sum(-1)
 
 
 def balance(

@@ -102,6 +102,8 @@ class FitConfig:
     #: ground plane fitted with the motion from the second stage on.
     contact_sliding: float = 1.0e5
     ground: float = 1.0e5
+    #: Scale (metres) of the robust ground distance: contacts farther from the plane are on another level.
+    ground_sigma: float = 0.1
     #: Static balance (temporal mode, with the ground plane): the pelvis over the planted feet, and the
     #: ground's normal kept near the camera's up (-Y): cameras are seldom tilted far.
     balance: float = 1.0e5
@@ -371,7 +373,9 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
                         feet = out.keypoints[:, sole]
                         terms["contact_sliding"] = config.contact_sliding * contact_sliding(feet, planted).sum() / t
                         if plane:
-                            terms["ground"] = config.ground * ground_distance(feet, planted, *plane).sum() / t
+                            terms["ground"] = (
+                                config.ground * ground_distance(feet, planted, *plane, config.ground_sigma).sum() / t
+                            )
                             terms["balance"] = (
                                 config.balance * balance(out.joints[:, 0], feet, planted, plane[0]).sum() / t
                             )
