@@ -31,7 +31,6 @@ def foot_contacts_2d(
     min_confidence: float = 0.3,
     smooth: int = 2,
     close_gaps: int = 3,
-    per_point: bool = False,
 ) -> np.ndarray:
     """(T, 23, 3) ``coco23`` keypoints (pixels + confidence) -> (T, 2) bool contacts of the left and right foot.
 
@@ -50,12 +49,10 @@ def foot_contacts_2d(
     extent = extent[extent > 0]
     height = float(np.median(extent)) if len(extent) else 1.0
     limit = threshold * max(height, 1.0)
-    groups = FOOT_KEYPOINTS if not per_point else tuple((n,) for side in SOLE_NAMES for n in side)
-    out = np.zeros((t, len(groups)), dtype=bool)
+    out = np.zeros((t, 2), dtype=bool)
     if t <= window:
         return out
-    need = 2 if not per_point else 1
-    for g, names in enumerate(groups):
+    for side, names in enumerate(FOOT_KEYPOINTS):
         idx = [COCO23_NAMES.index(n) for n in names]
         xy, ok = _smoothed(keypoints[:, idx, :2], conf[:, idx], smooth), conf[:, idx]
         for i in range(t):
@@ -64,12 +61,12 @@ def foot_contacts_2d(
                 if a == b:
                     continue
                 both = ok[a] & ok[b]
-                if both.sum() < need:
+                if both.sum() < 2:
                     halves.append(np.inf)
                 else:
                     halves.append(float(np.median(np.linalg.norm(xy[b, both] - xy[a, both], axis=-1))))
-            out[i, g] = ok[i].sum() >= need and max(halves) < limit
-        out[:, g] = _close(out[:, g], close_gaps)
+            out[i, side] = ok[i].sum() >= 2 and max(halves) < limit
+        out[:, side] = _close(out[:, side], close_gaps)
     return out
 
 
