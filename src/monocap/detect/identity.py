@@ -46,21 +46,24 @@ def box_jump(previous: tuple[float, float, float, float], box: tuple[float, floa
     return float(shift / max(b1 - b0, 10.0))
 
 
-def _region_histogram(hsv: np.ndarray, top: np.ndarray, bottom: np.ndarray) -> np.ndarray | None:
-    """Hue-saturation-value histogram (prod(BINS),) of the box spanned by two pairs of points (2, 2)
-    (shrunk by a quarter of its width on each side, to stay on the person); None if it is under 4 pixels."""
+def _region_histogram(frame: np.ndarray, top: np.ndarray, bottom: np.ndarray) -> np.ndarray | None:
+    """Hue-saturation-value histogram (prod(BINS),) of the box of an RGB frame spanned by two pairs of points
+    (2, 2) (shrunk by a quarter of its width on each side, to stay on the person); None if it is under 4
+    pixels. Only the box is converted to HSV."""
+    import cv2
+
     pts = np.concatenate([top, bottom])
     x0, x1 = pts[:, 0].min(), pts[:, 0].max()
     y0, y1 = top[:, 1].mean(), bottom[:, 1].mean()
     if y1 < y0:
         y0, y1 = y1, y0
     inset = (x1 - x0) / 4
-    h, w = hsv.shape[:2]
+    h, w = frame.shape[:2]
     xa, xb = int(np.clip(x0 + inset, 0, w)), int(np.clip(x1 - inset, 0, w))
     ya, yb = int(np.clip(y0, 0, h)), int(np.clip(y1, 0, h))
-    patch = hsv[ya:yb, xa:xb].reshape(-1, 3).astype(int)
-    if len(patch) < 4:
+    if (xb - xa) * (yb - ya) < 4:
         return None
+    patch = cv2.cvtColor(np.ascontiguousarray(frame[ya:yb, xa:xb]), cv2.COLOR_RGB2HSV).reshape(-1, 3).astype(int)
     hue = patch[:, 0] * BINS[0] // 180  # OpenCV's hue is 0..179
     sat, val = patch[:, 1] * BINS[1] // 256, patch[:, 2] * BINS[2] // 256
     hist = np.bincount((hue * BINS[1] + sat) * BINS[2] + val, minlength=_N).astype(float)
@@ -71,13 +74,10 @@ def appearance(frame: np.ndarray, keypoints: np.ndarray, min_conf: float = 0.3) 
     """(H, W, 3) uint8 RGB frame and (23, 3) keypoints -> (2 * prod(BINS),) the torso's histogram
     (shoulders to hips) then the legs' (hips to knees); a region whose keypoints are not confident gets
     zeros. None when neither region is seen."""
-    import cv2
-
-    hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
     parts = []
     for top, bottom in ((_SHOULDERS, _HIPS), (_HIPS, _KNEES)):
         seen = (keypoints[top + bottom, 2] > min_conf).all()
-        hist = _region_histogram(hsv, keypoints[top, :2], keypoints[bottom, :2]) if seen else None
+        hist = _region_histogram(frame, keypoints[top, :2], keypoints[bottom, :2]) if seen else None
         parts.append(np.zeros(_N) if hist is None else hist)
     if not any(p.any() for p in parts):
         return None

@@ -227,9 +227,9 @@ def torso_init(
     ok = observed_frames(keypoints)
     if not ok.any():
         raise FitError("cannot fit: no frame has the four torso keypoints (shoulders and hips) detected")
-    postures = np.stack([posture_body(p, model.joint_names) for p in postures])  # (P, J - 1, 3)
-    n_p, n_l, n_y = len(postures), len(INIT_LEANS), len(INIT_YAWS)
-    bodies = np.stack([postures + leaning_body(np.full(n_p, lean), model.joint_names) for lean in INIT_LEANS])
+    unleaned = np.stack([posture_body(p, model.joint_names) for p in postures])  # (P, J - 1, 3), no lean
+    n_p, n_l, n_y = len(unleaned), len(INIT_LEANS), len(INIT_YAWS)
+    bodies = np.stack([unleaned + leaning_body(np.full(n_p, lean), model.joint_names) for lean in INIT_LEANS])
     pose = np.concatenate([np.zeros((n_l * n_p, 1, 3)), bodies.reshape(n_l * n_p, -1, 3)], axis=1)
     with torch.no_grad():
         rest = model(torch.as_tensor(pose, dtype=model.dtype)).keypoints.double().numpy()[:, idx]
@@ -262,7 +262,7 @@ def torso_init(
     t = len(keypoints)
     orient = np.zeros((t, 3))
     transl = np.zeros((t, 3))
-    body = np.zeros((t, *postures.shape[1:]))
+    body = np.zeros((t, *unleaned.shape[1:]))
     orient[ok] = hyps[orient_of[choice]].as_rotvec()
     body[ok] = bodies[lean_of[choice], posture_of[choice]]
     transl[ok] = np.concatenate([centre * z[:, None], z[:, None]], axis=1)

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from monocap.errors import FormatError
+from monocap.layout import flip_indices
 from monocap.mocap.split import DATA_DIR
 
 PRIOR_DIR = DATA_DIR / "priors"
@@ -83,6 +84,18 @@ def _kmeans_pp(x: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
     return np.array(centres)
 
 
+def _component_log_densities(x: np.ndarray, weights: np.ndarray, means: np.ndarray, cov: np.ndarray):
+    """(N, D) points -> (N, K) log(w_k N(x | mu_k, Sigma_k)) and (N,) the mixture's log density."""
+    log_p = np.empty((len(x), len(weights)))
+    for j in range(len(weights)):
+        _, logdet = np.linalg.slogdet(cov[j])
+        d = x - means[j]
+        maha = (d * np.linalg.solve(cov[j], d.T).T).sum(1)
+        log_p[:, j] = np.log(weights[j]) - 0.5 * (logdet + maha + x.shape[1] * np.log(2 * np.pi))
+    top = log_p.max(1, keepdims=True)
+    return log_p, top[:, 0] + np.log(np.exp(log_p - top).sum(1))
+
+
 def fit_gmm(x: np.ndarray, k: int = 8, iterations: int = 100, ridge: float = 1e-3, seed: int = 0):
     """EM for a full-covariance Gaussian mixture. x: (N, D). Returns (weights, means, covariances)."""
     rng = np.random.default_rng(seed)
@@ -92,14 +105,7 @@ def fit_gmm(x: np.ndarray, k: int = 8, iterations: int = 100, ridge: float = 1e-
     weights = np.full(k, 1.0 / k)
     previous = -np.inf
     for _ in range(iterations):
-        log_p = np.empty((n, k))
-        for j in range(k):
-            _, logdet = np.linalg.slogdet(cov[j])
-            d = x - means[j]
-            sol = np.linalg.solve(cov[j], d.T).T
-            log_p[:, j] = np.log(weights[j]) - 0.5 * (logdet + (d * sol).sum(1) + dim * np.log(2 * np.pi))
-        top = log_p.max(1, keepdims=True)
-        log_like = top[:, 0] + np.log(np.exp(log_p - top).sum(1))
+        log_p, log_like = _component_log_densities(x, weights, means, cov)
         resp = np.exp(log_p - log_like[:, None])
         nk = resp.sum(0) + 1e-9
         weights = nk / n
@@ -118,21 +124,12 @@ def mirror_body_pose(pose_body: np.ndarray, joint_names: tuple[str, ...]) -> np.
     """(..., J, 3) local joint rotations (rotation vectors) of the joints ``joint_names`` -> the left-right
     mirror image of the pose: left and right joints swap, and the rotations about the body's up (y) and
     forward (z) axes change sign (the skeleton's rest frames are mirror-symmetric)."""
-    other = [n.replace("left", "@").replace("right", "left").replace("@", "right") for n in joint_names]
-    swap = [joint_names.index(n) for n in other]
-    return pose_body[..., swap, :] * np.array([1.0, -1.0, -1.0])
+    return pose_body[..., list(flip_indices(joint_names)), :] * np.array([1.0, -1.0, -1.0])
 
 
 def log_likelihood(x: np.ndarray, weights: np.ndarray, means: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """(N, D) points -> (N,) log densities under the full mixture."""
-    log_p = np.empty((len(x), len(weights)))
-    for j in range(len(weights)):
-        _, logdet = np.linalg.slogdet(cov[j])
-        d = x - means[j]
-        maha = (d * np.linalg.solve(cov[j], d.T).T).sum(1)
-        log_p[:, j] = np.log(weights[j]) - 0.5 * (logdet + maha + x.shape[1] * np.log(2 * np.pi))
-    top = log_p.max(1, keepdims=True)
-    return top[:, 0] + np.log(np.exp(log_p - top).sum(1))
+    return _component_log_densities(x, weights, means, cov)[1]
 
 
 #: Candidate covariance ridges (radians^2) for the leave-one-clip-out choice.
