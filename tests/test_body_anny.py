@@ -50,6 +50,24 @@ def test_fast_path_gradients_match_full_mesh(anny_body64):
     assert torch.allclose(gs_fast, gs_full, rtol=1e-6, atol=1e-8)
 
 
+@pytest.mark.parametrize("shared_shape", [True, False])
+def test_lean_chain_matches_all_bones_forward_and_backward(anny_body64, shared_shape):
+    """The fast path's chain over the driven bones against Anny's own kinematics over all 104 bones."""
+    model = anny_body64
+    pose, shape, _ = _random_inputs(model, 4, seed=11, scale=0.8)
+    shape = shape[:1] if shared_shape else shape
+    weights = torch.randn(4, 23, 3, generator=torch.Generator().manual_seed(12), dtype=torch.float64)
+    results = []
+    for path in (model._forward_lean, lambda r, s: model._forward_bones(r, s, with_vertices=False)):
+        p, s = pose.clone().requires_grad_(True), shape.clone().requires_grad_(True)
+        joints, keypoints, vertices = path(rotvec_to_matrix(p)[:, 1:], s)
+        assert vertices is None
+        ((keypoints * weights).sum() + joints.square().sum()).backward()
+        results.append((joints, keypoints, p.grad, s.grad))
+    for lean, bones in zip(*results, strict=True):
+        assert torch.allclose(lean, bones, rtol=1e-9, atol=1e-11)
+
+
 def test_rest_pose_is_upright_human_facing_plus_z(anny_body):
     out = anny_body(anny_body.zero_pose(1), with_vertices=True)
     v = out.vertices[0]

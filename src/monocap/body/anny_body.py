@@ -43,7 +43,8 @@ Fast path: Anny's COCO keypoints are a linear regression ``x_k = sum_v w_kv v_v`
 linear blend skinning is ``v_v = sum_b a_vb T_b [r_v; 1]`` with rest vertices ``r_v`` linear in the blendshape
 coefficients. Hence ``x_k = sum_b T_b c_kb`` with ``c_kb = sum_v w_kv a_vb [r_v; 1]`` linear in the
 coefficients: precomputed once, it gives the keypoints from the bone transforms alone, exactly (to round-off),
-without skinning the mesh.
+without skinning the mesh. The bone transforms themselves come from a chain over the driven bones only
+(``_LeanChain``, 4x faster than Anny's chain over all 104 bones, which stays as the reference).
 """
 
 import copy
@@ -186,6 +187,7 @@ class AnnyBody(BodyModel):
         bones, const, blend, wsum = self._keypoint_bone_terms(model, regressor.regression_weights)
         self._kp_bones = bones
         self._kp_const, self._kp_blend, self._kp_wsum = const.to(dtype), blend.to(dtype), wsum.to(dtype)
+        self._lean = _LeanChain(model, self._driven_bones, self._driven_by, self._position_bones, bones, dtype)
 
     # ------------------------------------------------------------------ model data
     @staticmethod
@@ -315,6 +317,27 @@ class AnnyBody(BodyModel):
         return delta
 
     def _forward_canonical(self, local_rotmats, shape, with_vertices):
+        if with_vertices:
+            return self._forward_bones(local_rotmats, shape, with_vertices=True)
+        return self._forward_lean(local_rotmats, shape)
+
+    def _forward_lean(self, local_rotmats, shape):
+        """Joints and keypoints through the driven bones only (``_LeanChain``): the fast path."""
+        coeffs = self.blendshape_coefficients(shape)
+        rest = self._rest_bone_poses(coeffs)
+        from anny.utils.kinematics import forward_kinematic
+
+        identity = torch.eye(4, dtype=self._dtype).expand(rest.shape[0], rest.shape[1], 4, 4)
+        _, reference = forward_kinematic(
+            self._chain, rest, identity, "local-ref", self._model.reference_bone_orientations
+        )
+        c = self._kp_const[None] + torch.einsum("bs,knsd->bknd", coeffs, self._kp_blend)  # (Bs, K, N, 3)
+        anny_rot = self._c.T @ local_rotmats @ self._c  # (B, J - 1, 3, 3), Anny's axes
+        joints, keypoints = self._lean(anny_rot, rest, reference, c, self._kp_wsum)
+        return joints @ self._c.T, keypoints @ self._c.T, None
+
+    def _forward_bones(self, local_rotmats, shape, with_vertices):
+        """The reference path: Anny's own forward kinematics over all 104 bones (and its mesh, if asked)."""
         from anny.utils.kinematics import forward_kinematic
 
         batch = local_rotmats.shape[0]
@@ -341,6 +364,103 @@ class AnnyBody(BodyModel):
             return points @ to_canon
 
         return canon(joints), canon(keypoints), canon(vertices) if vertices is not None else None
+
+
+class _LeanChain:
+    """Forward kinematics over the driven bones alone, exact for Anny's local-ref rig.
+
+    In ``forward_kinematic``'s notation, W_c = W_p K_c with K_c = K0_c E_c: K0_c the bone's rest-relative
+    step (shape only) and E_c = [U_c^-1 D_c U_c | 0] its delta rotation about its head. A bone at rest (D = I)
+    adds only K0; so, with W~ the poses at rest (every D = I), a driven bone's pose is
+    W_c = W_a (W~_a^-1 W~_c) E_c, a its nearest driven ancestor (or the root), and any other bone's is
+    W_b = W_n (W~_n^-1 W~_b), n its nearest driven ancestor or itself. The chain then runs over the 29 driven
+    bones and the root (depth 7) instead of 104 (the shape-only factors are computed once per shape), and a keypoint,
+    ``sum_b T_b c_kb`` with T_b = W_b P_b^-1, groups by node. ``AnnyBody._forward_bones`` is the reference.
+    """
+
+    def __init__(self, model, driven, driven_by, position_bones, kp_bones, dtype) -> None:
+        parents = [int(p) for p in model.bone_parents]
+        driven = [int(b) for b in driven]
+        node_of_bone = {0: 0}  # node 0: the root bone, never driven (the global orientation acts outside)
+        for i, b in enumerate(driven):
+            node_of_bone[b] = i + 1
+
+        def nearest(b):  # the bone itself if it is a node, else its nearest node ancestor
+            while b not in node_of_bone:
+                b = parents[b]
+            return b
+
+        self.bones = torch.tensor([0, *driven])  # node -> bone
+        node_parent = [0] + [node_of_bone[nearest(parents[b])] for b in driven]
+        depth = [0] * len(self.bones)
+        for n in range(1, len(self.bones)):
+            chain, m = 0, n
+            while m != 0:
+                m, chain = node_parent[m], chain + 1
+            depth[n] = chain
+        self.levels = [
+            torch.tensor([n for n in range(1, len(self.bones)) if depth[n] == d]) for d in range(1, max(depth) + 1)
+        ]
+        self.level_parents = [torch.tensor([node_parent[int(n)] for n in lv]) for lv in self.levels]
+        self.node_parent = torch.tensor(node_parent)
+        self.driven_by = torch.cat([torch.zeros(1, dtype=torch.long), torch.as_tensor(driven_by) + 1])  # into [I, rot]
+        frames = model.reference_bone_orientations[self.bones].to(torch.float64)  # U_c (N, 3, 3)
+        # U_c^-1 rather than U_c^T: the stored frames are orthonormal only to float32 round-off, and K0_c E_c
+        # must give Anny's U_p^T D_c U_c exactly
+        self.frames, self.frames_inv = frames.to(dtype), torch.linalg.inv(frames).to(dtype)
+        self.joint_nodes = torch.tensor([node_of_bone[int(b)] for b in position_bones])
+        self.kp_bones = torch.as_tensor(kp_bones)
+        self.kp_nodes = torch.tensor([node_of_bone[nearest(int(b))] for b in kp_bones])
+        self.kp_node_bones = self.bones[self.kp_nodes]
+
+    def __call__(self, anny_rot, rest, reference, c, wsum):
+        """anny_rot (B, J - 1, 3, 3) joint rotations in Anny's axes; rest, reference (Bs, 104, 4, 4) the rest
+        poses P and the poses at rest W~; c (Bs, K, N, 3), wsum (K, N) the keypoint terms of the ``kp_bones``.
+        Returns joints (B, J, 3) and keypoints (B, K, 3), Anny's frame, root bone at rest."""
+        batch = anny_rot.shape[0]
+        ref_r, ref_t = reference[..., :3, :3], reference[..., :3, 3]
+        # the step from each node's parent node: S_c = W~_a^-1 W~_c
+        a = self.bones[self.node_parent]
+        # inverses, not transposes: with frames orthonormal only to round-off, neither are the W~
+        ref_inv = torch.linalg.inv(ref_r)
+        ra_t = ref_inv[:, a]
+        step_r = ra_t @ ref_r[:, self.bones]
+        step_t = (ra_t @ (ref_t[:, self.bones] - ref_t[:, a])[..., None])[..., 0]
+        u = self.frames
+        rot = torch.cat([torch.eye(3, dtype=anny_rot.dtype).expand(batch, 1, 3, 3), anny_rot], 1)[:, self.driven_by]
+        e = self.frames_inv @ rot @ u  # (B, N, 3, 3), E_c; the root's is I
+        g_r = step_r @ e  # (B, N, 3, 3)
+        g_t = step_t.expand(batch, -1, -1)
+        w_r = [ref_r[:, :1].expand(batch, -1, -1, -1)]
+        w_t = [ref_t[:, :1].expand(batch, -1, -1)]
+        index = torch.zeros(len(self.bones), dtype=torch.long)
+        for lv, par in zip(self.levels, self.level_parents, strict=True):
+            pos = index[par]
+            flat_r, flat_t = torch.cat(w_r, 1), torch.cat(w_t, 1)
+            pr, pt = flat_r[:, pos], flat_t[:, pos]
+            index[lv] = torch.arange(flat_r.shape[1], flat_r.shape[1] + len(lv))
+            w_r.append(pr @ g_r[:, lv])
+            w_t.append((pr @ g_t[:, lv][..., None])[..., 0] + pt)
+        node_r, node_t = torch.cat(w_r, 1)[:, index], torch.cat(w_t, 1)[:, index]  # (B, N, 3, 3), (B, N, 3)
+        joints = node_t[:, self.joint_nodes]
+        # keypoints: T_b = W_n Q_b with Q_b = W~_n^-1 W~_b P_b^-1, per keypoint bone b of node n
+        nb = self.kp_node_bones
+        rn_t = ref_inv[:, nb]
+        m_r = rn_t @ ref_r[:, self.kp_bones]  # W~_n^-1 W~_b
+        m_t = (rn_t @ (ref_t[:, self.kp_bones] - ref_t[:, nb])[..., None])[..., 0]
+        p_r, p_t = rest[:, self.kp_bones, :3, :3], rest[:, self.kp_bones, :3, 3]
+        q_r = m_r @ p_r.transpose(-1, -2)
+        q_t = m_t - (q_r @ p_t[..., None])[..., 0]
+        # a_kb = Q_b [c_kb; w_kb] (Bs, K, N, 3), then summed per node through the scatter
+        a_vec = torch.einsum("bnij,bknj->bkni", q_r, c) + q_t[:, None] * wsum[None, ..., None]
+        n_nodes = len(self.bones)
+        onehot = torch.zeros(len(self.kp_bones), n_nodes, dtype=c.dtype)
+        onehot[torch.arange(len(self.kp_bones)), self.kp_nodes] = 1
+        v = torch.einsum("bkni,nm->bkmi", a_vec, onehot)  # (Bs, K, nodes, 3)
+        omega = wsum @ onehot  # (K, nodes)
+        keypoints = torch.einsum("bmij,bkmj->bki", node_r, v.expand(batch, -1, -1, -1))
+        keypoints = keypoints + torch.einsum("bmi,km->bki", node_t, omega)
+        return joints, keypoints
 
 
 def load_anny(dtype: torch.dtype = torch.float32) -> AnnyBody:
