@@ -3,7 +3,15 @@ import pytest
 import torch
 
 from monocap.evaluate.metrics3d import joint_metrics, procrustes_align
-from monocap.fit.energy import acceleration, geman_mcclure, joint_limits, project, reprojection, velocity_friction
+from monocap.fit.energy import (
+    acceleration,
+    body_size,
+    geman_mcclure,
+    joint_limits,
+    project,
+    reprojection,
+    velocity_friction,
+)
 from monocap.priors.gmm import GMMPrior, choose_ridge, default_prior_path, fit_gmm, mirror_body_pose
 
 
@@ -28,6 +36,19 @@ def test_temporal_terms_hand_values():
     w = torch.tensor([[1.0], [2.0], [0.0], [1.0]])
     np.testing.assert_allclose(velocity_friction(x, w).numpy(), [2.0 * 1, 0.0 * 4, 1.0 * 9])
     assert acceleration(x[:2]).numel() == 0
+
+
+def test_body_size_hand_value_and_scale_free_smoothness():
+    # a chain root -> (1, 0, 0) -> (1, 2, 0): bones of 1 and 2 metres
+    joints = torch.tensor([[[0.0, 0, 0], [1, 0, 0], [1, 2, 0]]])
+    assert body_size(joints, (-1, 0, 1)).item() == pytest.approx(1.5)
+    # the same motion by a body twice as large costs the same once measured in body sizes
+    gen = torch.Generator().manual_seed(0)
+    motion = torch.randn(5, 3, 3, generator=gen, dtype=torch.float64)
+    parents = (-1, 0, 0)
+    costs = [acceleration(k * motion / body_size(k * motion, parents)).sum().item() for k in (1.0, 2.0)]
+    assert costs[0] == pytest.approx(costs[1], rel=1e-12)
+    assert acceleration(2 * motion).sum().item() == pytest.approx(4 * acceleration(motion).sum().item())
 
 
 def test_joint_limits_penalize_only_the_wrong_way():

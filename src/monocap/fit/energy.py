@@ -56,6 +56,14 @@ def acceleration(x: torch.Tensor) -> torch.Tensor:
     return a.square().reshape(a.shape[0], -1).sum(-1)
 
 
+def body_size(joints: torch.Tensor, parents: tuple[int, ...]) -> torch.Tensor:
+    """(T, J, 3) joints of one body (``parents[0]`` the root's, -1) -> () its mean bone length in metres, from
+    the first frame (bone lengths do not change with the pose). The temporal fit measures its metric terms in
+    units of it, so that they do not favour a small body near the camera."""
+    child = torch.arange(1, joints.shape[1])
+    return (joints[0, child] - joints[0, list(parents[1:])]).norm(dim=-1).mean()
+
+
 def velocity_friction(x: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     """(T, J, 3) positions and (T, J) per-joint weights -> (T - 1,) weighted squared first differences."""
     if x.shape[0] < 2:

@@ -8,6 +8,9 @@ feet found planted from their 2D stationarity (``monocap.fit.contacts``) keep st
 plane fitted with the motion, and carry the pelvis over them (static balance), the plane's normal held
 near the camera's up; and where the person is not detected, a velocity friction on the pelvis path that
 holds them still. The shape is shared by the whole clip (the limit of the paper's shape-consistency term).
+The metric terms (smoothness, friction, contacts, balance) are measured in units of the body's size
+(``body_size``): in metres they would favour a smaller body nearer the camera, which moves less in metres
+and looks the same, and the fit would shrink the body the longer it runs.
 
 Schedule: an initialization from the torso, head and legs (``torso_init``: 24 orientations x 2 postures,
 standing and squatting, scored in closed form under weak perspective; the torso's pixel size gives the
@@ -36,6 +39,7 @@ from monocap.fit.contacts import foot_contacts_2d
 from monocap.fit.energy import (
     acceleration,
     balance,
+    body_size,
     contact_sliding,
     ground_distance,
     joint_limits,
@@ -109,7 +113,7 @@ class FitConfig:
     balance: float = 1.0e5
     level: float = 1.0e3
     init_iterations: int = 20
-    stage_iterations: int = 15
+    stage_iterations: int = 30
     window: int = 300
     overlap: int = 30
     #: Show a progress bar over the frames fitted (with the time left), when the output is a terminal.
@@ -339,6 +343,13 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
     if config.temporal and contacts is not None and contacts.any():
         planted = torch.as_tensor(np.repeat(contacts, len(SOLE_NAMES[0]), axis=1), dtype=dtype)  # (T, 6)
     plane: list[torch.Tensor] = []
+    parents = model.joint_parents
+
+    def size(joints):
+        return body_size(joints, parents)
+
+    with torch.no_grad():
+        neutral = size(model(model.zero_pose(1), model.neutral_shape(1)).joints)
 
     def forward():
         pose = torch.cat([orient[:, None], body], dim=1)
@@ -361,23 +372,27 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
                 terms["shape_prior"] = config.shape_prior[stage] * shape_logit.square().sum() / shape_logit.shape[0]
                 terms["joint_limits"] = config.joint_limits * joint_limits(pose, names).mean()
                 if config.temporal:
-                    rel = out.joints - out.joints[:, :1]
+                    # metric terms in units of the body's size: a smaller body moves less in metres, and
+                    # measuring it in metres would favour a small body near the camera (scale is not seen)
+                    unit = neutral / size(out.joints)
+                    rel = (out.joints - out.joints[:, :1]) * unit
+                    transl_u = transl * unit
                     ramp = config.temporal_ramp[stage]
                     terms["acceleration"] = ramp * config.acceleration * acceleration(rel).sum() / t
                     terms["friction"] = ramp * velocity_friction(rel, friction_w).sum() / t
                     # a person not detected is held still, not carried on at their last velocity
-                    root_friction = velocity_friction(transl[:, None], unseen).sum() / t
+                    root_friction = velocity_friction(transl_u[:, None], unseen).sum() / t
                     terms["root_friction"] = config.root_friction * root_friction
-                    terms["root_acceleration"] = ramp * config.root_acceleration * acceleration(transl).sum() / t
+                    terms["root_acceleration"] = ramp * config.root_acceleration * acceleration(transl_u).sum() / t
                     if planted is not None:
-                        feet = out.keypoints[:, sole]
+                        feet = out.keypoints[:, sole] * unit
                         terms["contact_sliding"] = config.contact_sliding * contact_sliding(feet, planted).sum() / t
                         if plane:
                             terms["ground"] = (
                                 config.ground * ground_distance(feet, planted, *plane, config.ground_sigma).sum() / t
                             )
                             terms["balance"] = (
-                                config.balance * balance(out.joints[:, 0], feet, planted, plane[0]).sum() / t
+                                config.balance * balance(out.joints[:, 0] * unit, feet, planted, plane[0]).sum() / t
                             )
                             up = plane[0] / plane[0].norm()
                             terms["level"] = config.level * (1 + up[1]).square()
@@ -398,8 +413,8 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
     for stage in range(4):
         if stage == 1 and planted is not None and config.ground > 0:
             with torch.no_grad():
-                feet_now = forward()[1].keypoints[:, sole]
-            plane = _initial_plane(feet_now, planted)
+                out_now = forward()[1]
+            plane = _initial_plane(out_now.keypoints[:, sole] * neutral / size(out_now.joints), planted)
         run(stage, [orient, transl, body, shape_logit, *plane], config.stage_iterations)
     with torch.no_grad():
         pose, _ = forward()
