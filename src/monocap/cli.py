@@ -371,7 +371,7 @@ def bench_fit(
     seed: int = 0,
     synth_dir: Path = Path("out/synth"),
     sources: tuple[Literal["gt", "noisy", "mediapipe"], ...] = ("gt", "noisy"),
-    stage_iterations: int = 15,
+    stage_iterations: int | None = None,
     out: Path | None = None,
 ) -> None:
     """Score the fitter on a synthetic suite: per-frame baseline against temporal fitting, from the suite's
@@ -384,7 +384,7 @@ def bench_fit(
         synth_dir: Where suites are (or get) rendered.
         sources: Which detections to fit: gt (exact), noisy (simulated), mediapipe (MediaPipe on the rendered
             frames, detected once and kept beside the sequence).
-        stage_iterations: L-BFGS iterations per stage.
+        stage_iterations: L-BFGS iterations per stage, both modes (default: the fitter's own, 30).
         out: Also write the JSON report to this file.
     """
     from monocap.evaluate.fit_bench import benchmark_fitting

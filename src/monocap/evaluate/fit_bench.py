@@ -24,7 +24,9 @@ def _detections(seq: Path, source: str) -> Detections:
     return det
 
 
-def benchmark_fitting(suite: str, seed: int, synth_dir: Path, sources: tuple[str, ...], stage_iterations: int) -> dict:
+def benchmark_fitting(
+    suite: str, seed: int, synth_dir: Path, sources: tuple[str, ...], stage_iterations: int | None = None
+) -> dict:
     from monocap.body import load_body_model
     from monocap.fit.temporal import FitConfig, fit_sequence
     from monocap.priors.gmm import GMMPrior, default_prior_path
@@ -34,6 +36,7 @@ def benchmark_fitting(suite: str, seed: int, synth_dir: Path, sources: tuple[str
     info = ensure_suite(suite, seed, synth_dir)
     body = load_body_model("anny")
     prior = GMMPrior.load(default_prior_path("anny"))
+    iterations = stage_iterations or FitConfig.stage_iterations
     rows: dict[str, dict] = {}
     for name in info["sequences"]:
         seq = folder / name
@@ -43,7 +46,7 @@ def benchmark_fitting(suite: str, seed: int, synth_dir: Path, sources: tuple[str
         for source in sources:
             keypoints = _detections(seq, source).keypoints
             for temporal in (False, True):
-                config = FitConfig(temporal=temporal, stage_iterations=stage_iterations)
+                config = FitConfig(temporal=temporal, stage_iterations=iterations)
                 r = fit_sequence(keypoints, gt["K"], body, prior, config)
                 with torch.no_grad():
                     out = body(
@@ -59,7 +62,7 @@ def benchmark_fitting(suite: str, seed: int, synth_dir: Path, sources: tuple[str
         for mode in ("per_frame", "temporal"):
             sel = [v for k, v in rows.items() if k.endswith(f"/{source}/{mode}")]
             means[f"{source}/{mode}"] = {k: round(float(np.mean([s[k] for s in sel])), 3) for k in sel[0]}
-    return {"suite": suite, "seed": seed, "stage_iterations": stage_iterations, "mean": means, "sequences": rows}
+    return {"suite": suite, "seed": seed, "stage_iterations": iterations, "mean": means, "sequences": rows}
 
 
 def benchmark_fit_speed(frames: int, synth_dir: Path, seed: int = 0) -> dict:
