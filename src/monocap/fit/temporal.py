@@ -343,13 +343,8 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
     if config.temporal and contacts is not None and contacts.any():
         planted = torch.as_tensor(np.repeat(contacts, len(SOLE_NAMES[0]), axis=1), dtype=dtype)  # (T, 6)
     plane: list[torch.Tensor] = []
-    parents = model.joint_parents
-
-    def size(joints):
-        return body_size(joints, parents)
-
     with torch.no_grad():
-        neutral = size(model(model.zero_pose(1), model.neutral_shape(1)).joints)
+        neutral = body_size(model(model.zero_pose(1), model.neutral_shape(1)).joints, model.joint_parents)
 
     def forward():
         pose = torch.cat([orient[:, None], body], dim=1)
@@ -374,7 +369,7 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
                 if config.temporal:
                     # metric terms in units of the body's size: a smaller body moves less in metres, and
                     # measuring it in metres would favour a small body near the camera (scale is not seen)
-                    unit = neutral / size(out.joints)
+                    unit = neutral / body_size(out.joints, model.joint_parents)
                     rel = (out.joints - out.joints[:, :1]) * unit
                     transl_u = transl * unit
                     ramp = config.temporal_ramp[stage]
@@ -414,7 +409,8 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
         if stage == 1 and planted is not None and config.ground > 0:
             with torch.no_grad():
                 out_now = forward()[1]
-            plane = _initial_plane(out_now.keypoints[:, sole] * neutral / size(out_now.joints), planted)
+            unit_now = neutral / body_size(out_now.joints, model.joint_parents)
+            plane = _initial_plane(out_now.keypoints[:, sole] * unit_now, planted)
         run(stage, [orient, transl, body, shape_logit, *plane], config.stage_iterations)
     with torch.no_grad():
         pose, _ = forward()
