@@ -8,6 +8,7 @@ import torch
 from monocap.errors import ShapeError
 from monocap.fit.contacts import FOOT_KEYPOINTS, foot_contacts_2d
 from monocap.fit.energy import balance, contact_sliding, ground_distance
+from monocap.fit.temporal import FitError
 from monocap.layout import COCO23_NAMES
 
 
@@ -116,6 +117,29 @@ def test_initialization_finds_the_heading(anny_body):
     o_t, _, _ = torso_init(still, K, anny_body, temporal=True)
     assert not np.allclose(o_f[4], o_f[3], atol=1e-3)  # the per-frame choice follows the mirrored head
     assert np.allclose(o_t, o_t[0], atol=1e-9)
+
+
+def test_initialization_gives_no_depth_to_a_torso_it_cannot_size(anny_body):
+    """A person facing the camera, upside down in one frame (mid-flip): no hypothesis is upside down, each
+    sees that torso mirrored and cannot size it. The frame takes its neighbours' depth (it used to get the
+    scale's floor: 1000 m, then the fit's energy overflowed on a real video)."""
+    from scipy.spatial.transform import Rotation
+
+    from monocap.fit.temporal import torso_init
+
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    with torch.no_grad():
+        rest = anny_body(anny_body.zero_pose(1)).keypoints[0].double().numpy()
+    cam = Rotation.from_rotvec([np.pi, 0, 0]).apply(rest) + [0.1, 0.2, 4.0]
+    uv = cam[:, :2] / cam[:, 2:] * 600 + [320, 240]
+    kp = np.repeat(np.concatenate([uv, np.ones((len(uv), 1))], 1)[None], 9, axis=0)
+    pelvis = np.array([0.1, 0.2]) / 4.0 * 600 + [320, 240]
+    kp[4, :, :2] = 2 * pelvis - kp[4, :, :2]  # turned 180 degrees in the image about the pelvis
+    for temporal in (False, True):
+        _, transl, _ = torso_init(kp, K, anny_body, temporal=temporal)
+        np.testing.assert_allclose(transl[:, 2], 4.0, rtol=0.05)
+    with pytest.raises(FitError, match="sized"):
+        torso_init(kp[4:5], K, anny_body)
 
 
 def test_initialization_tells_squatting_from_standing(anny_body):

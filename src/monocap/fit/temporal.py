@@ -261,8 +261,14 @@ def torso_init(
     # still sizes a folded body poorly
     torso_w = w * np.isin(idx, [COCO23_NAMES.index(n) for n in INIT_KEYPOINTS])[None]
     scale, centre, _ = _weak_perspective(uv, torso_w, points[choice][:, None, :, :2])
-    z = 1.0 / scale[:, 0]  # weak perspective: s = 1 / z in normalized coordinates
-    centre = centre[:, 0]  # where the pelvis (the origin) projects
+    # a torso seen mirrored by the chosen hypothesis (a heading kept through a flip) measures no depth: the
+    # frame takes its values from the nearest frame that does, like a frame without a torso
+    sized = scale[:, 0] > 1e-3
+    if not sized.any():
+        raise FitError("cannot fit: no frame's torso could be sized (every hypothesis sees it mirrored)")
+    choice, scale, centre = choice[sized], scale[sized, 0], centre[sized, 0]  # centre: where the pelvis projects
+    ok[np.nonzero(ok)[0][~sized]] = False
+    z = 1.0 / scale  # weak perspective: s = 1 / z in normalized coordinates
     t = len(keypoints)
     orient = np.zeros((t, 3))
     transl = np.zeros((t, 3))
@@ -487,7 +493,8 @@ def fit_sequence(
             contacts[begin:end],
         )
         pose[begin:end], shape[begin:end], transl[begin:end] = p, s, tr
-        shape_logit = np.log(s[:1] / (1 - s[:1]))
+        carried = np.clip(s[:1], 1e-6, 1 - 1e-6)  # a phenotype saturated in float32 would give an infinite logit
+        shape_logit = np.log(carried / (1 - carried))
         bar.update(end - max(begin, bar.n))
         if end == t:
             break
