@@ -412,6 +412,8 @@ class _LeanChain:
         self.kp_bones = torch.as_tensor(kp_bones)
         self.kp_nodes = torch.tensor([node_of_bone[nearest(int(b))] for b in kp_bones])
         self.kp_node_bones = self.bones[self.kp_nodes]
+        self.kp_onehot = torch.zeros(len(self.kp_bones), len(self.bones), dtype=dtype)  # keypoint bone -> node
+        self.kp_onehot[torch.arange(len(self.kp_bones)), self.kp_nodes] = 1
 
     def __call__(self, anny_rot, rest, reference, c, wsum):
         """anny_rot (B, J - 1, 3, 3) joint rotations in Anny's axes; rest, reference (Bs, 104, 4, 4) the rest
@@ -423,12 +425,11 @@ class _LeanChain:
         a = self.bones[self.node_parent]
         # inverses, not transposes: with frames orthonormal only to round-off, neither are the W~
         ref_inv = torch.linalg.inv(ref_r)
-        ra_t = ref_inv[:, a]
-        step_r = ra_t @ ref_r[:, self.bones]
-        step_t = (ra_t @ (ref_t[:, self.bones] - ref_t[:, a])[..., None])[..., 0]
-        u = self.frames
+        ra_inv = ref_inv[:, a]
+        step_r = ra_inv @ ref_r[:, self.bones]
+        step_t = (ra_inv @ (ref_t[:, self.bones] - ref_t[:, a])[..., None])[..., 0]
         rot = torch.cat([torch.eye(3, dtype=anny_rot.dtype).expand(batch, 1, 3, 3), anny_rot], 1)[:, self.driven_by]
-        e = self.frames_inv @ rot @ u  # (B, N, 3, 3), E_c; the root's is I
+        e = self.frames_inv @ rot @ self.frames  # (B, N, 3, 3), E_c; the root's is I
         g_r = step_r @ e  # (B, N, 3, 3)
         g_t = step_t.expand(batch, -1, -1)
         w_r = [ref_r[:, :1].expand(batch, -1, -1, -1)]
@@ -445,19 +446,16 @@ class _LeanChain:
         joints = node_t[:, self.joint_nodes]
         # keypoints: T_b = W_n Q_b with Q_b = W~_n^-1 W~_b P_b^-1, per keypoint bone b of node n
         nb = self.kp_node_bones
-        rn_t = ref_inv[:, nb]
-        m_r = rn_t @ ref_r[:, self.kp_bones]  # W~_n^-1 W~_b
-        m_t = (rn_t @ (ref_t[:, self.kp_bones] - ref_t[:, nb])[..., None])[..., 0]
+        rn_inv = ref_inv[:, nb]
+        m_r = rn_inv @ ref_r[:, self.kp_bones]  # W~_n^-1 W~_b
+        m_t = (rn_inv @ (ref_t[:, self.kp_bones] - ref_t[:, nb])[..., None])[..., 0]
         p_r, p_t = rest[:, self.kp_bones, :3, :3], rest[:, self.kp_bones, :3, 3]
         q_r = m_r @ p_r.transpose(-1, -2)
         q_t = m_t - (q_r @ p_t[..., None])[..., 0]
         # a_kb = Q_b [c_kb; w_kb] (Bs, K, N, 3), then summed per node through the scatter
         a_vec = torch.einsum("bnij,bknj->bkni", q_r, c) + q_t[:, None] * wsum[None, ..., None]
-        n_nodes = len(self.bones)
-        onehot = torch.zeros(len(self.kp_bones), n_nodes, dtype=c.dtype)
-        onehot[torch.arange(len(self.kp_bones)), self.kp_nodes] = 1
-        v = torch.einsum("bkni,nm->bkmi", a_vec, onehot)  # (Bs, K, nodes, 3)
-        omega = wsum @ onehot  # (K, nodes)
+        v = torch.einsum("bkni,nm->bkmi", a_vec, self.kp_onehot)  # (Bs, K, nodes, 3)
+        omega = wsum @ self.kp_onehot  # (K, nodes)
         keypoints = torch.einsum("bmij,bkmj->bki", node_r, v.expand(batch, -1, -1, -1))
         keypoints = keypoints + torch.einsum("bmi,km->bki", node_t, omega)
         return joints, keypoints
