@@ -352,6 +352,11 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
     with torch.no_grad():
         neutral = body_size(model(model.zero_pose(1), model.neutral_shape(1)).joints, model.joint_parents)
 
+    def unit(joints):
+        """Metres -> units of the body's size, as a factor: a smaller body moves less in metres, and measuring
+        it in metres would favour a small body near the camera (scale is not seen)."""
+        return neutral / body_size(joints, model.joint_parents)
+
     def forward():
         pose = torch.cat([orient[:, None], body], dim=1)
         shape = torch.sigmoid(shape_logit)
@@ -373,11 +378,9 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
                 terms["shape_prior"] = config.shape_prior[stage] * shape_logit.square().sum() / shape_logit.shape[0]
                 terms["joint_limits"] = config.joint_limits * joint_limits(pose, names).mean()
                 if config.temporal:
-                    # metric terms in units of the body's size: a smaller body moves less in metres, and
-                    # measuring it in metres would favour a small body near the camera (scale is not seen)
-                    unit = neutral / body_size(out.joints, model.joint_parents)
-                    rel = (out.joints - out.joints[:, :1]) * unit
-                    transl_u = transl * unit
+                    u = unit(out.joints)
+                    rel = (out.joints - out.joints[:, :1]) * u
+                    transl_u = transl * u
                     ramp = config.temporal_ramp[stage]
                     terms["acceleration"] = ramp * config.acceleration * acceleration(rel).sum() / t
                     terms["friction"] = ramp * velocity_friction(rel, friction_w).sum() / t
@@ -386,14 +389,14 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
                     terms["root_friction"] = config.root_friction * root_friction
                     terms["root_acceleration"] = ramp * config.root_acceleration * acceleration(transl_u).sum() / t
                     if planted is not None:
-                        feet = out.keypoints[:, sole] * unit
+                        feet = out.keypoints[:, sole] * u
                         terms["contact_sliding"] = config.contact_sliding * contact_sliding(feet, planted).sum() / t
                         if plane:
                             terms["ground"] = (
                                 config.ground * ground_distance(feet, planted, *plane, config.ground_sigma).sum() / t
                             )
                             terms["balance"] = (
-                                config.balance * balance(out.joints[:, 0] * unit, feet, planted, plane[0]).sum() / t
+                                config.balance * balance(out.joints[:, 0] * u, feet, planted, plane[0]).sum() / t
                             )
                             up = plane[0] / plane[0].norm()
                             terms["level"] = config.level * (1 + up[1]).square()
@@ -415,8 +418,7 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
         if stage == 1 and planted is not None and config.ground > 0:
             with torch.no_grad():
                 out_now = forward()[1]
-            unit_now = neutral / body_size(out_now.joints, model.joint_parents)
-            plane = _initial_plane(out_now.keypoints[:, sole] * unit_now, planted)
+            plane = _initial_plane(out_now.keypoints[:, sole] * unit(out_now.joints), planted)
         run(stage, [orient, transl, body, shape_logit, *plane], config.stage_iterations)
     with torch.no_grad():
         pose, _ = forward()
