@@ -219,8 +219,9 @@ def _walk_seen_exactly(anny_body, frames=40):
 
 def test_fit_recovers_a_known_motion_from_exact_2d(anny_body):
     """A procedural walk of the average body (the shape prior's centre), seen by a known static camera,
-    exact 2D keypoints: both modes recover it to about 30-45 mm MPJPE (measured 33 / 43 mm). Not zero:
-    from one view the depth of each limb is decided by the pose prior, which does not know this walk."""
+    exact 2D keypoints: both modes recover it to about 25-30 mm MPJPE (measured 29 / 26 mm, per-frame /
+    temporal). Not zero: from one view the depth of each limb is decided by the pose prior, which does not
+    know this walk; the forearms, swinging in depth, are lifted the wrong way in some frames (PCK 0.96)."""
     from monocap.fit.temporal import FitConfig, fit_sequence
 
     keypoints, K, uv, joints_cam = _walk_seen_exactly(anny_body)
@@ -231,7 +232,7 @@ def test_fit_recovers_a_known_motion_from_exact_2d(anny_body):
             fit = anny_body(torch.as_tensor(r.pose, dtype=torch.float32), torch.as_tensor(r.shape, dtype=torch.float32),
                             torch.as_tensor(r.translation, dtype=torch.float32))  # fmt: skip
         m = joint_metrics(fit.joints.double().numpy(), joints_cam)
-        assert m["mpjpe_mm"] < 60 and m["pa_mpjpe_mm"] < 50 and m["pck150"] > 0.97, (temporal, m)
+        assert m["mpjpe_mm"] < 45 and m["pa_mpjpe_mm"] < 40 and m["pck150"] > 0.93, (temporal, m)
         px = project(fit.keypoints, torch.as_tensor(K, dtype=torch.float32)).numpy() - uv
         assert np.linalg.norm(px, axis=-1).mean() < 2.5
         depth = np.abs(fit.joints[:, 0, 2].double().numpy() - joints_cam[:, 0, 2])

@@ -372,6 +372,7 @@ def bench_fit(
     synth_dir: Path = Path("out/synth"),
     sources: tuple[Literal["gt", "noisy", "mediapipe"], ...] = ("gt", "noisy"),
     stage_iterations: int | None = None,
+    no_lift: bool = False,
     out: Path | None = None,
 ) -> None:
     """Score the fitter on a synthetic suite: per-frame baseline against temporal fitting, from the suite's
@@ -385,11 +386,12 @@ def bench_fit(
         sources: Which detections to fit: gt (exact), noisy (simulated), mediapipe (MediaPipe on the rendered
             frames, detected once and kept beside the sequence).
         stage_iterations: L-BFGS iterations per stage, both modes (default: the fitter's own, 30).
+        no_lift: Both modes start their limbs from the rest posture, without limb lifting (an ablation).
         out: Also write the JSON report to this file.
     """
     from monocap.evaluate.fit_bench import benchmark_fitting
 
-    report = benchmark_fitting(suite, seed, synth_dir, tuple(sources), stage_iterations)
+    report = benchmark_fitting(suite, seed, synth_dir, tuple(sources), stage_iterations, lift=not no_lift)
     _print_json(report, out)
 
 

@@ -25,7 +25,12 @@ def _detections(seq: Path, source: str) -> Detections:
 
 
 def benchmark_fitting(
-    suite: str, seed: int, synth_dir: Path, sources: tuple[str, ...], stage_iterations: int | None = None
+    suite: str,
+    seed: int,
+    synth_dir: Path,
+    sources: tuple[str, ...],
+    stage_iterations: int | None = None,
+    lift: bool = True,
 ) -> dict:
     from monocap.body import load_body_model
     from monocap.fit.temporal import FitConfig, fit_sequence
@@ -46,7 +51,7 @@ def benchmark_fitting(
         for source in sources:
             keypoints = _detections(seq, source).keypoints
             for temporal in (False, True):
-                config = FitConfig(temporal=temporal, stage_iterations=iterations)
+                config = FitConfig(temporal=temporal, stage_iterations=iterations, lift_limbs=lift)
                 r = fit_sequence(keypoints, gt["K"], body, prior, config)
                 with torch.no_grad():
                     out = body(
@@ -62,7 +67,14 @@ def benchmark_fitting(
         for mode in ("per_frame", "temporal"):
             sel = [v for k, v in rows.items() if k.endswith(f"/{source}/{mode}")]
             means[f"{source}/{mode}"] = {k: round(float(np.mean([s[k] for s in sel])), 3) for k in sel[0]}
-    return {"suite": suite, "seed": seed, "stage_iterations": iterations, "mean": means, "sequences": rows}
+    return {
+        "suite": suite,
+        "seed": seed,
+        "stage_iterations": iterations,
+        "lift_limbs": lift,
+        "mean": means,
+        "sequences": rows,
+    }
 
 
 def benchmark_fit_speed(frames: int, synth_dir: Path, seed: int = 0) -> dict:

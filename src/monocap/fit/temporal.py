@@ -15,12 +15,14 @@ and looks the same, and the fit would shrink the body the longer it runs.
 Schedule: an initialization from the torso, head and legs (``torso_init``: 24 orientations x 2 postures,
 standing and squatting, scored in closed form under weak perspective; the torso's pixel size gives the
 depth; the temporal mode takes a Viterbi path through them so the heading cannot flip between frames),
-refined on the torso and head with only the global orientation and translation free, then four stages with
-all parameters free, the prior weights relaxed coarse to fine and the smoothness terms ramped up (the
-ground plane joins from the second stage). Long clips are solved in overlapping windows; each window
-starts from the previous window's solution (warm start). The per-frame baseline (``temporal=False``) drops
-the temporal and contact terms and the warm start, picks each frame's best hypothesis, and fits a shape per
-frame.
+refined on the torso and head with only the global orientation and translation free; then the limbs are
+lifted (``monocap.fit.lift``: each arm and leg put in the depth that fits its 2D keypoints, of the
+candidates the pose prior and joint limits like best; smoothed over time in the temporal mode), and four
+stages follow with all parameters free, the prior weights relaxed coarse to fine and the smoothness terms
+ramped up (the ground plane joins from the second stage). Long clips are solved in overlapping windows;
+each window starts from the previous window's solution (warm start). The per-frame baseline
+(``temporal=False``) drops the temporal and contact terms and the warm start, picks each frame's best
+hypothesis and lifted limbs, and fits a shape per frame.
 
 Solver: L-BFGS (strong Wolfe line search) over all parameters of a window at once, on the body model's
 mesh-free fast path.
@@ -35,6 +37,7 @@ from tqdm import tqdm
 
 from monocap.body.base import BodyModel
 from monocap.errors import MonocapError
+from monocap.fit import lift
 from monocap.fit.contacts import foot_contacts_2d
 from monocap.fit.energy import (
     acceleration,
@@ -112,6 +115,8 @@ class FitConfig:
     #: ground's normal kept near the camera's up (-Y): cameras are seldom tilted far.
     balance: float = 1.0e5
     level: float = 1.0e3
+    #: Lift the limbs (``monocap.fit.lift``) after the torso stage: each limb's pose from its 2D keypoints.
+    lift_limbs: bool = True
     init_iterations: int = 20
     stage_iterations: int = 30
     window: int = 300
@@ -325,7 +330,9 @@ def _lbfgs(params, closure, iterations: int) -> None:
     opt.step(closure)
 
 
-def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, init_shape, config, contacts=None):
+def _fit_window(
+    model, prior, observed, K, init_orient, init_transl, init_body, init_shape, config, contacts=None, lift_frames=None
+):
     dtype = model.dtype
     t = observed.shape[0]
     kp_obs = torch.as_tensor(observed, dtype=dtype)
@@ -414,6 +421,13 @@ def _fit_window(model, prior, observed, K, init_orient, init_transl, init_body, 
             losses.append(sum(final_terms.values()))
 
     run(None, [orient, transl], config.init_iterations)
+    if lift_frames is not None and lift_frames.any():
+        with torch.no_grad():
+            lifted = lift.lift_limbs(
+                observed, K, model, prior, orient.numpy(), transl.numpy(), body.numpy(),
+                torch.sigmoid(shape_logit[0]).numpy(), temporal=config.temporal,
+            )  # fmt: skip
+            body[lift_frames] = torch.as_tensor(lifted[lift_frames], dtype=dtype)
     for stage in range(4):
         if stage == 1 and planted is not None and config.ground > 0:
             with torch.no_grad():
@@ -463,6 +477,7 @@ def fit_sequence(
             body0,
             np.zeros((t, model.shape_dim)),
             config,
+            lift_frames=np.ones(t, bool) if config.lift_limbs else None,
         )
         return FitResult(pose, shape, transl, time.perf_counter() - start, losses, terms)
     pose = np.zeros((t, nj, 3))
@@ -477,6 +492,7 @@ def fit_sequence(
         n = end - begin
         init_orient, init_transl = orient0[begin:end].copy(), transl0[begin:end].copy()
         init_body = body0[begin:end].copy()
+        ov = 0
         if begin > 0:  # warm start: overlapping frames from the previous window, the rest from its last frame
             ov = min(config.overlap, n)
             init_orient[:ov], init_transl[:ov] = pose[begin : begin + ov, 0], transl[begin : begin + ov]
@@ -493,6 +509,7 @@ def fit_sequence(
             shape_logit,
             config,
             contacts[begin:end],
+            np.arange(n) >= ov if config.lift_limbs else None,  # the overlap keeps the warm start
         )
         pose[begin:end], shape[begin:end], transl[begin:end] = p, s, tr
         carried = np.clip(s[:1], 1e-6, 1 - 1e-6)  # a phenotype saturated in float32 would give an infinite logit
