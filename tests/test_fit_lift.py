@@ -9,6 +9,7 @@ from monocap.fit.lift import (
     limb_candidates,
     limb_index,
     min_rotation,
+    rest_hinge,
     solve_limb,
     sphere_on_ray,
 )
@@ -148,3 +149,16 @@ def _project(points):
 def test_a_bone_along_its_ray_has_no_degenerate_candidate():
     p = sphere_on_ray(np.array([0.0, 0.0, 5.0]), np.array([0.0, 0.0, 1.0]), np.array(1.0))
     np.testing.assert_allclose(p[2], [0, 0, 4])
+
+
+def test_rest_hinge_of_bent_and_straight_limbs():
+    """A bent rest limb bends about its plane's normal; a straight one (a leg, a T-pose arm) about the axis
+    that folds its lower bone the given way: a knee's shin back, a T-pose elbow's forearm forward."""
+    np.testing.assert_allclose(
+        rest_hinge(np.array([1.0, 0, 0]), np.array([0, -1.0, 0]), np.array([0, 0, 1.0])), [0, 0, -1]
+    )
+    leg = rest_hinge(np.array([0, -0.4, 0]), np.array([0, -0.4, 0.001]), np.array([0, 0, -1.0]))
+    np.testing.assert_allclose(leg, [1, 0, 0], atol=1e-12)  # +x: a positive knee rotation folds the shin back
+    arm = rest_hinge(np.array([0.3, 0, 0]), np.array([0.25, 0, 0]), np.array([0, 0, 1.0]))
+    forearm = Rotation.from_rotvec(arm * 0.5).apply([1.0, 0, 0])
+    assert forearm[2] > 0.4  # folding forward

@@ -131,6 +131,21 @@ def global_rotations(pose: np.ndarray, parents: tuple[int, ...]) -> np.ndarray:
     return out
 
 
+#: Which way (canonical frame: +Z the body's front) each limb's middle joint folds its lower bone: elbows
+#: forward, knees back.
+BENDS = {"shoulder": np.array([0.0, 0.0, 1.0]), "hip": np.array([0.0, 0.0, -1.0])}
+
+
+def rest_hinge(upper0: np.ndarray, lower0: np.ndarray, bend: np.ndarray) -> np.ndarray:
+    """(3,) the bending axis of a limb's middle joint at rest, from its bones' rest directions (3,): the normal
+    of their plane where the rest limb is bent (Anny's elbows), else (a straight rest limb: Anny's legs,
+    SMPL's arms) the axis that folds the lower bone towards ``bend``."""
+    normal = np.cross(upper0, lower0)
+    if np.linalg.norm(normal) > 0.2 * np.linalg.norm(upper0) * np.linalg.norm(lower0):
+        return _unit(normal)
+    return _unit(np.cross(upper0, bend))
+
+
 def solve_limb(parent: np.ndarray, upper0: np.ndarray, lower0: np.ndarray, hinge0: np.ndarray, upper, lower):
     """Two-bone inverse kinematics. parent (..., 3, 3) the parent joint's accumulated rotation; upper0, lower0
     (3,) the bones' rest directions and hinge0 (3,) the middle joint's bending axis at rest (canonical
@@ -199,8 +214,7 @@ def lift_limbs(
         if not seen.any():
             continue
         upper0, lower0 = rest[b] - rest[a], rest[c] - rest[b]
-        # the knee bends about the body's x axis (the rest leg is straight); the elbow as at rest
-        hinge0 = np.array([1.0, 0.0, 0.0]) if "hip" in upper_name else _unit(np.cross(upper0, lower0))
+        hinge0 = rest_hinge(upper0, lower0, BENDS[upper_name.split("_")[1]])
         lengths = np.array([np.linalg.norm(upper0), np.linalg.norm(lower0)])
         cand = limb_candidates(kp[:, a], keypoints[:, [b, c], :2], K, lengths)  # (T, H, 2, 3)
         cand[~seen] = kp[~seen][:, None, [b, c]]  # undetected: the limb as it is
