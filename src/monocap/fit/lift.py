@@ -1,8 +1,9 @@
 """Limb lifting for the initialization: each limb's pose from its 2D keypoints and its bone lengths.
 
 Why: fitted from a standing or squatting rest posture, a limb descends into whichever depth the 2D pulls it
-through first, and stays there: started from the true limb poses the same energy and schedule end at a
-quarter of the error. Lifting starts each limb in a depth that fits its 2D.
+through first, and stays there: started from the true shoulder, elbow, hip and knee rotations the same
+energy and schedule end at under half the error (seed-0 static suite, noisy 2D: PA-MPJPE 24.6 against
+54.0 mm). Lifting starts each limb in a depth that fits its 2D.
 
 How: a bone of known length L hanging from a keypoint P (camera frame) ends on the camera ray r through its
 child's 2D keypoint where |lambda r - P| = L: two points, nearer and farther than P (the depth ambiguity of
@@ -10,12 +11,12 @@ one view), one where the ray grazes the sphere, none where the bone looks longer
 sphere's point nearest the ray). Each bone takes the near, the far, or the sphere's point between them (the
 least change of depth, a little off the ray), so a limb of two bones (shoulder -> elbow -> wrist,
 hip -> knee -> ankle) has nine candidates. Each is turned into joint rotations in closed form
-(``solve_limb``: the upper joint swings the upper bone onto its target and twists the rest pose's bending
-plane onto the two targets' plane, the middle joint then bends) and scored, per frame, as the fit scores a
-pose: pose prior, joint limits and the reprojection of the two keypoints (``choose_candidates``). In the
-temporal mode the chosen bone directions are then smoothed over time (a Gaussian of ``SMOOTH_FRAMES``)
-before they are solved again, so that the start is as smooth as the motion. Two passes over the four limbs
-let each limb be scored with the others already lifted.
+(``solve_limb``: the upper joint swings the upper bone onto its target and turns the rest pose's bending
+plane onto the two targets' plane with the least twist, the middle joint then bends) and scored, per
+frame, as the fit scores a pose: pose prior, joint limits and the reprojection of the two keypoints
+(``choose_candidates``). In the temporal mode the chosen bone directions are then smoothed over time (a
+Gaussian of ``SMOOTH_FRAMES``) before they are solved again, so that the start is as smooth as the motion.
+Two passes over the four limbs let each limb be scored with the others already lifted.
 """
 
 import numpy as np
