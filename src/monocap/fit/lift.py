@@ -19,9 +19,15 @@ Gaussian of ``SMOOTH_FRAMES``) before they are solved again, so that the start i
 Two passes over the four limbs let each limb be scored with the others already lifted.
 """
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from monocap.layout import COCO23_NAMES
+
+if TYPE_CHECKING:
+    from monocap.body.base import BodyModel
+    from monocap.priors.gmm import GMMPrior
 
 #: The limbs lifted: (root, middle, end) keypoints of the coco23 layout.
 LIMBS: tuple[tuple[str, str, str], ...] = (
@@ -147,7 +153,9 @@ def rest_hinge(upper0: np.ndarray, lower0: np.ndarray, bend: np.ndarray) -> np.n
     return _unit(np.cross(upper0, bend))
 
 
-def solve_limb(parent: np.ndarray, upper0: np.ndarray, lower0: np.ndarray, hinge0: np.ndarray, upper, lower):
+def solve_limb(
+    parent: np.ndarray, upper0: np.ndarray, lower0: np.ndarray, hinge0: np.ndarray, upper: np.ndarray, lower: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Two-bone inverse kinematics. parent (..., 3, 3) the parent joint's accumulated rotation; upper0, lower0
     (3,) the bones' rest directions and hinge0 (3,) the middle joint's bending axis at rest (canonical
     frame); upper, lower (..., 3) the bones' target directions (camera frame). Returns the local rotations
@@ -176,8 +184,8 @@ def solve_limb(parent: np.ndarray, upper0: np.ndarray, lower0: np.ndarray, hinge
 def lift_limbs(
     keypoints: np.ndarray,
     K: np.ndarray,
-    model,
-    prior,
+    model: "BodyModel",
+    prior: "GMMPrior",
     orient: np.ndarray,
     transl: np.ndarray,
     body: np.ndarray,
@@ -258,7 +266,7 @@ def _reprojection(points: np.ndarray, observed: np.ndarray, K: np.ndarray, sigma
     return reprojection(flat, obs, torch.as_tensor(K, dtype=flat.dtype), sigma).numpy().reshape(points.shape[:2])
 
 
-def choose_candidates(trial: np.ndarray, miss: np.ndarray, prior, names: tuple[str, ...]) -> np.ndarray:
+def choose_candidates(trial: np.ndarray, miss: np.ndarray, prior: "GMMPrior", names: tuple[str, ...]) -> np.ndarray:
     """trial (T, H, J - 1, 3) the body poses of a limb's H candidates, miss (T, H) their reprojection ->
     (T,) the candidate of least PRIOR_WEIGHT x pose prior + LIMIT_WEIGHT x joint limits
     + REPROJECTION_WEIGHT x reprojection."""
