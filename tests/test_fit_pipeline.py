@@ -40,6 +40,38 @@ def test_ground_plane_and_world_frame():
     across = centre + rng.uniform(-2, 2, (100, 1)) * v + rng.normal(0, 0.002, (100, 3))
     hint = up + rng.normal(0, 0.03, 3)
     assert np.degrees(np.arccos(fit_ground_plane(across, hint / np.linalg.norm(hint))[0] @ up)) < 4
+    # One or two frames: the plane is normal to the hint, through the lowest contact.
+    two = np.array([centre, centre + 0.1 * up])
+    n, d = fit_ground_plane(two, -up)  # the hint's sign does not matter: the normal points up (negative y)
+    np.testing.assert_allclose(n, up)
+    assert two @ n + d == pytest.approx([0.0, 0.1])
+    with pytest.raises(ValueError, match="up direction"):
+        fit_ground_plane(two)
+
+
+def test_run_on_one_image(tmp_path, capsys):
+    """One image is a one-frame video: ``monocap run`` fits it (the ground under the lowest foot, normal to
+    the body's up) and writes its motion."""
+    import av
+    import cv2
+
+    from monocap.cli import main
+    from monocap.mocap.split import DATA_DIR
+
+    with av.open(str(DATA_DIR / "sample" / "taiji.mp4")) as container:
+        for i, frame in enumerate(container.decode(video=0)):
+            if i == 117:  # a wide stance, arms out
+                image = frame.to_ndarray(format="bgr24")
+                break
+    cv2.imwrite(str(tmp_path / "one.jpg"), image)
+    args = ["run", str(tmp_path / "one.jpg"), "--out", str(tmp_path / "out"), "--skip", "overlay", "glb", "bvh"]
+    assert main(args) == 0
+    motion = Motion.load(tmp_path / "out" / "motion")
+    assert motion.num_frames == 1 and motion.observed.all()
+    feet = [motion.joint_names.index(n) for n in ("left_heel", "right_heel", "left_big_toe", "right_big_toe")]
+    assert abs(motion.joints_world[0, feet, 1].min()) < 0.05  # the lowest foot on the ground
+    head = motion.joints_world[0, motion.joint_names.index("head_joint")]
+    assert 1.2 < head[1] < 2.0  # standing, head up
 
 
 def test_run_writes_a_motion_in_a_gravity_aligned_world(smoke, tmp_path, capsys):

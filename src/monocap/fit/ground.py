@@ -18,9 +18,15 @@ def fit_ground_plane(
     points: np.ndarray, up_hint: np.ndarray | None = None, iterations: int = 20, scale: float = 0.03
 ) -> tuple[np.ndarray, float]:
     """(N, 3) points -> unit normal n and offset d of the plane n . x + d = 0 (n has a negative y component:
-    it points up in an OpenCV camera frame). ``up_hint``: (3,) rough up direction for degenerate contacts."""
+    it points up in an OpenCV camera frame). ``up_hint``: (3,) rough up direction for degenerate contacts.
+    With fewer than 3 points (a clip of one or two frames) the plane is normal to ``up_hint``, through the
+    lowest point."""
     if len(points) < 3:
-        raise ValueError("need at least 3 foot contacts to fit a ground plane")
+        if up_hint is None or len(points) == 0:
+            raise ValueError("need at least 3 foot contacts, or an up direction, to fit a ground plane")
+        n = up_hint / np.linalg.norm(up_hint)
+        n = -n if n[1] > 0 else n
+        return n, -float((points @ n).min())
     w = np.ones(len(points))
     n = np.array([0.0, -1.0, 0.0])
     d = 0.0

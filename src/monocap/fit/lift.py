@@ -262,7 +262,7 @@ def _reprojection(points: np.ndarray, observed: np.ndarray, K: np.ndarray, sigma
     from monocap.fit.energy import reprojection
 
     flat = torch.as_tensor(points.reshape(-1, points.shape[-2], 3))
-    obs = torch.as_tensor(np.broadcast_to(observed, points.shape[:-1] + (3,)).reshape(flat.shape))
+    obs = torch.as_tensor(np.ascontiguousarray(np.broadcast_to(observed, points.shape[:-1] + (3,))).reshape(flat.shape))
     return reprojection(flat, obs, torch.as_tensor(K, dtype=flat.dtype), sigma).numpy().reshape(points.shape[:2])
 
 
