@@ -8,11 +8,11 @@ from monocap.fit.lift import (
     lift_limbs,
     limb_candidates,
     limb_index,
-    min_rotation,
     rest_hinge,
     solve_limb,
     sphere_on_ray,
 )
+from monocap.geometry import min_rotation_matrix, project_points
 from monocap.priors.gmm import GMMPrior, default_prior_path
 
 K = np.array([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]])
@@ -59,11 +59,11 @@ def test_limb_candidates_keep_bone_lengths_and_the_image():
 def test_min_rotation_and_two_vector_alignment():
     rng = np.random.default_rng(1)
     a, b = _unit(rng.normal(size=(4, 3))), _unit(rng.normal(size=(4, 3)))
-    r = min_rotation(a, b)
+    r = min_rotation_matrix(a, b)
     np.testing.assert_allclose(np.einsum("nij,nj->ni", r, a), b, atol=1e-9)
     axis = np.cross(a, b)  # the smallest rotation turns about a x b
     np.testing.assert_allclose(np.einsum("nij,nj->ni", r, axis), axis, atol=1e-9)
-    np.testing.assert_allclose(np.einsum("ij,j->i", min_rotation(a[0], -a[0]), a[0]), -a[0], atol=1e-9)
+    np.testing.assert_allclose(np.einsum("ij,j->i", min_rotation_matrix(a[0], -a[0]), a[0]), -a[0], atol=1e-9)
     truth = Rotation.random(4, random_state=2).as_matrix()
     c = _unit(rng.normal(size=(4, 3)))
     ta, tc = np.einsum("nij,nj->ni", truth, a), np.einsum("nij,nj->ni", truth, c)
@@ -79,7 +79,7 @@ def test_solve_limb_recovers_a_bent_limb():
     upper0, lower0 = np.array([0.17, -0.19, 0.0]), np.array([0.12, -0.12, 0.15])
     hinge0 = _unit(np.cross(upper0, lower0))
     parent = Rotation.random(6, random_state=4).as_matrix()
-    swing = min_rotation(np.broadcast_to(upper0, (6, 3)), rng.normal(size=(6, 3)))
+    swing = min_rotation_matrix(np.broadcast_to(upper0, (6, 3)), rng.normal(size=(6, 3)))
     twist = Rotation.from_rotvec(_unit(upper0)[None] * rng.uniform(-1.2, 1.2, size=(6, 1))).as_matrix()
     r_upper = swing @ twist
     bend = Rotation.from_rotvec(hinge0[None] * rng.uniform(-0.3, 1.0, size=(6, 1))).as_matrix()
@@ -143,7 +143,7 @@ def _unit(v):
 
 
 def _project(points):
-    return points[..., :2] / points[..., 2:] * [K[0, 0], K[1, 1]] + K[:2, 2]
+    return project_points(points, K)
 
 
 def test_a_bone_along_its_ray_has_no_degenerate_candidate():

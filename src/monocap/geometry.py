@@ -31,3 +31,20 @@ def project_points(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     coordinates; z is clamped at 1e-9 (points behind the camera land far off-screen)."""
     z = np.maximum(points_cam[..., 2:3], 1e-9)
     return points_cam[..., :2] / z * K[[0, 1], [0, 1]] + K[:2, 2]
+
+
+def min_rotation_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., 3) directions a, b (numpy, any length) -> (..., 3, 3) the smallest rotation taking a onto b (about
+    a x b; about an axis perpendicular to a when they are opposite)."""
+    from scipy.spatial.transform import Rotation
+
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    axis = np.cross(a, b)
+    sin = np.linalg.norm(axis, axis=-1, keepdims=True)
+    cos = (a * b).sum(-1, keepdims=True)
+    fallback = np.cross(a, np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0, 0], [0, 1.0, 0]))
+    fallback = fallback / np.linalg.norm(fallback, axis=-1, keepdims=True)
+    axis = np.where(sin > 1e-9, axis / np.maximum(sin, 1e-12), fallback)
+    rotvec = (axis * np.arctan2(sin, cos)).reshape(-1, 3)
+    return Rotation.from_rotvec(rotvec).as_matrix().reshape(*a.shape[:-1], 3, 3)

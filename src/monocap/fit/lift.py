@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from monocap.geometry import min_rotation_matrix
 from monocap.layout import COCO23_NAMES
 
 if TYPE_CHECKING:
@@ -111,21 +112,6 @@ def align_two(a1: np.ndarray, a2: np.ndarray, b1: np.ndarray, b2: np.ndarray) ->
     return _frame(b1, b2) @ np.swapaxes(_frame(a1, a2), -1, -2)
 
 
-def min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation (..., 3, 3) taking direction a to direction b (any axis when they are opposite)."""
-    a, b = _unit(a), _unit(b)
-    axis = np.cross(a, b)
-    sin = np.linalg.norm(axis, axis=-1, keepdims=True)
-    cos = (a * b).sum(-1, keepdims=True)
-    fallback = np.cross(a, np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0, 0], [0, 1.0, 0]))
-    axis = np.where(sin > 1e-9, axis / np.maximum(sin, 1e-12), _unit(fallback))
-    angle = np.arctan2(sin, cos)
-    from scipy.spatial.transform import Rotation
-
-    rv = (axis * angle).reshape(-1, 3)
-    return Rotation.from_rotvec(rv).as_matrix().reshape(*a.shape[:-1], 3, 3)
-
-
 def global_rotations(pose: np.ndarray, parents: tuple[int, ...]) -> np.ndarray:
     """(T, J, 3) pose (rotation vectors, ``pose[:, 0]`` global) -> (T, J, 3, 3) each joint's accumulated
     rotation ``G_j = G_parent(j) R_j`` (parents listed before children)."""
@@ -167,7 +153,7 @@ def solve_limb(
     pt = np.swapaxes(parent, -1, -2)
     u = _unit(np.einsum("...ij,...j->...i", pt, upper))
     f = _unit(np.einsum("...ij,...j->...i", pt, lower))
-    swing = min_rotation(np.broadcast_to(upper0, u.shape), u)
+    swing = min_rotation_matrix(np.broadcast_to(upper0, u.shape), u)
     hinge_swung = np.einsum("...ij,j->...i", swing, hinge0)
     bent = np.cross(u, f)
     # the plane's normal on the side of the swung hinge: the least twist. A limb bent against its rest bend
@@ -177,7 +163,7 @@ def solve_limb(
     hinge = _unit(bent + 0.15 * _unit(hinge_swung) * np.maximum(0.0, 1 - straightness / 0.3))
     r_upper = align_two(np.broadcast_to(upper0, u.shape), np.broadcast_to(hinge0, u.shape), u, hinge)
     f_local = np.einsum("...ji,...j->...i", r_upper, f)
-    r_lower = min_rotation(np.broadcast_to(lower0, f.shape), f_local)
+    r_lower = min_rotation_matrix(np.broadcast_to(lower0, f.shape), f_local)
     return r_upper, r_lower
 
 

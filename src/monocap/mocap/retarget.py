@@ -30,6 +30,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from monocap.body.base import BodyModel
 from monocap.errors import InputFileError
+from monocap.geometry import min_rotation_matrix
 from monocap.mocap.bvh import BvhClip, bvh_forward_kinematics
 
 log = logging.getLogger(__name__)
@@ -113,18 +114,6 @@ class RetargetedMotion:
     name: str
 
 
-def _min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(3, 3) minimal rotation taking direction ``a`` onto direction ``b``."""
-    a = a / np.linalg.norm(a)
-    b = b / np.linalg.norm(b)
-    v, c = np.cross(a, b), float(a @ b)
-    if c < -1 + 1e-9:
-        axis = np.cross(a, [1.0, 0, 0]) if abs(a[0]) < 0.9 else np.cross(a, [0, 1.0, 0])
-        return Rotation.from_rotvec(np.pi * axis / np.linalg.norm(axis)).as_matrix()
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + vx + vx @ vx / (1 + c)
-
-
 def _fit_rotation(src: list[np.ndarray], dst: list[np.ndarray]) -> np.ndarray:
     """(3, 3) rotation best taking the directions ``src`` onto ``dst`` (Kabsch on unit vectors); pairs with
     a zero-length vector are skipped."""
@@ -132,7 +121,7 @@ def _fit_rotation(src: list[np.ndarray], dst: list[np.ndarray]) -> np.ndarray:
     if not pairs:
         return np.eye(3)
     if len(pairs) == 1:
-        return _min_rotation(*pairs[0])
+        return min_rotation_matrix(*pairs[0])
     a = np.stack([s / np.linalg.norm(s) for s, _ in pairs])
     b = np.stack([d / np.linalg.norm(d) for _, d in pairs])
     u, _, vt = np.linalg.svd(b.T @ a)
@@ -226,7 +215,7 @@ def retarget_bvh(
             q[joint] = _fit_rotation(src, dst)
             continue
         a, b = child_direction_model(joint), child_direction_bvh(joint)
-        q[joint] = _min_rotation(a, b) if a is not None and b is not None else np.eye(3)
+        q[joint] = min_rotation_matrix(a, b) if a is not None and b is not None else np.eye(3)
 
     n_frames = clip.num_frames
     world = np.zeros((n_frames, len(names), 3, 3))
