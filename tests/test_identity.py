@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from monocap.detect.identity import IdentityGate, appearance, box_jump, person_box, similarity
+from monocap.detect.identity import IdentityGate, appearance, box_jump, drop_blips, person_box, similarity
 from monocap.layout import COCO23_NAMES
 
 W, H = 640, 480
@@ -128,3 +128,41 @@ def test_a_person_lost_for_a_while_is_found_again_nearby():
     far = _keypoints(x + 300 * 3.0)
     far[[COCO23_NAMES.index(n) for n in ("left_hip", "right_hip")], 2] = 0.0
     assert not gate.check(_frame([]), far)
+
+
+def _clip(tracks: dict[int, np.ndarray], frames: int = 40) -> np.ndarray:
+    """(frames, 23, 3) keypoints: frame -> its (23, 3) keypoints, the other frames undetected."""
+    kp = np.zeros((frames, len(COCO23_NAMES), 3))
+    for i, k in tracks.items():
+        kp[i] = k
+    return kp
+
+
+def test_drop_blips_drops_an_early_false_detection_and_keeps_the_track():
+    """A small false 'person' in the first frames (as MediaPipe found in a synthetic clip), then the person
+    walking: the false detections go, every frame of the person stays, and the input is not changed."""
+    track = {i: _keypoints(200 + 3 * i) for i in range(12, 40)}
+    clip = _clip({0: _keypoints(500, top=40, height=60), 10: _keypoints(505, top=42, height=60), **track})
+    kept = drop_blips(clip)
+    seen = (kept[..., 2] > 0).any(axis=1)
+    assert not seen[[0, 10]].any() and seen[12:].all()
+    np.testing.assert_array_equal(kept[12:], clip[12:])
+    assert (clip[0, :, 2] > 0).any()  # a copy
+    # a single frame of the person jumping by a fraction of their height stays on the track
+    jumpy = clip.copy()
+    jumpy[25] = _keypoints(200 + 75 + 100)
+    assert (drop_blips(jumpy)[25, :, 2] > 0).any()
+    # the same clip shifted far in one frame: that frame is off the track
+    jumpy[25] = _keypoints(600)
+    assert not (drop_blips(jumpy)[25, :, 2] > 0).any()
+
+
+def test_drop_blips_keeps_long_runs_and_clips_without_one():
+    # the person leaves and comes back elsewhere: both long runs stay
+    both = _clip({**{i: _keypoints(150) for i in range(10)}, **{i: _keypoints(500) for i in range(20, 30)}})
+    np.testing.assert_array_equal(drop_blips(both), both)
+    # only brief detections: nothing to tell the person by, so nothing is dropped
+    brief = _clip({0: _keypoints(150), 1: _keypoints(150), 20: _keypoints(500)})
+    np.testing.assert_array_equal(drop_blips(brief), brief)
+    with pytest.raises(ValueError, match="keypoints must be"):
+        drop_blips(both[:, :17])

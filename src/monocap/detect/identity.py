@@ -14,6 +14,10 @@ its clothes clearly differ; a detection beyond it (a jump) is the same person on
 reference, the running mean of the person's accepted appearances. Until that reference is learnt (the first
 ``warmup`` frames), a jump starts the track afresh: an early false detection does not lock the identity. When in doubt
 the frame gets no detection: a gap is filled by the fit, another person's pose is not.
+
+Online, the gate cannot take back what it let through before it knew better: a false detection in the first
+frames (a small "person" in the background, before the real one is found) is emitted. :func:`drop_blips`
+runs once over the whole clip afterwards and drops such short detections that link to no track around them.
 """
 
 from dataclasses import dataclass, field
@@ -160,3 +164,45 @@ class IdentityGate:
         """No detection of the main person in this frame."""
         self._pending = None
         self.lost += 1
+
+
+def _links(a: tuple[float, float, float, float], b: tuple[float, float, float, float], gap: int, reach) -> bool:
+    """Whether box ``b``, ``gap`` frames after box ``a``, can be the same person: within ``reach(gap)`` box
+    heights (of the taller box) and of a height within a factor 2."""
+    ha, hb = max(a[3] - a[1], 10.0), max(b[3] - b[1], 10.0)
+    shift = np.hypot((b[0] + b[2] - a[0] - a[2]) / 2, (b[1] + b[3] - a[1] - a[3]) / 2)
+    return bool(shift / max(ha, hb) <= reach(gap) and max(ha, hb) <= 2.0 * min(ha, hb))
+
+
+def drop_blips(keypoints: np.ndarray, min_frames: int = 8, gate: IdentityGate | None = None) -> np.ndarray:
+    """(T, 23, 3) keypoints of a clip -> a copy in which short runs of detections that belong to no track
+    get confidence 0.
+
+    Frames with a person box (:func:`person_box`) are split into runs: consecutive detections (gaps
+    allowed) whose boxes link, within the gate's reach (``max_jump`` plus ``jump_per_lost_frame`` per frame
+    between them, up to ``max_reach`` box heights) and of comparable height. When some run has at least
+    ``min_frames`` detections, the runs shorter than that are dropped: they jumped from the person's track
+    (or to it) and are seen only briefly, as false detections are. Runs of ``min_frames`` or more are kept
+    wherever they are (someone who left and came back elsewhere), and a clip with no such run is kept whole."""
+    if keypoints.ndim != 3 or keypoints.shape[1:] != (len(COCO23_NAMES), 3):
+        raise ValueError(f"keypoints must be (T, {len(COCO23_NAMES)}, 3), got {keypoints.shape}")
+    gate = gate or IdentityGate()
+
+    def reach(gap: int) -> float:
+        return min(gate.max_jump + gate.jump_per_lost_frame * (gap - 1), gate.max_reach)
+
+    boxes = [person_box(k) for k in keypoints]
+    runs: list[list[int]] = []
+    for i, box in enumerate(boxes):
+        if box is None:
+            continue
+        if runs and _links(boxes[runs[-1][-1]], box, i - runs[-1][-1], reach):
+            runs[-1].append(i)
+        else:
+            runs.append([i])
+    out = keypoints.copy()
+    if any(len(run) >= min_frames for run in runs):
+        for run in runs:
+            if len(run) < min_frames:
+                out[run] = 0
+    return out

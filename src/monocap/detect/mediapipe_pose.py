@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from monocap.detect.blazepose import blazepose_to_coco23
-from monocap.detect.identity import IdentityGate, person_box
+from monocap.detect.identity import IdentityGate, drop_blips, person_box
 from monocap.errors import MonocapError
 from monocap.layout import LAYOUT_COCO23
 from monocap.types import Detections, Video
@@ -29,6 +29,10 @@ log = logging.getLogger(__name__)
 
 class DetectionError(MonocapError):
     """Detection cannot run (MediaPipe missing) or found no person at all."""
+
+
+#: Changes whenever the detections this module gives change (benchmarks keep detections under it).
+DETECTOR_VERSION = "2"
 
 
 @dataclass(frozen=True)
@@ -81,11 +85,13 @@ def _new_pose(config: DetectConfig, static: bool = False):
 
 
 def _landmarks(result, width: int, height: int) -> np.ndarray | None:
-    """(33, 3) pixels + visibility, or None when no person."""
+    """(33, 3) pixels + visibility, or None when no person. MediaPipe's coordinates are normalized by the
+    image's extent (0 and 1 at its edges); ours are OpenCV's, a pixel's centre at its integer coordinates,
+    hence the half pixel."""
     if result.pose_landmarks is None:
         return None
     lm = result.pose_landmarks.landmark
-    return np.array([[p.x * width, p.y * height, p.visibility] for p in lm], dtype=np.float64)
+    return np.array([[p.x * width - 0.5, p.y * height - 0.5, p.visibility] for p in lm], dtype=np.float64)
 
 
 class _Tracker:
@@ -196,7 +202,7 @@ class _Tracker:
                 lm = _landmarks(self.search.process(patch), n, n)
                 if lm is None:
                     continue
-                lm[:, :2] = lm[:, :2] * (side / n) + [x, y]
+                lm[:, :2] = (lm[:, :2] + 0.5) * (side / n) - 0.5 + [x, y]  # cv2.resize maps pixel centres
                 kp = blazepose_to_coco23(lm, (self.width, self.height))
                 score = kp[:, 2].mean()
                 if score > best_score:
@@ -235,6 +241,14 @@ def detect_video(video: Video, config: DetectConfig | None = None, progress: boo
         keypoints[i] = kp
         if masks is not None and mask is not None:
             masks[i] = mask
+    if config.one_person:  # what the online gate let through before it knew better
+        seen = (keypoints[..., 2] > 0).any(axis=1)
+        keypoints = drop_blips(keypoints)
+        dropped = seen & ~(keypoints[..., 2] > 0).any(axis=1)
+        if dropped.any():
+            log.info("dropped %d brief detections off the person's track (frames %s)", dropped.sum(), _frames(dropped))
+            if masks is not None:
+                masks[dropped] = False
     found = (keypoints[..., 2] > 0).any(axis=1)
     if not found.any():
         raise DetectionError(f"{video.source}: no person detected in any of its {video.num_frames} frames")
@@ -247,3 +261,9 @@ def detect_video(video: Video, config: DetectConfig | None = None, progress: boo
         frame_indices=video.frame_indices,
         masks=masks,
     )
+
+
+def _frames(flags: np.ndarray, most: int = 10) -> str:
+    """(T,) bool -> the indices of the set frames, the first ``most`` of them, as text."""
+    idx = np.nonzero(flags)[0]
+    return ", ".join(map(str, idx[:most])) + (", ..." if len(idx) > most else "")

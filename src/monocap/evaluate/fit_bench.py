@@ -13,14 +13,19 @@ from monocap.types import Detections
 
 
 def _detections(seq: Path, source: str) -> Detections:
-    """The sequence's ``gt`` / ``noisy`` detections, or MediaPipe's (detected on first use, then kept)."""
-    if source != "mediapipe" or (seq / "detections_mediapipe.json").is_file():
+    """The sequence's ``gt`` / ``noisy`` detections, or MediaPipe's (detected on first use, then kept with the
+    detector's version beside them, and detected again when that version changes)."""
+    if source != "mediapipe":
         return Detections.load(seq / f"detections_{source}")
-    from monocap.detect.mediapipe_pose import detect_video
+    from monocap.detect.mediapipe_pose import DETECTOR_VERSION, detect_video
     from monocap.video import open_video
 
+    stamp = seq / "detections_mediapipe.version"
+    if (seq / "detections_mediapipe.json").is_file() and stamp.is_file() and stamp.read_text() == DETECTOR_VERSION:
+        return Detections.load(seq / "detections_mediapipe")
     det = detect_video(open_video(seq / "frames.mp4"), progress=False)
     det.save(seq / "detections_mediapipe")
+    stamp.write_text(DETECTOR_VERSION)
     return det
 
 
