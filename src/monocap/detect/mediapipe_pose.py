@@ -49,6 +49,9 @@ class DetectConfig:
     masks: keep the person mask of every frame; mask_threshold: on MediaPipe's soft mask.
     one_person: follow the first person tracked and drop detections of anyone else; recover_frames: for this
     many frames after losing the person, look for them in a crop around their last box.
+    smooth_landmarks: MediaPipe's own causal landmark filter. Off, the synthetic static suites' keypoints
+    are a little nearer the truth (the filter lags) and the fits 1-2 mm better, but on the sports2d video
+    the tracker loses the jumping man in 18 more frames of 230, so it stays on.
     """
 
     min_detection_confidence: float = 0.5
@@ -63,6 +66,7 @@ class DetectConfig:
     search_tile: float = 0.55
     one_person: bool = True
     recover_frames: int = 30
+    smooth_landmarks: bool = True
 
 
 def _new_pose(config: DetectConfig, static: bool = False):
@@ -76,7 +80,7 @@ def _new_pose(config: DetectConfig, static: bool = False):
     return mp.solutions.pose.Pose(
         static_image_mode=static,
         model_complexity=1,
-        smooth_landmarks=True,
+        smooth_landmarks=config.smooth_landmarks,
         enable_segmentation=config.masks,
         smooth_segmentation=True,
         min_detection_confidence=config.min_detection_confidence,
