@@ -2,16 +2,8 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from monocap.fit.lift import (
-    LIMB_JOINTS,
-    align_two,
-    lift_limbs,
-    limb_candidates,
-    limb_index,
-    rest_hinge,
-    solve_limb,
-    sphere_on_ray,
-)
+from monocap.fit.lift import align_two, lift_limbs, limb_candidates, solve_limb, sphere_on_ray
+from monocap.fit.limbs import LIMB_JOINTS, limb_index, rest_hinge
 from monocap.geometry import min_rotation_matrix, project_points
 from monocap.priors.gmm import GMMPrior, default_prior_path
 

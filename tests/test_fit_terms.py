@@ -12,6 +12,7 @@ from monocap.fit.energy import (
     reprojection,
     velocity_friction,
 )
+from monocap.fit.limbs import Hinge, hinges
 from monocap.priors.gmm import GMMPrior, choose_ridge, default_prior_path, fit_gmm, mirror_body_pose
 
 
@@ -58,7 +59,37 @@ def test_joint_limits_penalize_only_the_wrong_way():
     pose[1, 1, 0] = -0.5  # knee hyper-extended
     pose[2, 2, 0] = 0.3  # elbow hyper-extended (flexion is negative about X)
     pose[2, 1, 1] = 0.5  # knee twisted past the 0.2 margin
-    np.testing.assert_allclose(joint_limits(pose, names).numpy(), [0.0, 0.25, 0.09 + 0.09], atol=1e-6)
+    pose[0, 2, 1] = 0.5  # an elbow is not locked: its twist costs nothing
+    limits = (Hinge("left_knee", 0, 1.0, locked=True), Hinge("left_elbow", 0, -1.0, locked=False))
+    np.testing.assert_allclose(joint_limits(pose, names, limits).numpy(), [0.0, 0.25, 0.09 + 0.09], atol=1e-6)
+    # a hinge about another axis, flexing the other way (SMPL's right elbow: +Y)
+    pose = torch.zeros(2, 3, 3)
+    pose[0, 2, 1], pose[1, 2, 1] = 0.7, -0.4
+    limits = (Hinge("left_elbow", 1, 1.0, locked=False),)
+    np.testing.assert_allclose(joint_limits(pose, names, limits).numpy(), [0.0, 0.16], atol=1e-6)
+
+
+def test_hinges_from_the_rest_pose(anny_body, fake_smpl_dir):
+    """Anny's arms hang bent and its legs are straight; SMPL's arms are straight out (T-pose). Elbows fold
+    forward and knees back, which gives Anny's elbows and knees their flexion about X (negative and
+    positive), and SMPL's elbows theirs about Y, negative on the left (+X) and positive on the right, as in
+    SMPLify's angle prior."""
+    from monocap.body import load_body_model
+
+    table = {h.joint: (h.axis, h.sign, h.locked) for h in hinges(anny_body)}
+    assert table == {
+        "left_elbow": (0, -1.0, False),
+        "right_elbow": (0, -1.0, False),
+        "left_knee": (0, 1.0, True),
+        "right_knee": (0, 1.0, True),
+    }
+    table = {h.joint: (h.axis, h.sign, h.locked) for h in hinges(load_body_model("smpl", fake_smpl_dir))}
+    assert table == {
+        "left_elbow": (1, -1.0, False),
+        "right_elbow": (1, 1.0, False),
+        "left_knee": (0, 1.0, True),
+        "right_knee": (0, 1.0, True),
+    }
 
 
 def test_energy_gradients_float64():

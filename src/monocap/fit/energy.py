@@ -5,6 +5,8 @@ Units: pixels for reprojection, radians for rotations, metres for joints. Frames
 
 import torch
 
+from monocap.fit.limbs import Hinge
+
 
 def geman_mcclure(residual_sq: torch.Tensor, sigma: float) -> torch.Tensor:
     """SMPLify's robust penalty of a squared residual r^2: sigma^2 r^2 / (sigma^2 + r^2)."""
@@ -27,24 +29,23 @@ def reprojection(keypoints_cam: torch.Tensor, observed: torch.Tensor, K: torch.T
     return (observed[..., 2] * geman_mcclure(r2, sigma)).sum(-1)
 
 
-#: Joint-limit terms: (joint name, axis, sign). A hinge bends one way: ``sign * angle`` must stay >= 0.
-HINGES = (("left_knee", 0, 1.0), ("right_knee", 0, 1.0), ("left_elbow", 0, -1.0), ("right_elbow", 0, -1.0))
-#: Joints with (almost) one degree of freedom: rotation about the other two axes is penalized past a margin.
-HINGE_OFF_AXIS = (("left_knee", (1, 2)), ("right_knee", (1, 2)))
-
-
-def joint_limits(pose: torch.Tensor, joint_names: tuple[str, ...], margin: float = 0.2) -> torch.Tensor:
-    """Anatomical limits, (T, J, 3) pose -> (T,): squared hyper-extension of knees and elbows, and squared
-    knee rotation about its off axes beyond ``margin`` radians."""
+def joint_limits(
+    pose: torch.Tensor, joint_names: tuple[str, ...], hinges: tuple[Hinge, ...], margin: float = 0.2
+) -> torch.Tensor:
+    """Anatomical limits, (T, J, 3) pose -> (T,): the squared hyper-extension of each hinge
+    (``monocap.fit.limbs.hinges``: knees and elbows), and the squared rotation of locked hinges (knees) about
+    their other two axes beyond ``margin`` radians."""
     index = {n: i for i, n in enumerate(joint_names)}
     total = pose.new_zeros(pose.shape[0])
-    for name, axis, sign in HINGES:
-        if name in index:
-            total = total + torch.relu(-sign * pose[:, index[name], axis]).square()
-    for name, axes in HINGE_OFF_AXIS:
-        if name in index:
-            for a in axes:
-                total = total + torch.relu(pose[:, index[name], a].abs() - margin).square()
+    for h in hinges:
+        if h.joint not in index:
+            continue
+        rot = pose[:, index[h.joint]]
+        total = total + torch.relu(-h.sign * rot[:, h.axis]).square()
+        if h.locked:
+            for a in range(3):
+                if a != h.axis:
+                    total = total + torch.relu(rot[:, a].abs() - margin).square()
     return total
 
 

@@ -23,20 +23,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from monocap.fit.limbs import BENDS, LIMB_JOINTS, Hinge, hinges, limb_index, rest_hinge
+from monocap.fit.limbs import unit as _unit
 from monocap.geometry import min_rotation_matrix
-from monocap.layout import COCO23_NAMES
 
 if TYPE_CHECKING:
     from monocap.body.base import BodyModel
     from monocap.priors.gmm import GMMPrior
-
-#: The limbs lifted: (root, middle, end) keypoints of the coco23 layout.
-LIMBS: tuple[tuple[str, str, str], ...] = (
-    ("left_shoulder", "left_elbow", "left_wrist"),
-    ("right_shoulder", "right_elbow", "right_wrist"),
-    ("left_hip", "left_knee", "left_ankle"),
-    ("right_hip", "right_knee", "right_ankle"),
-)
 
 
 def rays(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -81,24 +74,6 @@ def limb_candidates(root: np.ndarray, uv: np.ndarray, K: np.ndarray, lengths: np
     return np.stack([middle[:, :, None].repeat(n, axis=2), end], axis=3).reshape(t, n * n, 2, 3)
 
 
-def limb_index(names: tuple[str, ...] = COCO23_NAMES) -> np.ndarray:
-    """(L, 3) the keypoint indices of ``LIMBS``."""
-    return np.array([[names.index(n) for n in limb] for limb in LIMBS])
-
-
-#: The fitting joints that turn each limb's upper and lower bone.
-LIMB_JOINTS: tuple[tuple[str, str], ...] = (
-    ("left_shoulder", "left_elbow"),
-    ("right_shoulder", "right_elbow"),
-    ("left_hip", "left_knee"),
-    ("right_hip", "right_knee"),
-)
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
-
-
 def _frame(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(..., 3) directions a, b -> (..., 3, 3) the orthonormal frame whose columns are a, b made orthogonal to
     a, and their cross product."""
@@ -122,21 +97,6 @@ def global_rotations(pose: np.ndarray, parents: tuple[int, ...]) -> np.ndarray:
     for j, p in enumerate(parents):
         out[:, j] = local[:, j] if p < 0 else out[:, p] @ local[:, j]
     return out
-
-
-#: Which way (canonical frame: +Z the body's front) each limb's middle joint folds its lower bone: elbows
-#: forward, knees back.
-BENDS = {"shoulder": np.array([0.0, 0.0, 1.0]), "hip": np.array([0.0, 0.0, -1.0])}
-
-
-def rest_hinge(upper0: np.ndarray, lower0: np.ndarray, bend: np.ndarray) -> np.ndarray:
-    """(3,) the bending axis of a limb's middle joint at rest, from its bones' rest directions (3,): the normal
-    of their plane where the rest limb is bent (Anny's elbows), else (a straight rest limb: Anny's legs,
-    SMPL's arms) the axis that folds the lower bone towards ``bend``."""
-    normal = np.cross(upper0, lower0)
-    if np.linalg.norm(normal) > 0.2 * np.linalg.norm(upper0) * np.linalg.norm(lower0):
-        return _unit(normal)
-    return _unit(np.cross(upper0, bend))
 
 
 def solve_limb(
@@ -199,6 +159,7 @@ def lift_limbs(
     g = global_rotations(np.concatenate([orient[:, None], body], axis=1), parents)  # limbs move no limb root
     out = body.copy()
     frames = np.arange(t)
+    limits = hinges(model)
 
     def rotvecs(m):
         return Rotation.from_matrix(m.reshape(-1, 3, 3)).as_rotvec().reshape(*m.shape[:-2], 3)
@@ -219,7 +180,7 @@ def lift_limbs(
         trial = np.repeat(out[:, None], cand.shape[1], axis=1)  # (T, H, J - 1, 3)
         trial[:, :, ju - 1], trial[:, :, jl - 1] = rotvecs(r_up), rotvecs(r_lo)
         miss = _reprojection(cand, keypoints[:, None, [b, c]], K)  # (T, H)
-        pick = choose_candidates(trial, miss, prior, names)
+        pick = choose_candidates(trial, miss, prior, names, limits)
         if temporal and seen.sum() > 2:
             up = gaussian_filter1d(_unit(upper[frames, pick]), SMOOTH_FRAMES, axis=0)
             lo = gaussian_filter1d(_unit(lower[frames, pick]), SMOOTH_FRAMES, axis=0)
@@ -252,10 +213,12 @@ def _reprojection(points: np.ndarray, observed: np.ndarray, K: np.ndarray, sigma
     return reprojection(flat, obs, torch.as_tensor(K, dtype=flat.dtype), sigma).numpy().reshape(points.shape[:2])
 
 
-def choose_candidates(trial: np.ndarray, miss: np.ndarray, prior: "GMMPrior", names: tuple[str, ...]) -> np.ndarray:
+def choose_candidates(
+    trial: np.ndarray, miss: np.ndarray, prior: "GMMPrior", names: tuple[str, ...], limits: tuple[Hinge, ...]
+) -> np.ndarray:
     """trial (T, H, J - 1, 3) the body poses of a limb's H candidates, miss (T, H) their reprojection ->
-    (T,) the candidate of least PRIOR_WEIGHT x pose prior + LIMIT_WEIGHT x joint limits
-    + REPROJECTION_WEIGHT x reprojection."""
+    (T,) the candidate of least PRIOR_WEIGHT x pose prior + LIMIT_WEIGHT x joint limits (of the body model's
+    ``limits``, ``monocap.fit.limbs.hinges``) + REPROJECTION_WEIGHT x reprojection."""
     import torch
 
     from monocap.fit.energy import joint_limits
@@ -264,5 +227,5 @@ def choose_candidates(trial: np.ndarray, miss: np.ndarray, prior: "GMMPrior", na
     x = torch.as_tensor(trial.reshape(t * h, -1))
     with torch.no_grad():
         full = torch.cat([torch.zeros(t * h, 1, 3, dtype=x.dtype), x.reshape(t * h, -1, 3)], dim=1)
-        cost = PRIOR_WEIGHT * prior.energy(x) + LIMIT_WEIGHT * joint_limits(full, names)
+        cost = PRIOR_WEIGHT * prior.energy(x) + LIMIT_WEIGHT * joint_limits(full, names, limits)
     return (cost.numpy().reshape(t, h) + REPROJECTION_WEIGHT * miss).argmin(axis=1)

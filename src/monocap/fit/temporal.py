@@ -50,6 +50,7 @@ from monocap.fit.energy import (
     velocity_friction,
 )
 from monocap.fit.ground import fit_ground_plane
+from monocap.fit.limbs import hinges
 from monocap.layout import COCO23_NAMES, SOLE_NAMES
 from monocap.priors.gmm import GMMPrior
 
@@ -342,6 +343,7 @@ def _fit_window(
     body = torch.tensor(init_body, dtype=dtype, requires_grad=True)
     shape_logit = torch.tensor(init_shape, dtype=dtype, requires_grad=True)
     names = model.joint_names
+    limits = hinges(model)
     evidence = _evidence_index(names)
     joint_conf = torch.stack([kp_obs[:, e, 2].mean(-1) for e in evidence], dim=1)  # (T, J)
     friction_w = torch.where(
@@ -383,7 +385,7 @@ def _fit_window(
             if stage is not None:
                 terms["pose_prior"] = config.pose_prior[stage] * prior.energy(body.reshape(t, -1)).mean()
                 terms["shape_prior"] = config.shape_prior[stage] * shape_logit.square().sum() / shape_logit.shape[0]
-                terms["joint_limits"] = config.joint_limits * joint_limits(pose, names).mean()
+                terms["joint_limits"] = config.joint_limits * joint_limits(pose, names, limits).mean()
                 if config.temporal:
                     u = unit(out.joints)
                     rel = (out.joints - out.joints[:, :1]) * u
