@@ -120,3 +120,14 @@ def write_fake_smpl(folder: Path, gender: str = "neutral", seed: int = 0, varian
     with path.open("wb") as f:
         pickle.dump(data, f, protocol=2)
     return path
+
+
+def write_fake_smplify_gmm(path: Path, dim: int = 69, components: int = 8, seed: int = 0) -> Path:
+    """A mixture file in SMPLify's format (a pickled dict of means, covars, weights), with made-up values."""
+    rng = np.random.default_rng(seed)
+    means = rng.normal(scale=0.05, size=(components, dim))
+    covars = np.stack([np.diag(rng.uniform(0.05, 0.2, dim)) for _ in range(components)])
+    weights = np.full(components, 1.0 / components)
+    with open(path, "wb") as f:
+        pickle.dump({"means": means, "covars": covars, "weights": weights}, f, protocol=2)
+    return path

@@ -9,6 +9,7 @@ import logging
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -514,15 +515,32 @@ def export(
 Output = Literal["overlay", "trajectory", "bvh", "glb", "report"]
 
 
-def _fit(det, per_frame: bool, intrinsics, fov, save_vertices: bool):
-    from monocap.body import load_body_model
+BodyName = Literal["anny", "smpl", "smplx"]
+
+
+@dataclass(frozen=True)
+class _Body:
+    """Which body model to fit, and its pose prior: the embedded Anny with its trained prior, or SMPL /
+    SMPL-X from the user's files with SMPLify's mixture file (or a monocap prior)."""
+
+    name: BodyName = "anny"
+    model_path: Path | None = None
+    prior: Path | None = None
+
+    def load(self):
+        from monocap.body import load_body_model
+        from monocap.priors.gmm import load_prior
+
+        model = load_body_model(self.name, self.model_path)
+        return model, load_prior(model, self.prior)
+
+
+def _fit(det, per_frame: bool, intrinsics, fov, save_vertices: bool, body: _Body | None = None):
     from monocap.fit.pipeline import fit_detections, intrinsics_for
     from monocap.fit.temporal import FitConfig
-    from monocap.priors.gmm import GMMPrior, default_prior_path
 
     K = intrinsics_for(det.image_size, fov, intrinsics)
-    model = load_body_model("anny")
-    prior = GMMPrior.load(default_prior_path("anny"))
+    model, prior = (body or _Body()).load()
     motion, camera = fit_detections(det, K, model, prior, FitConfig(temporal=not per_frame), save_vertices)
     return model, motion, camera
 
@@ -534,6 +552,9 @@ def fit(
     intrinsics: tuple[float, float, float, float] | None = None,
     fov: float | None = None,
     save_vertices: bool = False,
+    body_model: BodyName = "anny",
+    model_path: Path | None = None,
+    prior: Path | None = None,
 ) -> None:
     """Fit the body model to 2D detections (static camera): writes OUT/motion.npz/.json and OUT/camera.npz/.json.
 
@@ -544,11 +565,16 @@ def fit(
         intrinsics: FX FY CX CY in pixels.
         fov: Horizontal field of view in degrees (when --intrinsics is not given).
         save_vertices: Also store the mesh (vertices_cam, faces) in motion.npz.
+        body_model: The embedded Anny, or SMPL / SMPL-X from user-supplied files.
+        model_path: SMPL or SMPL-X model file or folder (required for smpl, smplx).
+        prior: Pose prior: SMPLify's gmm_08.pkl (required for smpl, smplx) or a monocap .npz (default:
+            Anny's, trained on the train clips).
     """
     from monocap.types import Detections
 
     t0 = time.perf_counter()
-    _, motion, camera = _fit(Detections.load(detections), per_frame, intrinsics, fov, save_vertices)
+    body = _Body(body_model, model_path, prior)
+    _, motion, camera = _fit(Detections.load(detections), per_frame, intrinsics, fov, save_vertices, body)
     path = motion.save(out / "motion")
     camera.save(out / "camera")
     mode = "per-frame" if per_frame else "temporal"
@@ -568,6 +594,9 @@ def run(
     no_keypoints: bool = False,
     skip: tuple[Output, ...] = (),
     gt: Path | None = None,
+    body_model: BodyName = "anny",
+    model_path: Path | None = None,
+    prior: Path | None = None,
 ) -> None:
     """Detect, fit and export: VIDEO (a file, image folder or one image) -> OUT/ detections, motion, camera
     (records), overlay.mp4 (the fit drawn over the video), trajectory.png (world path from the side and
@@ -585,14 +614,20 @@ def run(
         no_keypoints: Do not draw the detected keypoints in overlay.mp4.
         skip: Outputs not to write (overlay, trajectory, bvh, glb, report).
         gt: A synthetic sequence folder: score the motion against it (in the report and metrics.json).
+        body_model: The embedded Anny, or SMPL / SMPL-X from user-supplied files (no motion.glb: their
+            skinning rig is not exported).
+        model_path: SMPL or SMPL-X model file or folder (required for smpl, smplx).
+        prior: Pose prior: SMPLify's gmm_08.pkl (required for smpl, smplx) or a monocap .npz.
     """
+    body = _Body(body_model, model_path, prior)
+    body.load()  # a missing model or prior fails now, before the detection runs
     written = _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, overlay, not no_keypoints,
-                            set(skip), gt)  # fmt: skip
+                            set(skip), gt, body)  # fmt: skip
     for name, (path, seconds) in written.items():
         print(f"  {name:<12} {seconds:6.1f} s  -> {path}")
 
 
-def _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, overlay, keypoints, skip, gt):
+def _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, overlay, keypoints, skip, gt, body):
     """The stages of `monocap run`; returns {stage: (output path, seconds)}."""
     from monocap.detect.mediapipe_pose import detect_video
     from monocap.video import open_video
@@ -612,7 +647,7 @@ def _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, ov
     det_path = det.save(out / "detections")
     written["detect"] = (det_path, time.perf_counter() - t0)
     t0 = time.perf_counter()
-    model, motion, camera = _fit(det, per_frame, intrinsics, fov, save_vertices)
+    model, motion, camera = _fit(det, per_frame, intrinsics, fov, save_vertices, body)
     motion_path = motion.save(out / "motion")
     camera.save(out / "camera")
     written["fit"] = (motion_path, time.perf_counter() - t0)
@@ -620,7 +655,9 @@ def _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, ov
         from monocap.export.bvh import export_bvh
 
         stage("bvh", lambda: export_bvh(motion, model, out / "motion.bvh"))
-    if "glb" not in skip:
+    if "glb" not in skip and not model.has_skin_rig:
+        print(f"  glb          skipped: the {model.name} model's skinning rig is not exported")
+    if "glb" not in skip and model.has_skin_rig:
         from monocap.export.gltf import export_glb
 
         stage("glb", lambda: export_glb(motion, model, out / "motion.glb"))
@@ -666,7 +703,7 @@ def demo(video: Pos[Path], out: Path = Path("out/demo")) -> None:
         out: Output folder.
     """
     t0 = time.perf_counter()
-    written = _run_pipeline(video, out, False, None, None, False, None, "mesh", True, set(), None)
+    written = _run_pipeline(video, out, False, None, None, False, None, "mesh", True, set(), None, _Body())
     print(f"monocap demo on {video}: {time.perf_counter() - t0:.1f} s")
     for name, (path, seconds) in written.items():
         print(f"  {name:<12} {seconds:6.1f} s  -> {path}")

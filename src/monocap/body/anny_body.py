@@ -235,6 +235,8 @@ class AnnyBody(BodyModel):
         best = m.vertex_bone_indices[torch.arange(self.num_vertices), m.vertex_bone_weights.argmax(dim=1)]
         return np.asarray(m.bone_labels, dtype=object)[best.cpu().numpy()]
 
+    has_skin_rig = True
+
     def skin_rig(self, shape: np.ndarray) -> SkinRig:
         """A linear-blend-skinning rig over the fitting joints that reproduces this model's mesh exactly.
 
@@ -288,6 +290,16 @@ class AnnyBody(BodyModel):
 
     def check_shape_values(self, shape: torch.Tensor) -> None:
         check_range("shape (Anny phenotypes)", shape, 0.0, 1.0)
+
+    def shape_from_free(self, free: torch.Tensor) -> torch.Tensor:
+        """Phenotypes in (0, 1) from unconstrained values: the logistic function (0 -> the average, 0.5)."""
+        return torch.sigmoid(free)
+
+    def free_from_shape(self, shape: np.ndarray) -> np.ndarray:
+        """The logit of phenotypes clipped to [1e-6, 1 - 1e-6] (one saturated in float32 would give an
+        infinite logit)."""
+        p = np.clip(np.asarray(shape, dtype=np.float64), 1e-6, 1 - 1e-6)
+        return np.log(p / (1 - p))
 
     # ------------------------------------------------------------------ forward
     def blendshape_coefficients(self, shape: torch.Tensor) -> torch.Tensor:

@@ -78,6 +78,8 @@ class BodyModel(abc.ABC):
     #: Names of the shape parameters (``shape[:, i]``).
     shape_names: tuple[str, ...]
     keypoint_names: tuple[str, ...] = COCO23_NAMES
+    #: Whether :meth:`skin_rig` gives the mesh's skinning rig (for a skinned glTF export).
+    has_skin_rig: bool = False
 
     @property
     def num_joints(self) -> int:
@@ -104,6 +106,16 @@ class BodyModel(abc.ABC):
     @abc.abstractmethod
     def neutral_shape(self, batch: int = 1) -> torch.Tensor:
         """(batch, S) the model's average shape."""
+
+    def shape_from_free(self, free: torch.Tensor) -> torch.Tensor:
+        """(..., S) unconstrained values -> shape parameters. The fitter optimizes the free values, and its
+        shape prior is their squared norm, so free zeros are the average shape. The identity here (SMPL's
+        betas, whose prior is SMPLify's L2); bounded backends map onto their range."""
+        return free
+
+    def free_from_shape(self, shape: np.ndarray) -> np.ndarray:
+        """The inverse of :meth:`shape_from_free`, (..., S) -> (..., S)."""
+        return np.asarray(shape, dtype=np.float64)
 
     def check_shape_values(self, shape: torch.Tensor) -> None:  # noqa: B027 - optional hook
         """Backends with bounded shape parameters override this to validate their range."""

@@ -1,7 +1,8 @@
 """Temporal SMPLify-style fitting of a body model to 2D keypoints from a static camera.
 
 Energy (per frame, summed): confidence-weighted Geman-McClure reprojection of the ``coco23`` keypoints
-+ lambda_pose * GMM pose prior + lambda_shape * |shape|^2 + lambda_limits * joint limits, and in temporal mode
++ lambda_pose * GMM pose prior + lambda_shape * |free shape|^2 (``BodyModel.shape_from_free``: Anny's
+phenotype logits, SMPL's betas) + lambda_limits * joint limits, and in temporal mode
 + lambda_acc * joint acceleration (root-relative) + lambda_vel * velocity friction (larger where a joint's
 2D confidence is under a threshold) + lambda_root * acceleration of the pelvis path, and the contact terms:
 feet found planted from their 2D stationarity (``monocap.fit.contacts``) keep still in 3D, lie on a ground
@@ -341,7 +342,7 @@ def _fit_window(
     orient = torch.tensor(init_orient, dtype=dtype, requires_grad=True)
     transl = torch.tensor(init_transl, dtype=dtype, requires_grad=True)
     body = torch.tensor(init_body, dtype=dtype, requires_grad=True)
-    shape_logit = torch.tensor(init_shape, dtype=dtype, requires_grad=True)
+    shape_free = torch.tensor(init_shape, dtype=dtype, requires_grad=True)
     names = model.joint_names
     limits = hinges(model)
     evidence = _evidence_index(names)
@@ -368,7 +369,7 @@ def _fit_window(
 
     def forward():
         pose = torch.cat([orient[:, None], body], dim=1)
-        shape = torch.sigmoid(shape_logit)
+        shape = model.shape_from_free(shape_free)
         out = model(pose, shape, transl)
         return pose, out
 
@@ -384,7 +385,7 @@ def _fit_window(
             terms = {"reprojection": reprojection(out.keypoints, obs, k, config.sigma).sum() / n_obs * 1000.0}
             if stage is not None:
                 terms["pose_prior"] = config.pose_prior[stage] * prior.energy(body.reshape(t, -1)).mean()
-                terms["shape_prior"] = config.shape_prior[stage] * shape_logit.square().sum() / shape_logit.shape[0]
+                terms["shape_prior"] = config.shape_prior[stage] * shape_free.square().sum() / shape_free.shape[0]
                 terms["joint_limits"] = config.joint_limits * joint_limits(pose, names, limits).mean()
                 if config.temporal:
                     u = unit(out.joints)
@@ -427,7 +428,7 @@ def _fit_window(
         with torch.no_grad():
             lifted = lift.lift_limbs(
                 observed, K, model, prior, orient.numpy(), transl.numpy(), body.numpy(),
-                torch.sigmoid(shape_logit[0]).numpy(), temporal=config.temporal,
+                model.shape_from_free(shape_free.detach()[0]).numpy(), temporal=config.temporal,
             )  # fmt: skip
             body[lift_frames] = torch.as_tensor(lifted[lift_frames], dtype=dtype)
     for stage in range(4):
@@ -435,10 +436,10 @@ def _fit_window(
             with torch.no_grad():
                 out_now = forward()[1]
             plane = _initial_plane(out_now.keypoints[:, sole] * unit(out_now.joints), planted)
-        run(stage, [orient, transl, body, shape_logit, *plane], config.stage_iterations)
+        run(stage, [orient, transl, body, shape_free, *plane], config.stage_iterations)
     with torch.no_grad():
         pose, _ = forward()
-        shape = torch.sigmoid(shape_logit).expand(t, -1)
+        shape = model.shape_from_free(shape_free.detach()).expand(t, -1)
     return (
         pose.numpy().astype(np.float64),
         shape.numpy().astype(np.float64),
@@ -487,7 +488,7 @@ def fit_sequence(
     transl = np.zeros((t, 3))
     step = max(1, config.window - config.overlap)
     begin, losses = 0, []
-    shape_logit = np.zeros((1, model.shape_dim))
+    shape_free = np.zeros((1, model.shape_dim))
     bar = tqdm(total=t, desc="fit", unit="frame", disable=None if config.progress else True)
     while True:
         end = min(t, begin + config.window)
@@ -508,14 +509,13 @@ def fit_sequence(
             init_orient,
             init_transl,
             init_body,
-            shape_logit,
+            shape_free,
             config,
             contacts[begin:end],
             np.arange(n) >= ov if config.lift_limbs else None,  # the overlap keeps the warm start
         )
         pose[begin:end], shape[begin:end], transl[begin:end] = p, s, tr
-        carried = np.clip(s[:1], 1e-6, 1 - 1e-6)  # a phenotype saturated in float32 would give an infinite logit
-        shape_logit = np.log(carried / (1 - carried))
+        shape_free = model.free_from_shape(s[:1])  # the next window starts from this one's shape
         bar.update(end - max(begin, bar.n))
         if end == t:
             break

@@ -183,3 +183,56 @@ def train_pose_prior(k: int = 8, seed: int = 0, stride: int = 1, ridge: float | 
 
 def default_prior_path(body_model: str = "anny") -> Path:
     return PRIOR_DIR / f"{body_model}_gmm8.npz"
+
+
+def load_smplify_gmm(path: Path, joint_names: tuple[str, ...]) -> GMMPrior:
+    """SMPLify's own mixture file (``gmm_08.pkl``: a pickled dict of ``means`` (K, D), ``covars`` (K, D, D)
+    and ``weights`` (K,), trained on CMU poses of SMPL's 23 body joints) as a :class:`GMMPrior` over the
+    fitting joints ``joint_names`` (root first). D must be at least 3 (J - 1): a file for more joints (SMPL's
+    23 for SMPL-X's 21 body joints, the same first 21) is marginalized onto the first 3 (J - 1) dimensions,
+    which for a Gaussian is dropping the other rows and columns."""
+    import pickle
+
+    try:
+        with open(path, "rb") as f:
+            data = pickle.load(f, encoding="latin1")
+        means, covars, weights = (np.asarray(data[k], dtype=np.float64) for k in ("means", "covars", "weights"))
+    except (OSError, pickle.UnpicklingError, EOFError, KeyError, TypeError, ValueError) as err:
+        raise FormatError(f"{path}: not SMPLify's mixture file (a dict of means, covars, weights): {err}") from err
+    d = 3 * (len(joint_names) - 1)
+    k = len(weights)
+    if means.ndim != 2 or means.shape[0] != k or covars.shape != (k, means.shape[1], means.shape[1]):
+        raise FormatError(f"{path}: means {means.shape}, covars {covars.shape}, weights {weights.shape} disagree")
+    if means.shape[1] < d:
+        raise FormatError(f"{path}: a mixture over {means.shape[1]} dimensions; the body model needs {d}")
+    means, covars = means[:, :d], covars[:, :d, :d]
+    try:
+        precisions = np.linalg.inv(covars)
+        log_det = np.linalg.slogdet(covars)[1]
+    except np.linalg.LinAlgError as err:
+        raise FormatError(f"{path}: a covariance is singular: {err}") from err
+    if not (np.isfinite(precisions).all() and (weights > 0).all()):
+        raise FormatError(f"{path}: non-finite precisions or non-positive weights")
+    log_norm = -np.log(weights) + 0.5 * log_det
+    return GMMPrior(weights, means, precisions, log_norm, tuple(joint_names[1:]), f"SMPLify's mixture {path.name}")
+
+
+def load_prior(model, path: Path | None = None) -> GMMPrior:
+    """The pose prior for body model ``model``: ``path`` if given (a monocap ``.npz`` or SMPLify's ``.pkl``),
+    else the trained prior shipped for it (Anny's). Raises :class:`FormatError` when there is none or its
+    dimensions do not fit the model."""
+    if path is None:
+        path = default_prior_path(model.name)
+        if not path.is_file():
+            raise FormatError(
+                f"no pose prior shipped for body model {model.name}: pass --prior with SMPLify's gmm_08.pkl "
+                "(or a monocap .npz prior)"
+            )
+    path = Path(path)
+    prior = load_smplify_gmm(path, model.joint_names) if path.suffix == ".pkl" else GMMPrior.load(path)
+    if prior.dim != 3 * (model.num_joints - 1):
+        raise FormatError(
+            f"{path}: a prior over {prior.dim} dimensions; body model {model.name} has {model.num_joints - 1} "
+            f"body joints ({3 * (model.num_joints - 1)} dimensions)"
+        )
+    return prior
