@@ -74,6 +74,24 @@ def test_openpose_multi_person_tracking(tmp_path):
     assert (det.keypoints[:, 0, 0] >= 200).all()  # always the large person
 
 
+def test_openpose_import_drops_a_brief_false_detection(tmp_path):
+    """Frame 0 holds only a small person far from where the person is seen for the next 11 frames: it is
+    dropped, as MediaPipe's brief detections off the track are."""
+    folder = tmp_path / "op"
+    folder.mkdir()
+    for t in range(12):
+        kp = np.zeros((25, 3))
+        x0, size = (560, 30) if t == 0 else (100 + 2 * t, 200)
+        kp[:, 0] = x0 + np.linspace(0, size / 3, 25)
+        kp[:, 1] = 100 + np.linspace(0, size, 25)
+        kp[:, 2] = 0.8
+        (folder / f"f_{t:02d}_keypoints.json").write_text(
+            json.dumps({"version": 1.3, "people": [{"pose_keypoints_2d": kp.reshape(-1).tolist()}]})
+        )
+    seen = (read_openpose(folder, (640, 480), 30.0).keypoints[..., 2] > 0).any(axis=1)
+    assert not seen[0] and seen[1:].all()
+
+
 def test_bad_json_gives_clear_errors(tmp_path):
     folder = tmp_path / "op"
     folder.mkdir()

@@ -13,7 +13,8 @@ flags v: 0 not labelled -> confidence 0, 1 labelled but hidden -> 0.5, 2 visible
 images in ``image_id`` order (dataset files) or the distinct image ids in increasing order (results files).
 
 When a frame holds several people, one is tracked: in the first frame the one with the largest box, then
-the one whose box overlaps the previous choice most (else the nearest centre).
+the one whose box overlaps the previous choice most (else the nearest centre). Brief runs of detections off
+that track are then dropped (``monocap.detect.identity.drop_blips``), as for MediaPipe's.
 """
 
 import json
@@ -21,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from monocap.detect.identity import drop_blips
 from monocap.errors import FormatError
 from monocap.layout import COCO17_NAMES, COCO23_NAMES, LAYOUT_COCO23
 from monocap.types import Detections
@@ -102,7 +104,7 @@ def read_openpose(folder: Path, image_size: tuple[int, int], fps: float) -> Dete
                 raise FormatError(f"{path}: person {i} has {flat.size} pose values, BODY_25 has 75")
             people.append(flat.reshape(25, 3)[COCO23_TO_BODY25].astype(np.float32))
         frames.append(people)
-    keypoints = track_one_person(frames, len(COCO23_NAMES))
+    keypoints = drop_blips(track_one_person(frames, len(COCO23_NAMES)))
     keypoints[..., 2] = np.clip(keypoints[..., 2], 0, 1)
     return Detections(keypoints, LAYOUT_COCO23, image_size, fps, np.arange(len(files), dtype=np.int64))
 
@@ -173,5 +175,5 @@ def read_coco(path: Path, fps: float, image_size: tuple[int, int] | None = None)
         if len(found) != 1:
             raise FormatError(f"{path}: give the image size (images have sizes {sorted(found) or 'unknown'})")
         image_size = found.pop()
-    keypoints = track_one_person([people.get(i, []) for i in ids], len(COCO23_NAMES))
+    keypoints = drop_blips(track_one_person([people.get(i, []) for i in ids], len(COCO23_NAMES)))
     return Detections(keypoints, LAYOUT_COCO23, image_size, fps, np.arange(len(ids), dtype=np.int64))
