@@ -282,3 +282,20 @@ def test_a_person_no_longer_seen_is_held_still(anny_body):
     walked = np.linalg.norm(r.translation[29] - r.translation[14])  # over the last 15 seen frames
     drift = np.linalg.norm(r.translation[30:] - r.translation[29], axis=1).max()
     assert walked > 0.2 and drift < 0.1 * walked, (walked, drift)  # 0.36 walked without root_friction
+
+
+def test_torso_length_sets_the_robust_scale():
+    """The reprojection's robust scale is a share of the clip's median torso length in the image: a body
+    twice as large in the image tolerates residuals twice as large."""
+    from monocap.fit.temporal import FitError, torso_length
+    from monocap.layout import COCO23_NAMES
+
+    kp = np.zeros((5, len(COCO23_NAMES), 3))
+    for i, length in enumerate((50.0, 60.0, 60.0, 70.0, 500.0)):  # one outlying frame
+        for name, x, y in (("left_shoulder", 120, 100), ("right_shoulder", 80, 100), ("left_hip", 115, 100 + length),
+                           ("right_hip", 85, 100 + length)):  # fmt: skip
+            kp[i, COCO23_NAMES.index(name)] = (x, y, 0.9)
+    assert torso_length(kp) == pytest.approx(60.0)
+    kp[:, COCO23_NAMES.index("left_hip"), 2] = 0
+    with pytest.raises(FitError, match="no frame has the four torso keypoints"):
+        torso_length(kp)

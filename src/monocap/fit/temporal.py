@@ -30,7 +30,7 @@ mesh-free fast path.
 """
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -93,7 +93,11 @@ class FitConfig:
     """Weights and iteration counts. The four stage weights relax from coarse to fine (SMPLify's pattern)."""
 
     temporal: bool = True
-    sigma: float = 100.0
+    #: Scale of the robust (Geman-McClure) reprojection, pixels: residuals well past it cost about sigma^2
+    #: each, so a keypoint that is plainly off (a guessed occluded limb, a swap) stops pulling. None: the
+    #: clip's median torso length (shoulders' to hips' midpoint, in the image) x ``sigma_torso``.
+    sigma: float | None = None
+    sigma_torso: float = 0.3
     pose_prior: tuple[float, ...] = (40.0, 20.0, 6.0, 2.0)
     shape_prior: tuple[float, ...] = (50.0, 20.0, 8.0, 4.0)
     joint_limits: float = 300.0
@@ -200,6 +204,18 @@ def _weak_perspective(uv: np.ndarray, w: np.ndarray, points: np.ndarray):
     resid = np.einsum("np,nhp->nh", w, ((du[:, None] - s[..., None, None] * dx) ** 2).sum(-1))
     cost = resid / np.maximum((w * (du**2).sum(-1)).sum(axis=1), 1e-12)[:, None]
     return s, u_mean[:, None] - s[..., None] * x_mean, cost
+
+
+def torso_length(keypoints: np.ndarray, min_conf: float = 0.2) -> float:
+    """(T, 23, 3) keypoints -> the median, over the frames with the four torso keypoints, of the image
+    distance (pixels) between the shoulders' and the hips' midpoints."""
+    ok = observed_frames(keypoints, min_conf)
+    if not ok.any():
+        raise FitError("cannot fit: no frame has the four torso keypoints (shoulders and hips) detected")
+    kp = keypoints[ok]
+    idx = [COCO23_NAMES.index(n) for n in TORSO]
+    shoulders, hips = kp[:, idx[:2], :2].mean(axis=1), kp[:, idx[2:], :2].mean(axis=1)
+    return float(np.median(np.linalg.norm(shoulders - hips, axis=-1)))
 
 
 def observed_frames(keypoints: np.ndarray, min_conf: float = 0.2) -> np.ndarray:
@@ -466,6 +482,8 @@ def fit_sequence(
     config = config or FitConfig()
     start = time.perf_counter()
     t = len(keypoints)
+    if config.sigma is None:
+        config = replace(config, sigma=config.sigma_torso * torso_length(keypoints))
     orient0, transl0, body0 = torso_init(keypoints, K, model, temporal=config.temporal)
     contacts = foot_contacts_2d(keypoints) if config.temporal else None
     nj = model.num_joints
