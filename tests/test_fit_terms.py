@@ -250,7 +250,7 @@ def _walk_seen_exactly(anny_body, frames=40):
 
 def test_fit_recovers_a_known_motion_from_exact_2d(anny_body):
     """A procedural walk of the average body (the shape prior's centre), seen by a known static camera,
-    exact 2D keypoints: both modes recover it to about 25-30 mm MPJPE (measured 29 / 26 mm, per-frame /
+    exact 2D keypoints: both modes recover it to about 25-30 mm MPJPE (measured 27 / 26 mm, per-frame /
     temporal). Not zero: from one view the depth of each limb is decided by the pose prior, which does not
     know this walk; the forearms, swinging in depth, are lifted the wrong way in some frames (PCK 0.96)."""
     from monocap.fit.temporal import FitConfig, fit_sequence
