@@ -535,14 +535,13 @@ class _Body:
         return model, load_prior(model, self.prior)
 
 
-def _fit(det, per_frame: bool, intrinsics, fov, save_vertices: bool, body: _Body | None = None):
+def _fit(det, per_frame: bool, intrinsics, fov, save_vertices: bool, model, prior):
     from monocap.fit.pipeline import fit_detections, intrinsics_for
     from monocap.fit.temporal import FitConfig
 
     K = intrinsics_for(det.image_size, fov, intrinsics)
-    model, prior = (body or _Body()).load()
     motion, camera = fit_detections(det, K, model, prior, FitConfig(temporal=not per_frame), save_vertices)
-    return model, motion, camera
+    return motion, camera
 
 
 def fit(
@@ -573,8 +572,8 @@ def fit(
     from monocap.types import Detections
 
     t0 = time.perf_counter()
-    body = _Body(body_model, model_path, prior)
-    _, motion, camera = _fit(Detections.load(detections), per_frame, intrinsics, fov, save_vertices, body)
+    model, pose_prior = _Body(body_model, model_path, prior).load()
+    motion, camera = _fit(Detections.load(detections), per_frame, intrinsics, fov, save_vertices, model, pose_prior)
     path = motion.save(out / "motion")
     camera.save(out / "camera")
     mode = "per-frame" if per_frame else "temporal"
@@ -619,8 +618,7 @@ def run(
         model_path: SMPL or SMPL-X model file or folder (required for smpl, smplx).
         prior: Pose prior: SMPLify's gmm_08.pkl (required for smpl, smplx) or a monocap .npz.
     """
-    body = _Body(body_model, model_path, prior)
-    body.load()  # a missing model or prior fails now, before the detection runs
+    body = _Body(body_model, model_path, prior).load()  # a missing model or prior fails before detection
     written = _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, overlay, not no_keypoints,
                             set(skip), gt, body)  # fmt: skip
     for name, (path, seconds) in written.items():
@@ -628,7 +626,8 @@ def run(
 
 
 def _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, overlay, keypoints, skip, gt, body):
-    """The stages of `monocap run`; returns {stage: (output path, seconds)}."""
+    """The stages of `monocap run`, with ``body`` the loaded (model, pose prior); returns {stage: (output path,
+    seconds)}."""
     from monocap.detect.mediapipe_pose import detect_video
     from monocap.video import open_video
 
@@ -647,7 +646,8 @@ def _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, ov
     det_path = det.save(out / "detections")
     written["detect"] = (det_path, time.perf_counter() - t0)
     t0 = time.perf_counter()
-    model, motion, camera = _fit(det, per_frame, intrinsics, fov, save_vertices, body)
+    model = body[0]
+    motion, camera = _fit(det, per_frame, intrinsics, fov, save_vertices, *body)
     motion_path = motion.save(out / "motion")
     camera.save(out / "camera")
     written["fit"] = (motion_path, time.perf_counter() - t0)
@@ -657,7 +657,7 @@ def _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, ov
         stage("bvh", lambda: export_bvh(motion, model, out / "motion.bvh"))
     if "glb" not in skip and not model.has_skin_rig:
         print(f"  glb          skipped: the {model.name} model's skinning rig is not exported")
-    if "glb" not in skip and model.has_skin_rig:
+    elif "glb" not in skip:
         from monocap.export.gltf import export_glb
 
         stage("glb", lambda: export_glb(motion, model, out / "motion.glb"))
@@ -703,7 +703,7 @@ def demo(video: Pos[Path], out: Path = Path("out/demo")) -> None:
         out: Output folder.
     """
     t0 = time.perf_counter()
-    written = _run_pipeline(video, out, False, None, None, False, None, "mesh", True, set(), None, _Body())
+    written = _run_pipeline(video, out, False, None, None, False, None, "mesh", True, set(), None, _Body().load())
     print(f"monocap demo on {video}: {time.perf_counter() - t0:.1f} s")
     for name, (path, seconds) in written.items():
         print(f"  {name:<12} {seconds:6.1f} s  -> {path}")

@@ -65,6 +65,14 @@ class GMMPrior:
         except (OSError, KeyError, ValueError) as err:
             raise FormatError(f"{path}: not a monocap GMM prior: {err}") from err
 
+    @classmethod
+    def from_mixture(
+        cls, weights: np.ndarray, means: np.ndarray, cov: np.ndarray, joint_names: tuple[str, ...], source: str
+    ) -> "GMMPrior":
+        """A prior from a mixture's weights (K,), means (K, D) and covariances (K, D, D)."""
+        log_norm = -np.log(weights) + 0.5 * np.linalg.slogdet(cov)[1]
+        return cls(weights, means, np.linalg.inv(cov), log_norm, tuple(joint_names), source)
+
     def energy(self, pose_body: torch.Tensor) -> torch.Tensor:
         """(..., D) body pose vectors -> (...) energies (closest-component negative log-likelihood)."""
         dtype = pose_body.dtype
@@ -175,10 +183,8 @@ def train_pose_prior(k: int = 8, seed: int = 0, stride: int = 1, ridge: float | 
         ridge, scores = choose_ridge(clips, k, seed)
     x = np.concatenate(clips)
     weights, means, cov = fit_gmm(x, k=k, seed=seed, ridge=ridge)
-    precisions = np.linalg.inv(cov)
-    log_norm = -np.log(weights) + 0.5 * np.linalg.slogdet(cov)[1]
     source = f"train: {', '.join(split.train)} and their mirror images; ridge {ridge:g}"
-    return GMMPrior(weights, means, precisions, log_norm, names, source), len(x), scores
+    return GMMPrior.from_mixture(weights, means, cov, names, source), len(x), scores
 
 
 def default_prior_path(body_model: str = "anny") -> Path:
@@ -205,16 +211,15 @@ def load_smplify_gmm(path: Path, joint_names: tuple[str, ...]) -> GMMPrior:
         raise FormatError(f"{path}: means {means.shape}, covars {covars.shape}, weights {weights.shape} disagree")
     if means.shape[1] < d:
         raise FormatError(f"{path}: a mixture over {means.shape[1]} dimensions; the body model needs {d}")
-    means, covars = means[:, :d], covars[:, :d, :d]
     try:
-        precisions = np.linalg.inv(covars)
-        log_det = np.linalg.slogdet(covars)[1]
+        prior = GMMPrior.from_mixture(
+            weights, means[:, :d], covars[:, :d, :d], joint_names[1:], f"SMPLify's mixture {path.name}"
+        )
     except np.linalg.LinAlgError as err:
         raise FormatError(f"{path}: a covariance is singular: {err}") from err
-    if not (np.isfinite(precisions).all() and (weights > 0).all()):
+    if not (np.isfinite(prior.precisions).all() and (weights > 0).all()):
         raise FormatError(f"{path}: non-finite precisions or non-positive weights")
-    log_norm = -np.log(weights) + 0.5 * log_det
-    return GMMPrior(weights, means, precisions, log_norm, tuple(joint_names[1:]), f"SMPLify's mixture {path.name}")
+    return prior
 
 
 def load_prior(model, path: Path | None = None) -> GMMPrior:
