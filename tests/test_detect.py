@@ -184,6 +184,22 @@ def test_mediapipe_on_a_synthetic_sequence_with_missing_frames(smoke, tmp_path):
     keep = np.r_[0:12, 15:33]
     r = compare_keypoints(det.keypoints[keep], gt["keypoints2d"], det.masks[keep], masks)
     assert r.pck_coco17 > 0.6 and r.mask_iou > 0.6 and r.mean_error_px < 8
+    # MediaPipe's 3D keypoints: metric, about the hips, in the camera's axes; NaN wherever 2D is missing
+    k3 = det.keypoints3d
+    assert k3 is not None and np.isnan(k3[12:15]).all()
+    np.testing.assert_array_equal(np.isnan(k3).any(-1), det.keypoints[..., 2] == 0)
+    idx = {n: COCO23_NAMES.index(n) for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip")}
+    names = list(gt["joint_names"])
+    truth = gt["joints_cam"][:, [names.index(f"{n}_joint") for n in idx]]  # (T, 4, 3)
+    got = k3[keep][:, list(idx.values())]
+    assert np.abs(got[:, 2:].mean(1)).max() < 0.05  # origin between the hips
+    width = np.linalg.norm(got[:, 0] - got[:, 1], axis=-1)
+    assert 0.2 < np.median(width) < 0.5
+    # the shoulders-to-hips and left-to-right directions point as the truth's do
+    for i, j in ((0, 2), (1, 0)):
+        d, g = got[:, j] - got[:, i], truth[:, j] - truth[:, i]
+        cos = (d * g).sum(-1) / np.linalg.norm(d, axis=-1) / np.linalg.norm(g, axis=-1)
+        assert np.median(cos) > 0.8, (i, j, np.median(cos))
 
 
 def test_no_person_at_all_is_an_error(tmp_path):

@@ -154,3 +154,34 @@ def test_rest_hinge_of_bent_and_straight_limbs():
     arm = rest_hinge(np.array([0.3, 0, 0]), np.array([0.25, 0, 0]), np.array([0, 0, 1.0]))
     forearm = Rotation.from_rotvec(arm * 0.5).apply([1.0, 0, 0])
     assert forearm[2] > 0.4  # folding forward
+
+
+def test_a_depth_cue_chooses_which_way_the_arm_points(anny_body):
+    """An arm reaching towards the camera and its mirror image reaching away look the same; the detector's
+    3D keypoints (any origin and size) tell the lift which it is, either way round."""
+    names = anny_body.joint_names
+    t = 2
+    pose = np.zeros((t, len(names), 3))
+    pose[:, 0] = [np.pi, 0, 0]  # facing the camera
+    pose[:, names.index("left_shoulder")] = (-0.8, 0, 0.3)
+    pose[:, names.index("left_elbow")] = (-0.6, 0, 0)
+    transl = np.array([[0.0, 0.1, 4.0]] * t)
+    with torch.no_grad():
+        out = anny_body(torch.as_tensor(pose, dtype=torch.float32), anny_body.neutral_shape(t),
+                        torch.as_tensor(transl, dtype=torch.float32))  # fmt: skip
+    kp_cam = out.keypoints.double().numpy()
+    keypoints = np.concatenate([_project(kp_cam), np.ones((t, 23, 1))], axis=-1)
+    a, b, c = limb_index()[0]
+    prior = GMMPrior.load(default_prior_path("anny"))
+    rest_body = np.zeros((t, len(names) - 1, 3))
+    truth = np.sign(kp_cam[:, [b, c], 2] - kp_cam[:, [a, b], 2])  # (T, 2): each bone's way along z
+    for way in (1.0, -1.0):
+        cue = (kp_cam - kp_cam[:, :1]) * [0.5, 0.5, 0.5 * way] + 3.0  # mirrored in depth for way -1
+        body = lift_limbs(keypoints, K, anny_body, prior, pose[:, 0], transl, rest_body, cue=cue, cue_weight=3e4)
+        with torch.no_grad():
+            got = anny_body(torch.as_tensor(np.concatenate([pose[:, :1], body], 1), dtype=torch.float32),
+                            anny_body.neutral_shape(t), torch.as_tensor(transl, dtype=torch.float32))  # fmt: skip
+        g = got.keypoints.double().numpy()
+        np.testing.assert_array_equal(np.sign(g[:, [b, c], 2] - g[:, [a, b], 2]), truth * way)
+        px = np.linalg.norm(_project(g[:, [b, c]]) - keypoints[:, [b, c], :2], axis=-1)
+        assert px.max() < 12, px

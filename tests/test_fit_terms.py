@@ -6,6 +6,7 @@ from monocap.evaluate.metrics3d import joint_metrics, procrustes_align
 from monocap.fit.energy import (
     acceleration,
     body_size,
+    bone_depth,
     geman_mcclure,
     joint_limits,
     project,
@@ -37,6 +38,22 @@ def test_temporal_terms_hand_values():
     w = torch.tensor([[1.0], [2.0], [0.0], [1.0]])
     np.testing.assert_allclose(velocity_friction(x, w).numpy(), [2.0 * 1, 0.0 * 4, 1.0 * 9])
     assert acceleration(x[:2]).numel() == 0
+
+
+def test_bone_depth_hand_values_and_scale_free_cue():
+    points = torch.tensor([[[0.0, 0, 4], [0, 0.6, 4.8], [0, 0.6, 4.8]]])  # bone 0 -> 1: depth share 0.8
+    cue = torch.tensor([[[1.0, 1, 1], [1, 1.3, 0.6], [1, 1.3, 0.6]]])  # the cue's bone: share -0.8
+    bones = torch.tensor([[0, 1], [1, 2]])
+    weights = torch.tensor([[0.5, 1.0]])
+    r2 = 1.6**2
+    # the second bone has no length in either: share 0 against 0, no cost
+    assert bone_depth(points, cue, bones, weights).item() == pytest.approx(0.5 * 0.09 * r2 / (0.09 + r2), rel=1e-6)
+    # the cue's origin and size do not matter; agreeing with it costs nothing
+    moved = cue * 7.0 + torch.tensor([3.0, -2, 5])
+    assert bone_depth(points, moved, bones, weights).item() == pytest.approx(
+        bone_depth(points, cue, bones, weights).item()
+    )
+    assert bone_depth(points, points * 0.5 - 1, bones, weights).item() == pytest.approx(0.0, abs=1e-12)
 
 
 def test_body_size_hand_value_and_scale_free_smoothness():
@@ -102,6 +119,10 @@ def test_energy_gradients_float64():
     x = torch.randn(5, 4, 3, dtype=torch.float64, requires_grad=True)
     w = torch.rand(5, 4, dtype=torch.float64)
     assert torch.autograd.gradcheck(lambda y: (acceleration(y), velocity_friction(y, w)), (x,))
+    cue = torch.randn(5, 4, 3, dtype=torch.float64)
+    bones = torch.tensor([[0, 1], [1, 2], [0, 3]])
+    bw = torch.rand(5, 3, dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda y: bone_depth(y, cue, bones, bw), (x,))
 
 
 def test_gmm_em_recovers_a_known_mixture():

@@ -24,7 +24,9 @@ def _detections(t=4, masks=True):
     rng = np.random.default_rng(1)
     kp = np.concatenate([rng.uniform(0, 60, (t, 23, 2)), rng.uniform(0, 1, (t, 23, 1))], -1).astype(np.float32)
     m = rng.uniform(size=(t, 48, 64)) > 0.5 if masks else None
-    return Detections(kp, "coco23", (64, 48), 25.0, np.arange(t), masks=m)
+    k3 = rng.normal(size=(t, 23, 3)).astype(np.float32)
+    k3[0, 3] = np.nan  # a missing 3D keypoint
+    return Detections(kp, "coco23", (64, 48), 25.0, np.arange(t), masks=m, keypoints3d=k3)
 
 
 def _motion(t=3):
@@ -109,6 +111,10 @@ def test_validation_rejects_bad_shapes_and_values():
         Detections(d.keypoints, "coco23", (64, 48), 25.0, np.array([0, 2, 1, 3]))
     with pytest.raises(ShapeError, match="masks"):
         Detections(d.keypoints, "coco23", (64, 48), 25.0, np.arange(4), masks=np.zeros((4, 64, 48), bool))
+    with pytest.raises(ShapeError, match="keypoints3d"):
+        Detections(d.keypoints, "coco23", (64, 48), 25.0, np.arange(4), keypoints3d=np.zeros((4, 17, 3)))
+    with pytest.raises(ValueRangeError, match="keypoints3d"):
+        Detections(d.keypoints, "coco23", (64, 48), 25.0, np.arange(4), keypoints3d=np.full((4, 23, 3), np.inf))
     cam = _camera()
     with pytest.raises(ValueRangeError, match="proper rotation"):
         Camera(cam.K, cam.rotation * 2, cam.translation, (640, 480), False)

@@ -374,6 +374,7 @@ def bench_fit(
     sources: tuple[Literal["gt", "noisy", "mediapipe"], ...] = ("gt", "noisy"),
     stage_iterations: int | None = None,
     no_lift: bool = False,
+    no_depth_cue: bool = False,
     out: Path | None = None,
 ) -> None:
     """Score the fitter on a synthetic suite: per-frame baseline against temporal fitting, from the suite's
@@ -388,11 +389,14 @@ def bench_fit(
             frames, detected once and kept beside the sequence).
         stage_iterations: L-BFGS iterations per stage, both modes (default: the fitter's own, 30).
         no_lift: Both modes start their limbs from the rest posture, without limb lifting (an ablation).
+        no_depth_cue: Ignore MediaPipe's 3D keypoints (the fit's depth cue; an ablation).
         out: Also write the JSON report to this file.
     """
     from monocap.evaluate.fit_bench import benchmark_fitting
 
-    report = benchmark_fitting(suite, seed, synth_dir, tuple(sources), stage_iterations, lift=not no_lift)
+    report = benchmark_fitting(
+        suite, seed, synth_dir, tuple(sources), stage_iterations, lift=not no_lift, depth_cue=not no_depth_cue
+    )
     _print_json(report, out)
 
 

@@ -299,10 +299,13 @@ class Detections(_Record):
     fps: frame rate of the frames, frames per second.
     frame_indices: (T,) int64 source frame index of each row.
     masks: optional (T, H, W) bool person mask (H, W = image height, width); absent when not computed.
+    keypoints3d: optional (T, K, 3) float32 the detector's own 3D keypoints, metres, in axes of the camera
+        (x right, y down, z forward) about an origin of the detector's (MediaPipe: between the hips); NaN
+        where the keypoint is missing. The fit uses them as a depth cue; absent for 2D-only detectors.
     """
 
     KIND: ClassVar[str] = "detections"
-    ARRAYS: ClassVar[tuple[str, ...]] = ("keypoints", "frame_indices", "masks")
+    ARRAYS: ClassVar[tuple[str, ...]] = ("keypoints", "frame_indices", "masks", "keypoints3d")
 
     keypoints: np.ndarray
     layout: str
@@ -311,6 +314,7 @@ class Detections(_Record):
     frame_indices: np.ndarray
     keypoint_names: tuple[str, ...] = ()
     masks: np.ndarray | None = None
+    keypoints3d: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:
@@ -330,6 +334,11 @@ class Detections(_Record):
         if self.masks is not None:
             check_shape("masks", self.masks, (len(self.keypoints), size[1], size[0]))
             object.__setattr__(self, "masks", self.masks.astype(bool))
+        if self.keypoints3d is not None:
+            check_shape("keypoints3d", self.keypoints3d, (len(self.keypoints), len(names), 3))
+            if np.isinf(self.keypoints3d).any():
+                raise ValueRangeError("keypoints3d: infinite values (missing keypoints are NaN)")
+            object.__setattr__(self, "keypoints3d", self.keypoints3d.astype(np.float32))
 
     @property
     def num_frames(self) -> int:

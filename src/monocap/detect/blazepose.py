@@ -9,6 +9,9 @@ Mapping to ``coco23`` (index in BlazePose -> name): 0 nose, 2 left_eye, 5 right_
 29/30 heels. BlazePose has no small-toe point: ``left_small_toe`` / ``right_small_toe`` are reported missing
 (confidence 0) rather than copied from the foot tip.
 
+3D: BlazePose's world landmarks (metres, origin between the hips, axes of the camera: x right, y down, z
+away from it), mapped the same way (``blazepose_world_to_coco23``).
+
 Confidence: BlazePose's per-landmark ``visibility``, the model's estimate (0-1) that the landmark is visible
 in the image (not occluded, inside the frame). Landmarks outside the image get confidence 0.
 """
@@ -58,4 +61,17 @@ def blazepose_to_coco23(landmarks: np.ndarray, image_size: tuple[int, int]) -> n
         inside = 0 <= x <= width - 1 and 0 <= y <= height - 1
         out[k] = (x, y, np.clip(vis, 0, 1) if inside else 0.0)
     out[out[:, 2] == 0, :2] = 0
+    return out
+
+
+def blazepose_world_to_coco23(world: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
+    """(33, 3) BlazePose world landmarks and the frame's (23, 3) ``coco23`` keypoints -> (23, 3) ``coco23``
+    3D keypoints, NaN where the 2D keypoint is missing (confidence 0)."""
+    if world.shape != (33, 3):
+        raise ValueError(f"expected (33, 3) BlazePose world landmarks, got {world.shape}")
+    out = np.full((len(COCO23_NAMES), 3), np.nan, dtype=np.float32)
+    for k, name in enumerate(COCO23_NAMES):
+        src = BLAZEPOSE_TO_COCO23.get(name)
+        if src is not None and keypoints[k, 2] > 0:
+            out[k] = world[src]
     return out

@@ -5,6 +5,9 @@ small in the frame (box height under ``small_fraction`` of the image height), a 
 fixed-size square crop around the person's box from the previous frame and its landmarks and mask are mapped
 back; the crop result is kept when its mean confidence is at least the full frame's.
 
+Each frame also keeps MediaPipe's world landmarks as 3D keypoints (``Detections.keypoints3d``), from the
+same stream as its 2D keypoints.
+
 One person: the first person tracked is followed (``monocap.detect.identity``). When the tracker's detection
 is someone else (it jumped away from the person's box and the clothes differ), a crop around the person's last
 box is tried; when that fails too, the frame has no detection (confidence 0) rather than another person's.
@@ -18,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from monocap.detect.blazepose import blazepose_to_coco23
+from monocap.detect.blazepose import blazepose_to_coco23, blazepose_world_to_coco23
 from monocap.detect.identity import IdentityGate, drop_blips, person_box
 from monocap.errors import MonocapError
 from monocap.layout import LAYOUT_COCO23
@@ -32,7 +35,7 @@ class DetectionError(MonocapError):
 
 
 #: Changes whenever the detections this module gives change (benchmarks keep detections under it).
-DETECTOR_VERSION = "2"
+DETECTOR_VERSION = "3"
 
 
 @dataclass(frozen=True)
@@ -98,6 +101,17 @@ def _landmarks(result, width: int, height: int) -> np.ndarray | None:
     return np.array([[p.x * width - 0.5, p.y * height - 0.5, p.visibility] for p in lm], dtype=np.float64)
 
 
+def _world(result, keypoints: np.ndarray) -> np.ndarray:
+    """(23, 3) ``coco23`` 3D keypoints of a result (``blazepose_world_to_coco23``), all NaN when it has none."""
+    if result.pose_world_landmarks is None:
+        return np.full((len(keypoints), 3), np.nan, dtype=np.float32)
+    world = np.array([[p.x, p.y, p.z] for p in result.pose_world_landmarks.landmark], dtype=np.float64)
+    return blazepose_world_to_coco23(world, keypoints)
+
+
+_NO_WORLD = np.full((23, 3), np.nan, dtype=np.float32)
+
+
 class _Tracker:
     """Holds the MediaPipe streams of one video and the state that links frames."""
 
@@ -125,11 +139,13 @@ class _Tracker:
         s = self.config.crop_size / side
         return np.array([[s, 0, self.config.crop_size / 2 - s * cx], [0, s, self.config.crop_size / 2 - s * cy]])
 
-    def step(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    def step(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """One frame -> keypoints (23, 3), mask (H, W) or None, 3D keypoints (23, 3) (NaN where none)."""
         size = (self.width, self.height)
         result = self.full.process(frame)
         lm = _landmarks(result, self.width, self.height)
         keypoints = blazepose_to_coco23(lm, size) if lm is not None else np.zeros((23, 3), np.float32)
+        world = _world(result, keypoints)
         mask = None
         if self.config.masks and result.segmentation_mask is not None:
             mask = result.segmentation_mask > self.config.mask_threshold
@@ -137,37 +153,37 @@ class _Tracker:
         if self.config.crop_small and small:
             found = self._in_crop(frame, self.box)
             if found is not None and found[0][:, 2].mean() >= keypoints[:, 2].mean():
-                keypoints, mask = found
+                keypoints, mask, world = found
         if self.config.crop_small and (keypoints[:, 2] > 0.3).sum() < 4 and self.frame % self.config.search_every == 0:
             found = self._search(frame)
             if found is not None:
-                keypoints = found
+                keypoints, world = found
         if self.gate is not None:
-            keypoints, mask = self._main_person(frame, keypoints, mask)
+            keypoints, mask, world = self._main_person(frame, keypoints, mask, world)
             self.box = self.gate.box if self.gate.lost == 0 else None
         else:
             self.box = person_box(keypoints)
         self.frame += 1
-        return keypoints, mask
+        return keypoints, mask, world
 
-    def _main_person(self, frame, keypoints, mask):
+    def _main_person(self, frame, keypoints, mask, world):
         """The detection if it is the main person; else theirs in a crop around their last box, if found
         there; else no detection."""
         gate = self.gate
         if gate.check(frame, keypoints):
             gate.commit()
-            return keypoints, mask
+            return keypoints, mask, world
         if gate.box is not None and gate.lost < self.config.recover_frames:
             found = self._in_crop(frame, gate.box)
             if found is not None and gate.check(frame, found[0]):
                 gate.commit()
                 return found
         gate.miss()
-        return np.zeros_like(keypoints), None
+        return np.zeros_like(keypoints), None, _NO_WORLD
 
-    def _in_crop(self, frame: np.ndarray, box) -> tuple[np.ndarray, np.ndarray | None] | None:
-        """The crop stream on a square crop around ``box``: (keypoints (23, 3), mask or None) in frame
-        pixels, or None when it finds nobody."""
+    def _in_crop(self, frame: np.ndarray, box) -> tuple[np.ndarray, np.ndarray | None, np.ndarray] | None:
+        """The crop stream on a square crop around ``box``: (keypoints (23, 3), mask or None, 3D keypoints)
+        in frame pixels, or None when it finds nobody."""
         import cv2
 
         if self.crop is None:
@@ -189,10 +205,11 @@ class _Tracker:
                 r.segmentation_mask, inv, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
             )
             mask = back > self.config.mask_threshold
-        return keypoints, mask
+        return keypoints, mask, _world(r, keypoints)
 
-    def _search(self, frame: np.ndarray) -> np.ndarray | None:
-        """Look for a small person in overlapping tiles; the best tile's keypoints, in frame pixels."""
+    def _search(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Look for a small person in overlapping tiles; the best tile's keypoints, in frame pixels, and 3D
+        keypoints."""
         import cv2
 
         if self.search is None:
@@ -203,21 +220,23 @@ class _Tracker:
         for y in np.linspace(0, self.height - side, 2).astype(int):
             for x in np.linspace(0, max(self.width - side, 0), max(2, int(np.ceil(self.width / side)) + 1)).astype(int):
                 patch = cv2.resize(frame[y : y + side, x : x + side], (n, n), interpolation=cv2.INTER_LINEAR)
-                lm = _landmarks(self.search.process(patch), n, n)
+                r = self.search.process(patch)
+                lm = _landmarks(r, n, n)
                 if lm is None:
                     continue
                 lm[:, :2] = (lm[:, :2] + 0.5) * (side / n) - 0.5 + [x, y]  # cv2.resize maps pixel centres
                 kp = blazepose_to_coco23(lm, (self.width, self.height))
                 score = kp[:, 2].mean()
                 if score > best_score:
-                    best, best_score = kp, score
+                    best, best_score = (kp, _world(r, kp)), score
         return best
 
 
 def detect_frames(
     frames: Iterable[np.ndarray], size: tuple[int, int], config: DetectConfig | None = None
-) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
-    """Per frame, ``(keypoints (23, 3), mask (H, W) bool or None)``; frames are (H, W, 3) uint8 RGB."""
+) -> Iterator[tuple[np.ndarray, np.ndarray | None, np.ndarray]]:
+    """Per frame, ``(keypoints (23, 3), mask (H, W) bool or None, 3D keypoints (23, 3), NaN where none)``;
+    frames are (H, W, 3) uint8 RGB."""
     config = config or DetectConfig()
     tracker = _Tracker(config, *size)
     try:
@@ -238,11 +257,12 @@ def detect_video(video: Video, config: DetectConfig | None = None, progress: boo
     size = video.image_size
     keypoints = np.zeros((video.num_frames, 23, 3), dtype=np.float32)
     masks = np.zeros((video.num_frames, size[1], size[0]), dtype=bool) if config.masks else None
+    keypoints3d = np.full((video.num_frames, 23, 3), np.nan, dtype=np.float32)
     frames = tqdm(
         iter_frames(video), total=video.num_frames, desc="detect", unit="frame", disable=None if progress else True
     )
-    for i, (kp, mask) in enumerate(detect_frames(frames, size, config)):
-        keypoints[i] = kp
+    for i, (kp, mask, world) in enumerate(detect_frames(frames, size, config)):
+        keypoints[i], keypoints3d[i] = kp, world
         if masks is not None and mask is not None:
             masks[i] = mask
     if config.one_person:  # what the online gate let through before it knew better
@@ -251,6 +271,7 @@ def detect_video(video: Video, config: DetectConfig | None = None, progress: boo
         dropped = seen & ~(keypoints[..., 2] > 0).any(axis=1)
         if dropped.any():
             log.info("dropped %d brief detections off the person's track (frames %s)", dropped.sum(), _frames(dropped))
+            keypoints3d[dropped] = np.nan
             if masks is not None:
                 masks[dropped] = False
     found = (keypoints[..., 2] > 0).any(axis=1)
@@ -264,6 +285,7 @@ def detect_video(video: Video, config: DetectConfig | None = None, progress: boo
         fps=video.fps,
         frame_indices=video.frame_indices,
         masks=masks,
+        keypoints3d=keypoints3d,
     )
 
 

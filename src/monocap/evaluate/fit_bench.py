@@ -36,6 +36,7 @@ def benchmark_fitting(
     sources: tuple[str, ...],
     stage_iterations: int | None = None,
     lift: bool = True,
+    depth_cue: bool = True,
 ) -> dict:
     from monocap.body import load_body_model
     from monocap.fit.temporal import FitConfig, fit_sequence
@@ -54,10 +55,11 @@ def benchmark_fitting(
         names = list(gt["joint_names"])
         gt_joints = gt["joints_cam"][:, [names.index(f"{n}_joint") for n in body.joint_names]]
         for source in sources:
-            keypoints = _detections(seq, source).keypoints
+            det = _detections(seq, source)
+            keypoints = det.keypoints
             for temporal in (False, True):
                 config = FitConfig(temporal=temporal, stage_iterations=iterations, lift_limbs=lift)
-                r = fit_sequence(keypoints, gt["K"], body, prior, config)
+                r = fit_sequence(keypoints, gt["K"], body, prior, config, det.keypoints3d if depth_cue else None)
                 with torch.no_grad():
                     out = body(
                         torch.as_tensor(r.pose, dtype=body.dtype),
@@ -77,14 +79,16 @@ def benchmark_fitting(
         "seed": seed,
         "stage_iterations": iterations,
         "lift_limbs": lift,
+        "depth_cue": depth_cue,
         "mean": means,
         "sequences": rows,
     }
 
 
 def benchmark_fit_speed(frames: int, synth_dir: Path, seed: int = 0) -> dict:
-    """Time the temporal fit of ``frames`` frames (a static-suite sequence's noisy detections played back and
-    forth to that length) and report frames/s and the process's peak resident memory."""
+    """Time the temporal fit of ``frames`` frames (a static-suite sequence's MediaPipe detections, with their
+    3D keypoints, played back and forth to that length; detection not timed) and report frames/s and the
+    process's peak resident memory."""
     import resource
 
     from monocap.body import load_body_model
@@ -94,14 +98,18 @@ def benchmark_fit_speed(frames: int, synth_dir: Path, seed: int = 0) -> dict:
 
     spec = suite_specs("static", seed)[0]
     seq = synth_dir / "static" / spec.name
-    if not (seq / "detections_noisy.json").is_file():
+    if not (seq / "gt.npz").is_file():
         render_suite("static", seed, synth_dir, specs=[spec])
-    keypoints = Detections.load(seq / "detections_noisy").keypoints
+    det = _detections(seq, "mediapipe")
     gt = np.load(seq / "gt.npz")
-    reps = int(np.ceil(frames / len(keypoints)))
-    clip = np.concatenate([keypoints if i % 2 == 0 else keypoints[::-1] for i in range(reps)])[:frames]
+    reps = int(np.ceil(frames / det.num_frames))
+
+    def played(x: np.ndarray) -> np.ndarray:
+        return np.concatenate([x if i % 2 == 0 else x[::-1] for i in range(reps)])[:frames]
+
     body = load_body_model("anny")
-    r = fit_sequence(clip, gt["K"], body, GMMPrior.load(default_prior_path("anny")), FitConfig())
+    prior = GMMPrior.load(default_prior_path("anny"))
+    r = fit_sequence(played(det.keypoints), gt["K"], body, prior, FitConfig(), played(det.keypoints3d))
     return {
         "frames": frames,
         "seconds": round(r.seconds, 2),

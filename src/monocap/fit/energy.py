@@ -108,3 +108,19 @@ def balance(
     horizontal = d - (d @ n)[:, None] * n
     dist = horizontal.square().sum(-1).add(1e-12).sqrt()
     return torch.where(w > 0, torch.relu(dist - margin).square(), torch.zeros_like(dist))
+
+
+def bone_depth(
+    points: torch.Tensor, cue: torch.Tensor, bones: torch.Tensor, weights: torch.Tensor, sigma: float = 0.3
+) -> torch.Tensor:
+    """A detector's 3D keypoints as a depth cue. points (T, K, 3) the model's keypoints (camera frame); cue
+    (T, K, 3) the detector's (any origin and scale, axes of the camera); bones (B, 2) long keypoint index
+    pairs (parent, child); weights (T, B) -> (T,) sum over bones of weight x Geman-McClure (scale ``sigma``) of
+    the difference between the two bones' depth shares d_z / |d| (d = child - parent): scale-free, so
+    neither the cue's size nor its distance matters, only which way, and how steeply, each bone points
+    along the camera's axis."""
+    d = points[:, bones[:, 1]] - points[:, bones[:, 0]]
+    c = cue[:, bones[:, 1]] - cue[:, bones[:, 0]]
+    share = d[..., 2] / d.norm(dim=-1).clamp_min(1e-9)
+    target = c[..., 2] / c.norm(dim=-1).clamp_min(1e-9)
+    return (weights * geman_mcclure((share - target).square(), sigma)).sum(-1)

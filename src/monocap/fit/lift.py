@@ -138,12 +138,17 @@ def lift_limbs(
     shape: np.ndarray | None = None,
     temporal: bool = False,
     min_conf: float = 0.2,
+    cue: np.ndarray | None = None,
+    cue_weight: float = 0.0,
+    cue_sigma: float = 0.3,
 ) -> np.ndarray:
     """Lift the limbs of (T, 23, 3) keypoints (pixels + confidence) seen by K onto a pose (orient (T, 3),
     transl (T, 3), body (T, J - 1, 3); shape (S,), neutral if None) whose limb roots (shoulders, hips) stay
     where it puts them. Each limb whose middle and end keypoints are detected (confidence over ``min_conf``)
-    takes its best candidate (module docstring); the others keep their pose. Returns the new body pose
-    (T, J - 1, 3)."""
+    takes its best candidate (module docstring); the others keep their pose. ``cue``: (T, 23, 3) the
+    detector's 3D keypoints (``monocap.types.Detections.keypoints3d``; NaN where none), whose bones' depth
+    shares also score the candidates, ``cue_weight`` x ``_cue_cost`` (robust scale ``cue_sigma``). Returns the
+    new body pose (T, J - 1, 3)."""
     import torch
     from scipy.ndimage import gaussian_filter1d
     from scipy.spatial.transform import Rotation
@@ -180,7 +185,10 @@ def lift_limbs(
         trial = np.repeat(out[:, None], cand.shape[1], axis=1)  # (T, H, J - 1, 3)
         trial[:, :, ju - 1], trial[:, :, jl - 1] = rotvecs(r_up), rotvecs(r_lo)
         miss = _reprojection(cand, keypoints[:, None, [b, c]], K)  # (T, H)
-        pick = choose_candidates(trial, miss, prior, names, limits)
+        extra = None
+        if cue is not None and cue_weight > 0:
+            extra = cue_weight * _cue_cost(upper, lower, cue[:, [a, b, c]], keypoints[:, [a, b, c], 2], cue_sigma)
+        pick = choose_candidates(trial, miss, prior, names, limits, extra)
         if temporal and seen.sum() > 2:
             up = gaussian_filter1d(_unit(upper[frames, pick]), SMOOTH_FRAMES, axis=0)
             lo = gaussian_filter1d(_unit(lower[frames, pick]), SMOOTH_FRAMES, axis=0)
@@ -213,12 +221,38 @@ def _reprojection(points: np.ndarray, observed: np.ndarray, K: np.ndarray, sigma
     return reprojection(flat, obs, torch.as_tensor(K, dtype=flat.dtype), sigma).numpy().reshape(points.shape[:2])
 
 
+def _cue_cost(
+    upper: np.ndarray, lower: np.ndarray, cue: np.ndarray, conf: np.ndarray, sigma: float = 0.3
+) -> np.ndarray:
+    """upper, lower (T, H, 3) the candidates' bones; cue (T, 3, 3) the detector's root, middle and end 3D
+    keypoints (NaN where none); conf (T, 3) their 2D confidences -> (T, H) the depth-share cost of
+    ``monocap.fit.energy.bone_depth`` over the two bones, each weighted by its keypoints' lesser confidence."""
+    import torch
+
+    from monocap.fit.energy import geman_mcclure
+
+    total = np.zeros(upper.shape[:2])
+    for bone, (i, j) in ((upper, (0, 1)), (lower, (1, 2))):
+        c = cue[:, j] - cue[:, i]
+        target = c[:, 2] / np.maximum(np.linalg.norm(c, axis=-1), 1e-9)  # (T,)
+        w = np.where(np.isnan(target), 0.0, np.minimum(conf[:, i], conf[:, j]))
+        share = bone[..., 2] / np.maximum(np.linalg.norm(bone, axis=-1), 1e-9)
+        r2 = torch.as_tensor(np.nan_to_num(share - target[:, None]) ** 2)
+        total += w[:, None] * geman_mcclure(r2, sigma).numpy()
+    return total
+
+
 def choose_candidates(
-    trial: np.ndarray, miss: np.ndarray, prior: "GMMPrior", names: tuple[str, ...], limits: tuple[Hinge, ...]
+    trial: np.ndarray,
+    miss: np.ndarray,
+    prior: "GMMPrior",
+    names: tuple[str, ...],
+    limits: tuple[Hinge, ...],
+    extra: np.ndarray | None = None,
 ) -> np.ndarray:
     """trial (T, H, J - 1, 3) the body poses of a limb's H candidates, miss (T, H) their reprojection ->
     (T,) the candidate of least PRIOR_WEIGHT x pose prior + LIMIT_WEIGHT x joint limits (of the body model's
-    ``limits``, ``monocap.fit.limbs.hinges``) + REPROJECTION_WEIGHT x reprojection."""
+    ``limits``, ``monocap.fit.limbs.hinges``) + REPROJECTION_WEIGHT x reprojection (+ ``extra`` (T, H))."""
     import torch
 
     from monocap.fit.energy import joint_limits
@@ -228,4 +262,5 @@ def choose_candidates(
     with torch.no_grad():
         full = torch.cat([torch.zeros(t * h, 1, 3, dtype=x.dtype), x.reshape(t * h, -1, 3)], dim=1)
         cost = PRIOR_WEIGHT * prior.energy(x) + LIMIT_WEIGHT * joint_limits(full, names, limits)
-    return (cost.numpy().reshape(t, h) + REPROJECTION_WEIGHT * miss).argmin(axis=1)
+    cost = cost.numpy().reshape(t, h) + REPROJECTION_WEIGHT * miss
+    return (cost if extra is None else cost + extra).argmin(axis=1)

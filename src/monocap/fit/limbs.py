@@ -44,6 +44,11 @@ def limb_index(names: tuple[str, ...] = COCO23_NAMES) -> np.ndarray:
     return np.array([[names.index(n) for n in limb] for limb in LIMBS])
 
 
+def limb_bones(names: tuple[str, ...] = COCO23_NAMES) -> np.ndarray:
+    """(2 L, 2) keypoint index pairs (parent, child) of the limbs' bones: each limb's upper, then lower bone."""
+    return np.array([pair for a, b, c in limb_index(names) for pair in ((a, b), (b, c))])
+
+
 def unit(v: np.ndarray) -> np.ndarray:
     """(..., 3) vectors -> the same, of length 1 (zero stays zero)."""
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)

@@ -47,7 +47,7 @@ def fit_detections(
     the feet (see ``monocap.fit.ground``). The camera is static at the returned pose."""
     if detections.layout != "coco23":
         raise MonocapError(f"fitting needs coco23 detections, got {detections.layout}")
-    result = fit_sequence(detections.keypoints, K, model, prior, config)
+    result = fit_sequence(detections.keypoints, K, model, prior, config, detections.keypoints3d)
     with torch.no_grad():
         out = model(
             torch.as_tensor(result.pose, dtype=model.dtype),

@@ -8,7 +8,10 @@ phenotype logits, SMPL's betas) + lambda_limits * joint limits, and in temporal 
 feet found planted from their 2D stationarity (``monocap.fit.contacts``) keep still in 3D, lie on a ground
 plane fitted with the motion, and carry the pelvis over them (static balance), the plane's normal held
 near the camera's up; and where the person is not detected, a velocity friction on the pelvis path that
-holds them still. The shape is shared by the whole clip (the limit of the paper's shape-consistency term).
+holds them still. When the detector gives 3D keypoints (MediaPipe's world landmarks), both modes add
+lambda_depth * the limb bones' disagreement with them about which way, and how steeply, each bone points
+along the camera's axis (``bone_depth``), and the lifting weighs the same cue. The shape is shared by the
+whole clip (the limit of the paper's shape-consistency term).
 The metric terms (smoothness, friction, contacts, balance) are measured in units of the body's size
 (``body_size``): in metres they would favour a smaller body nearer the camera, which moves less in metres
 and looks the same, and the fit would shrink the body the longer it runs.
@@ -44,6 +47,7 @@ from monocap.fit.energy import (
     acceleration,
     balance,
     body_size,
+    bone_depth,
     contact_sliding,
     ground_distance,
     joint_limits,
@@ -51,9 +55,10 @@ from monocap.fit.energy import (
     velocity_friction,
 )
 from monocap.fit.ground import fit_ground_plane
-from monocap.fit.limbs import hinges
+from monocap.fit.limbs import hinges, limb_bones
 from monocap.layout import COCO23_NAMES, SOLE_NAMES
 from monocap.priors.gmm import GMMPrior
+from monocap.validate import check_shape
 
 
 class FitError(MonocapError):
@@ -121,6 +126,12 @@ class FitConfig:
     #: ground's normal kept near the camera's up (-Y): cameras are seldom tilted far.
     balance: float = 1.0e5
     level: float = 1.0e3
+    #: The detector's 3D keypoints as a depth cue (when the detections have them, ``keypoints3d``): the weight
+    #: of the limb bones' depth shares (``monocap.fit.energy.bone_depth``) in every stage, their robust scale,
+    #: and their weight in choosing the lifted limbs (``monocap.fit.lift``). Chosen on the seed-1 suite.
+    depth_cue: float = 1.0e4
+    depth_cue_sigma: float = 0.3
+    lift_depth_cue: float = 3.0e4
     #: Lift the limbs (``monocap.fit.lift``) after the torso stage: each limb's pose from its 2D keypoints.
     lift_limbs: bool = True
     init_iterations: int = 20
@@ -349,7 +360,18 @@ def _lbfgs(params, closure, iterations: int) -> None:
 
 
 def _fit_window(
-    model, prior, observed, K, init_orient, init_transl, init_body, init_shape, config, contacts=None, lift_frames=None
+    model,
+    prior,
+    observed,
+    K,
+    init_orient,
+    init_transl,
+    init_body,
+    init_shape,
+    config,
+    contacts=None,
+    lift_frames=None,
+    cue=None,
 ):
     dtype = model.dtype
     t = observed.shape[0]
@@ -375,6 +397,12 @@ def _fit_window(
     if config.temporal and contacts is not None and contacts.any():
         planted = torch.as_tensor(np.repeat(contacts, len(SOLE_NAMES[0]), axis=1), dtype=dtype)  # (T, 6)
     plane: list[torch.Tensor] = []
+    if cue is not None and config.depth_cue > 0:
+        bones = torch.as_tensor(limb_bones())
+        cue_t = torch.as_tensor(np.nan_to_num(cue), dtype=dtype)
+        seen = torch.as_tensor(~np.isnan(cue).any(-1), dtype=dtype)  # (T, 23)
+        conf = kp_obs[..., 2] * seen
+        cue_w = torch.minimum(conf[:, bones[:, 0]], conf[:, bones[:, 1]])  # (T, B)
     with torch.no_grad():
         neutral = body_size(model(model.zero_pose(1), model.neutral_shape(1)).joints, model.joint_parents)
 
@@ -403,6 +431,9 @@ def _fit_window(
                 terms["pose_prior"] = config.pose_prior[stage] * prior.energy(body.reshape(t, -1)).mean()
                 terms["shape_prior"] = config.shape_prior[stage] * shape_free.square().sum() / shape_free.shape[0]
                 terms["joint_limits"] = config.joint_limits * joint_limits(pose, names, limits).mean()
+                if cue is not None and config.depth_cue > 0:
+                    depth = bone_depth(out.keypoints, cue_t, bones, cue_w, config.depth_cue_sigma)
+                    terms["depth_cue"] = config.depth_cue * depth.mean()
                 if config.temporal:
                     u = unit(out.joints)
                     rel = (out.joints - out.joints[:, :1]) * u
@@ -445,6 +476,7 @@ def _fit_window(
             lifted = lift.lift_limbs(
                 observed, K, model, prior, orient.numpy(), transl.numpy(), body.numpy(),
                 model.shape_from_free(shape_free.detach()[0]).numpy(), temporal=config.temporal,
+                cue=cue, cue_weight=config.lift_depth_cue, cue_sigma=config.depth_cue_sigma,
             )  # fmt: skip
             body[lift_frames] = torch.as_tensor(lifted[lift_frames], dtype=dtype)
     for stage in range(4):
@@ -476,12 +508,20 @@ def _initial_plane(feet: torch.Tensor, planted: torch.Tensor) -> list[torch.Tens
 
 
 def fit_sequence(
-    keypoints: np.ndarray, K: np.ndarray, model: BodyModel, prior: GMMPrior, config: FitConfig | None = None
+    keypoints: np.ndarray,
+    K: np.ndarray,
+    model: BodyModel,
+    prior: GMMPrior,
+    config: FitConfig | None = None,
+    keypoints3d: np.ndarray | None = None,
 ) -> FitResult:
-    """Fit ``model`` to (T, 23, 3) ``coco23`` keypoints (pixels + confidence) seen by a camera with intrinsics K."""
+    """Fit ``model`` to (T, 23, 3) ``coco23`` keypoints (pixels + confidence) seen by a camera with intrinsics K;
+    ``keypoints3d``: (T, 23, 3) the detector's 3D keypoints, NaN where none (a depth cue, ``FitConfig``)."""
     config = config or FitConfig()
     start = time.perf_counter()
     t = len(keypoints)
+    if keypoints3d is not None:
+        check_shape("keypoints3d", keypoints3d, (t, len(COCO23_NAMES), 3))
     if config.sigma is None:
         config = replace(config, sigma=config.sigma_torso * torso_length(keypoints))
     orient0, transl0, body0 = torso_init(keypoints, K, model, temporal=config.temporal)
@@ -499,6 +539,7 @@ def fit_sequence(
             np.zeros((t, model.shape_dim)),
             config,
             lift_frames=np.ones(t, bool) if config.lift_limbs else None,
+            cue=keypoints3d,
         )
         return FitResult(pose, shape, transl, time.perf_counter() - start, losses, terms)
     pose = np.zeros((t, nj, 3))
@@ -531,6 +572,7 @@ def fit_sequence(
             config,
             contacts[begin:end],
             np.arange(n) >= ov if config.lift_limbs else None,  # the overlap keeps the warm start
+            None if keypoints3d is None else keypoints3d[begin:end],
         )
         pose[begin:end], shape[begin:end], transl[begin:end] = p, s, tr
         shape_free = model.free_from_shape(s[:1])  # the next window starts from this one's shape
