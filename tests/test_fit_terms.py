@@ -14,6 +14,7 @@ from monocap.fit.energy import (
     velocity_friction,
 )
 from monocap.fit.limbs import Hinge, hinges
+from monocap.layout import COCO23_NAMES
 from monocap.priors.gmm import GMMPrior, choose_ridge, default_prior_path, fit_gmm, mirror_body_pose
 
 
@@ -251,7 +252,7 @@ def test_fitting_without_a_person_fails_clearly(anny_body):
 
 def _walk_seen_exactly(anny_body, frames=40):
     """A procedural walk of the average body seen by a known static camera: (keypoints (T, 23, 3) exact
-    pixels, K, uv (T, 23, 2), joints_cam (T, J, 3))."""
+    pixels, K, uv (T, 23, 2), joints_cam (T, J, 3), keypoints_cam (T, 23, 3))."""
     from monocap.synth.motions import procedural_motion
 
     shape = np.full(6, 0.5)
@@ -266,7 +267,7 @@ def _walk_seen_exactly(anny_body, frames=40):
     K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
     uv = kp_cam[..., :2] / kp_cam[..., 2:] * 600 + [320, 240]
     keypoints = np.concatenate([uv, np.ones(uv.shape[:2] + (1,))], -1)
-    return keypoints, K, uv, joints_cam
+    return keypoints, K, uv, joints_cam, kp_cam
 
 
 def test_fit_recovers_a_known_motion_from_exact_2d(anny_body):
@@ -276,7 +277,7 @@ def test_fit_recovers_a_known_motion_from_exact_2d(anny_body):
     know this walk; the forearms, swinging in depth, are lifted the wrong way in some frames (PCK 0.96)."""
     from monocap.fit.temporal import FitConfig, fit_sequence
 
-    keypoints, K, uv, joints_cam = _walk_seen_exactly(anny_body)
+    keypoints, K, uv, joints_cam, _ = _walk_seen_exactly(anny_body)
     prior = GMMPrior.load(default_prior_path("anny"))
     for temporal in (False, True):
         r = fit_sequence(keypoints, K, anny_body, prior, FitConfig(temporal=temporal, progress=False))
@@ -291,12 +292,36 @@ def test_fit_recovers_a_known_motion_from_exact_2d(anny_body):
         assert depth.mean() < 0.06  # the pelvis depth to about 1.5% at 4 m
 
 
+def test_a_true_depth_cue_turns_the_limbs_the_right_way(anny_body):
+    """The same walk with the detector's 3D keypoints as a cue (here the true ones, about the hips and at
+    another size, as MediaPipe gives them): the limbs that exact 2D leaves open in depth are turned the right
+    way, and both modes recover the motion far better than without (measured 11 / 9 mm MPJPE, 8 / 6 mm
+    PA-MPJPE, per-frame / temporal, against 27 / 26 mm MPJPE). A cue of the wrong shape is refused."""
+    from monocap.errors import ShapeError
+    from monocap.fit.temporal import FitConfig, fit_sequence
+
+    keypoints, K, _, joints_cam, kp_cam = _walk_seen_exactly(anny_body)
+    hips = kp_cam[:, [COCO23_NAMES.index("left_hip"), COCO23_NAMES.index("right_hip")]].mean(1, keepdims=True)
+    cue = (kp_cam - hips) * 0.9
+    cue[:, COCO23_NAMES.index("left_small_toe")] = np.nan  # missing points are NaN
+    prior = GMMPrior.load(default_prior_path("anny"))
+    for temporal in (False, True):
+        r = fit_sequence(keypoints, K, anny_body, prior, FitConfig(temporal=temporal, progress=False), cue)
+        with torch.no_grad():
+            fit = anny_body(torch.as_tensor(r.pose, dtype=torch.float32), torch.as_tensor(r.shape, dtype=torch.float32),
+                            torch.as_tensor(r.translation, dtype=torch.float32))  # fmt: skip
+        m = joint_metrics(fit.joints.double().numpy(), joints_cam)
+        assert "depth_cue" in r.terms and m["mpjpe_mm"] < 15 and m["pa_mpjpe_mm"] < 11, (temporal, m)
+    with pytest.raises(ShapeError, match="keypoints3d"):
+        fit_sequence(keypoints, K, anny_body, prior, FitConfig(progress=False), cue[:-1])
+
+
 def test_a_person_no_longer_seen_is_held_still(anny_body):
     """The last 15 of 45 frames have no detection (the person left or is hidden): the temporal fit holds the
     body near its last seen place (measured: 1 cm) instead of carrying it on (12 cm without root_friction)."""
     from monocap.fit.temporal import FitConfig, fit_sequence, observed_frames
 
-    keypoints, K, _, _ = _walk_seen_exactly(anny_body, frames=45)
+    keypoints, K, _, _, _ = _walk_seen_exactly(anny_body, frames=45)
     keypoints[30:] = 0
     assert observed_frames(keypoints).tolist() == [True] * 30 + [False] * 15
     r = fit_sequence(keypoints, K, anny_body, GMMPrior.load(default_prior_path("anny")), FitConfig(progress=False))
