@@ -7,6 +7,7 @@ from monocap.fit.energy import (
     acceleration,
     body_size,
     bone_depth,
+    depth_cue_weights,
     geman_mcclure,
     joint_limits,
     project,
@@ -55,6 +56,12 @@ def test_bone_depth_hand_values_and_scale_free_cue():
         bone_depth(points, cue, bones, weights).item()
     )
     assert bone_depth(points, points * 0.5 - 1, bones, weights).item() == pytest.approx(0.0, abs=1e-12)
+    # a missing cue point (NaN) takes its bones' weights to 0; the others keep the lesser 2D confidence
+    holed = cue.clone()
+    holed[0, 2] = float("nan")
+    w = depth_cue_weights(torch.tensor([[0.9, 0.5, 1.0]]), holed, bones)
+    np.testing.assert_allclose(w.numpy(), [[0.5, 0.0]])
+    assert bone_depth(points, holed, bones, w).item() == pytest.approx(0.5 * 0.09 * r2 / (0.09 + r2), rel=1e-6)
 
 
 def test_body_size_hand_value_and_scale_free_smoothness():

@@ -118,9 +118,18 @@ def bone_depth(
     pairs (parent, child); weights (T, B) -> (T,) sum over bones of weight x Geman-McClure (scale ``sigma``) of
     the difference between the two bones' depth shares d_z / |d| (d = child - parent): scale-free, so
     neither the cue's size nor its distance matters, only which way, and how steeply, each bone points
-    along the camera's axis."""
+    along the camera's axis. NaN cue points are allowed where their bones' weights are 0
+    (``depth_cue_weights``)."""
+    cue = torch.nan_to_num(cue)
     d = points[:, bones[:, 1]] - points[:, bones[:, 0]]
     c = cue[:, bones[:, 1]] - cue[:, bones[:, 0]]
     share = d[..., 2] / d.norm(dim=-1).clamp_min(1e-9)
     target = c[..., 2] / c.norm(dim=-1).clamp_min(1e-9)
     return (weights * geman_mcclure((share - target).square(), sigma)).sum(-1)
+
+
+def depth_cue_weights(confidence: torch.Tensor, cue: torch.Tensor, bones: torch.Tensor) -> torch.Tensor:
+    """(T, K) 2D confidences, (T, K, 3) cue points (NaN where missing), (B, 2) bones -> (T, B) ``bone_depth``'s
+    weights: the lesser confidence of each bone's two keypoints, 0 where either has no cue point."""
+    conf = confidence * ~torch.isnan(cue).any(-1)
+    return torch.minimum(conf[:, bones[:, 0]], conf[:, bones[:, 1]])

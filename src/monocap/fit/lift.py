@@ -225,21 +225,18 @@ def _cue_cost(
     upper: np.ndarray, lower: np.ndarray, cue: np.ndarray, conf: np.ndarray, sigma: float = 0.3
 ) -> np.ndarray:
     """upper, lower (T, H, 3) the candidates' bones; cue (T, 3, 3) the detector's root, middle and end 3D
-    keypoints (NaN where none); conf (T, 3) their 2D confidences -> (T, H) the depth-share cost of
-    ``monocap.fit.energy.bone_depth`` over the two bones, each weighted by its keypoints' lesser confidence."""
+    keypoints (NaN where none); conf (T, 3) their 2D confidences -> (T, H) each candidate's
+    ``monocap.fit.energy.bone_depth`` over its two bones."""
     import torch
 
-    from monocap.fit.energy import geman_mcclure
+    from monocap.fit.energy import bone_depth, depth_cue_weights
 
-    total = np.zeros(upper.shape[:2])
-    for bone, (i, j) in ((upper, (0, 1)), (lower, (1, 2))):
-        c = cue[:, j] - cue[:, i]
-        target = c[:, 2] / np.maximum(np.linalg.norm(c, axis=-1), 1e-9)  # (T,)
-        w = np.where(np.isnan(target), 0.0, np.minimum(conf[:, i], conf[:, j]))
-        share = bone[..., 2] / np.maximum(np.linalg.norm(bone, axis=-1), 1e-9)
-        r2 = torch.as_tensor(np.nan_to_num(share - target[:, None]) ** 2)
-        total += w[:, None] * geman_mcclure(r2, sigma).numpy()
-    return total
+    t, h = upper.shape[:2]
+    points = np.stack([np.zeros_like(upper), upper, upper + lower], axis=2).reshape(t * h, 3, 3)
+    bones = torch.tensor([[0, 1], [1, 2]])
+    cue_t = torch.as_tensor(np.repeat(cue, h, axis=0))
+    weights = depth_cue_weights(torch.as_tensor(np.repeat(conf, h, axis=0), dtype=cue_t.dtype), cue_t, bones)
+    return bone_depth(torch.as_tensor(points), cue_t, bones, weights, sigma).numpy().reshape(t, h)
 
 
 def choose_candidates(

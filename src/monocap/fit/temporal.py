@@ -49,6 +49,7 @@ from monocap.fit.energy import (
     body_size,
     bone_depth,
     contact_sliding,
+    depth_cue_weights,
     ground_distance,
     joint_limits,
     reprojection,
@@ -399,10 +400,8 @@ def _fit_window(
     plane: list[torch.Tensor] = []
     if cue is not None and config.depth_cue > 0:
         bones = torch.as_tensor(limb_bones())
-        cue_t = torch.as_tensor(np.nan_to_num(cue), dtype=dtype)
-        seen = torch.as_tensor(~np.isnan(cue).any(-1), dtype=dtype)  # (T, 23)
-        conf = kp_obs[..., 2] * seen
-        cue_w = torch.minimum(conf[:, bones[:, 0]], conf[:, bones[:, 1]])  # (T, B)
+        cue_t = torch.as_tensor(cue, dtype=dtype)
+        cue_w = depth_cue_weights(kp_obs[..., 2], cue_t, bones)  # (T, B)
     with torch.no_grad():
         neutral = body_size(model(model.zero_pose(1), model.neutral_shape(1)).joints, model.joint_parents)
 
