@@ -104,26 +104,19 @@ def test_lift_limbs_puts_the_limbs_on_their_2d(anny_body):
         pose[:, names.index(name)] = rotvec
     pose[1:, names.index("left_shoulder"), 2] += [0.1, 0.2]
     transl = np.array([[0.0, 0.1, 4.0]] * t)
-    with torch.no_grad():
-        out = anny_body(torch.as_tensor(pose, dtype=torch.float32), anny_body.neutral_shape(t),
-                        torch.as_tensor(transl, dtype=torch.float32))  # fmt: skip
-    kp_cam = out.keypoints.double().numpy()
+    kp_cam = _keypoints_cam(anny_body, pose, transl)
     keypoints = np.concatenate([_project(kp_cam), np.ones((t, 23, 1))], axis=-1)
     right_leg = limb_index()[3]
     keypoints[:, right_leg[1], 2] = 0.0  # right knee not detected
     prior = GMMPrior.load(default_prior_path("anny"))
     rest_body = np.zeros((t, len(names) - 1, 3))
-    with torch.no_grad():
-        rest = anny_body(torch.as_tensor(np.concatenate([pose[:, :1], rest_body], 1), dtype=torch.float32),
-                         anny_body.neutral_shape(t), torch.as_tensor(transl, dtype=torch.float32))  # fmt: skip
-    rest_px = np.linalg.norm(_project(rest.keypoints.double().numpy()) - keypoints[..., :2], axis=-1)
+    rest = _keypoints_cam(anny_body, np.concatenate([pose[:, :1], rest_body], 1), transl)
+    rest_px = np.linalg.norm(_project(rest) - keypoints[..., :2], axis=-1)
     assert rest_px[:, limb_index()[:3, 1:].reshape(-1)].min() > 15  # the rest pose is far off
     for temporal in (False, True):
         body = lift_limbs(keypoints, K, anny_body, prior, pose[:, 0], transl, rest_body, temporal=temporal)
-        with torch.no_grad():
-            got = anny_body(torch.as_tensor(np.concatenate([pose[:, :1], body], 1), dtype=torch.float32),
-                            anny_body.neutral_shape(t), torch.as_tensor(transl, dtype=torch.float32))  # fmt: skip
-        px = np.linalg.norm(_project(got.keypoints.double().numpy()) - keypoints[..., :2], axis=-1)
+        got = _keypoints_cam(anny_body, np.concatenate([pose[:, :1], body], 1), transl)
+        px = np.linalg.norm(_project(got) - keypoints[..., :2], axis=-1)
         lifted = limb_index()[:3, 1:].reshape(-1)
         assert px[:, lifted].max() < 12, (temporal, px[:, lifted].round(1))
         for joint in LIMB_JOINTS[3]:
@@ -136,6 +129,15 @@ def _unit(v):
 
 def _project(points):
     return project_points(points, K)
+
+
+def _keypoints_cam(anny_body, pose, transl):
+    """(T, J, 3) pose and (T, 3) translation of the neutral body -> its (T, 23, 3) keypoints, camera frame."""
+    t = len(pose)
+    with torch.no_grad():
+        out = anny_body(torch.as_tensor(pose, dtype=torch.float32), anny_body.neutral_shape(t),
+                        torch.as_tensor(transl, dtype=torch.float32))  # fmt: skip
+    return out.keypoints.double().numpy()
 
 
 def test_a_bone_along_its_ray_has_no_degenerate_candidate():
@@ -166,10 +168,7 @@ def test_a_depth_cue_chooses_which_way_the_arm_points(anny_body):
     pose[:, names.index("left_shoulder")] = (-0.8, 0, 0.3)
     pose[:, names.index("left_elbow")] = (-0.6, 0, 0)
     transl = np.array([[0.0, 0.1, 4.0]] * t)
-    with torch.no_grad():
-        out = anny_body(torch.as_tensor(pose, dtype=torch.float32), anny_body.neutral_shape(t),
-                        torch.as_tensor(transl, dtype=torch.float32))  # fmt: skip
-    kp_cam = out.keypoints.double().numpy()
+    kp_cam = _keypoints_cam(anny_body, pose, transl)
     keypoints = np.concatenate([_project(kp_cam), np.ones((t, 23, 1))], axis=-1)
     a, b, c = limb_index()[0]
     prior = GMMPrior.load(default_prior_path("anny"))
@@ -178,10 +177,7 @@ def test_a_depth_cue_chooses_which_way_the_arm_points(anny_body):
     for way in (1.0, -1.0):
         cue = (kp_cam - kp_cam[:, :1]) * [0.5, 0.5, 0.5 * way] + 3.0  # mirrored in depth for way -1
         body = lift_limbs(keypoints, K, anny_body, prior, pose[:, 0], transl, rest_body, cue=cue, cue_weight=3e4)
-        with torch.no_grad():
-            got = anny_body(torch.as_tensor(np.concatenate([pose[:, :1], body], 1), dtype=torch.float32),
-                            anny_body.neutral_shape(t), torch.as_tensor(transl, dtype=torch.float32))  # fmt: skip
-        g = got.keypoints.double().numpy()
+        g = _keypoints_cam(anny_body, np.concatenate([pose[:, :1], body], 1), transl)
         np.testing.assert_array_equal(np.sign(g[:, [b, c], 2] - g[:, [a, b], 2]), truth * way)
         px = np.linalg.norm(_project(g[:, [b, c]]) - keypoints[:, [b, c], :2], axis=-1)
         assert px.max() < 12, px
