@@ -101,15 +101,18 @@ def _landmarks(result, width: int, height: int) -> np.ndarray | None:
     return np.array([[p.x * width - 0.5, p.y * height - 0.5, p.visibility] for p in lm], dtype=np.float64)
 
 
+#: A frame's 3D keypoints when there are none (read-only: callers copy it into their arrays).
+_NO_WORLD = np.full((23, 3), np.nan, dtype=np.float32)
+_NO_WORLD.setflags(write=False)
+
+
 def _world(result, keypoints: np.ndarray) -> np.ndarray:
-    """(23, 3) ``coco23`` 3D keypoints of a result (``blazepose_world_to_coco23``), all NaN when it has none."""
+    """(23, 3) ``coco23`` 3D keypoints of a result (``blazepose_world_to_coco23``), ``_NO_WORLD`` when it has
+    none."""
     if result.pose_world_landmarks is None:
-        return np.full((len(keypoints), 3), np.nan, dtype=np.float32)
+        return _NO_WORLD
     world = np.array([[p.x, p.y, p.z] for p in result.pose_world_landmarks.landmark], dtype=np.float64)
     return blazepose_world_to_coco23(world, keypoints)
-
-
-_NO_WORLD = np.full((23, 3), np.nan, dtype=np.float32)
 
 
 class _Tracker:

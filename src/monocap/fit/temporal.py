@@ -398,7 +398,8 @@ def _fit_window(
     if config.temporal and contacts is not None and contacts.any():
         planted = torch.as_tensor(np.repeat(contacts, len(SOLE_NAMES[0]), axis=1), dtype=dtype)  # (T, 6)
     plane: list[torch.Tensor] = []
-    if cue is not None and config.depth_cue > 0:
+    cued = cue is not None and config.depth_cue > 0
+    if cued:
         bones = torch.as_tensor(limb_bones())
         cue_t = torch.as_tensor(cue, dtype=dtype)
         cue_w = depth_cue_weights(kp_obs[..., 2], cue_t, bones)  # (T, B)
@@ -430,7 +431,7 @@ def _fit_window(
                 terms["pose_prior"] = config.pose_prior[stage] * prior.energy(body.reshape(t, -1)).mean()
                 terms["shape_prior"] = config.shape_prior[stage] * shape_free.square().sum() / shape_free.shape[0]
                 terms["joint_limits"] = config.joint_limits * joint_limits(pose, names, limits).mean()
-                if cue is not None and config.depth_cue > 0:
+                if cued:
                     depth = bone_depth(out.keypoints, cue_t, bones, cue_w, config.depth_cue_sigma)
                     terms["depth_cue"] = config.depth_cue * depth.mean()
                 if config.temporal:
