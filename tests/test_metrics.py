@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from monocap.errors import ShapeError, ValueRangeError
 from monocap.evaluate.image import mask_iou, out_of_mask_rate, psnr_db, ssim
 from monocap.evaluate.world import (
     ate_rmse_m,
@@ -236,3 +237,65 @@ def test_a_rigid_camera_motion_changes_mpjpe_but_not_pa_mpjpe_and_auc_known_valu
     off[:, 1:] += [0.0, 0.0, 0.0725]  # 72.5 mm: counted at thresholds 75..150 mm, i.e. 16 of 31
     m = joint_metrics(off, gt)
     assert m["auc"] == pytest.approx((1 / 12 * 15 + 16) / 31) and m["pck150"] == 1.0
+
+
+def _keypoints(rng, t=40, k=5):
+    kp = np.concatenate([rng.uniform(50, 400, size=(t, k, 2)), np.ones((t, k, 1))], axis=-1)
+    return kp
+
+
+def test_slow_error_keeps_a_constant_error_and_averages_alternating_noise_away():
+    from monocap.evaluate.keypoints2d import fast_error_share, slow_error
+
+    rng = np.random.default_rng(0)
+    gt = _keypoints(rng)
+    offset = np.array([3.0, -2.0])
+    pred = gt.copy()
+    pred[..., :2] += offset
+    pred[7:10, 2, 2] = 0.0  # unreported: no error there, and not averaged in
+    slow, ok = slow_error(pred, gt, window=9)
+    assert not ok[7:10, 2].any() and ok.sum() == ok.size - 3
+    assert np.allclose(slow[ok], offset) and np.all(slow[~ok] == 0)
+    assert fast_error_share(pred, gt) == pytest.approx(0.0, abs=1e-12)
+    sign = np.where(np.arange(len(gt)) % 2 == 0, 1.0, -1.0)[:, None, None]
+    pred[..., :2] = gt[..., :2] + offset + 4.0 * sign
+    slow, ok = slow_error(pred, gt, window=9)
+    # nine alternating frames of +-4 px average to +-4/9 px (away from the ends and the gap, where fewer count)
+    assert np.allclose(np.abs(slow[5:-5, [0, 1, 3, 4]] - offset), 4.0 / 9.0)
+    white = gt.copy()
+    white[..., :2] += rng.normal(scale=3.0, size=gt[..., :2].shape)
+    assert fast_error_share(white, gt, window=9) == pytest.approx(1 - 1 / 9, abs=0.05)
+    assert np.isnan(fast_error_share(gt, gt))
+    with pytest.raises(ShapeError):
+        slow_error(pred[:, :3], gt)
+    with pytest.raises(ValueRangeError):
+        slow_error(pred, gt, window=0)
+
+
+def test_fit_bench_oracle_sources_split_mediapipe_from_the_truth(tmp_path):
+    from monocap.detect.mediapipe_pose import DETECTOR_VERSION
+    from monocap.evaluate.fit_bench import _detections
+    from monocap.layout import COCO23_NAMES
+    from monocap.types import Detections
+
+    rng = np.random.default_rng(1)
+    t, k = 30, len(COCO23_NAMES)
+    exact = _keypoints(rng, t, k).astype(np.float32)
+    detected = exact.copy()
+    detected[..., :2] += np.array([2.0, 1.0], dtype=np.float32)  # a constant error: all of it is slow
+    detected[..., :2] += rng.normal(scale=2.0, size=(t, k, 2)).astype(np.float32)  # and a jitter
+    detected[..., 2] = 0.8
+    detected[3, 4, 2] = 0.0
+    cue = rng.normal(size=(t, k, 3)).astype(np.float32)
+    common = dict(layout="coco23", image_size=(640, 480), fps=30.0, frame_indices=np.arange(t))
+    Detections(keypoints=exact, **common).save(tmp_path / "detections_gt")
+    Detections(keypoints=detected, keypoints3d=cue, **common).save(tmp_path / "detections_mediapipe")
+    (tmp_path / "detections_mediapipe.version").write_text(DETECTOR_VERSION)
+    with_cue = _detections(tmp_path, "gt_cue")
+    assert np.array_equal(with_cue.keypoints, exact) and np.array_equal(with_cue.keypoints3d, cue)
+    slow = _detections(tmp_path, "mediapipe_slow")
+    assert np.array_equal(slow.keypoints[..., 2], detected[..., 2]) and np.array_equal(slow.keypoints3d, cue)
+    err_raw = np.abs(detected[..., :2] - exact[..., :2] - [2.0, 1.0]).mean()
+    err_slow = np.abs(slow.keypoints[..., :2] - exact[..., :2] - [2.0, 1.0]).mean()
+    assert err_slow < 0.45 * err_raw  # the jitter is mostly gone, the constant error stays
+    assert np.array_equal(slow.keypoints[3, 4, :2], detected[3, 4, :2])  # unreported: left as detected

@@ -371,7 +371,7 @@ def bench_fit(
     suite: Suite = "static",
     seed: int = 0,
     synth_dir: Path = Path("out/synth"),
-    sources: tuple[Literal["gt", "noisy", "mediapipe"], ...] = ("gt", "noisy"),
+    sources: tuple[Literal["gt", "noisy", "mediapipe", "gt_cue", "mediapipe_slow"], ...] = ("gt", "noisy"),
     stage_iterations: int | None = None,
     no_lift: bool = False,
     no_depth_cue: bool = False,
@@ -379,14 +379,16 @@ def bench_fit(
 ) -> None:
     """Score the fitter on a synthetic suite: per-frame baseline against temporal fitting, from the suite's
     exact (gt) or simulated-noisy 2D detections, or MediaPipe's; prints JSON with MPJPE, PA-MPJPE, PCK@150 mm,
-    AUC, acceleration error (mm) and frames/s.
+    AUC, acceleration error (mm) and frames/s, and each source's share of 2D error a temporal filter removes.
 
     Args:
         suite: Synthetic suite (rendered first if missing).
         seed: Suite seed.
         synth_dir: Where suites are (or get) rendered.
         sources: Which detections to fit: gt (exact), noisy (simulated), mediapipe (MediaPipe on the rendered
-            frames, detected once and kept beside the sequence).
+            frames, detected once and kept beside the sequence); to split MediaPipe's error (diagnostics built
+            from the ground truth): gt_cue (exact 2D with MediaPipe's 3D keypoints), mediapipe_slow
+            (MediaPipe's 2D through an ideal 9-frame temporal filter: only its error constant over 9 frames).
         stage_iterations: L-BFGS iterations per stage, both modes (default: the fitter's own, 30).
         no_lift: Both modes start their limbs from the rest posture, without limb lifting (an ablation).
         no_depth_cue: Ignore MediaPipe's 3D keypoints (the fit's depth cue; an ablation).

@@ -1,20 +1,46 @@
 """The fitting benchmark behind ``monocap bench fit``: per-frame baseline against temporal fitting on a
 synthetic suite's ground-truth (``gt``) and simulated-noisy (``noisy``) detections, or MediaPipe's on the
 rendered frames (``mediapipe``, detected once and kept as ``detections_mediapipe`` in the sequence's folder),
-scored on the 22 fitting joints."""
+scored on the 22 fitting joints.
 
+Two diagnostic sources split MediaPipe's error (``ORACLE_SOURCES``; they read the ground truth, so they are
+for finding where the error comes from, never for scoring the method):
+
+- ``gt_cue``: the exact 2D keypoints with MediaPipe's 3D keypoints as the depth cue: what the fit does with
+  perfect 2D evidence and the cue it really has;
+- ``mediapipe_slow``: MediaPipe's keypoints with their error against the exact ones averaged over 9 frames
+  (``monocap.evaluate.keypoints2d.slow_error``): an ideal temporal filter of MediaPipe's 2D, which leaves only
+  its error that is constant over 9 frames (its 3D keypoints as they are).
+"""
+
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from monocap.evaluate.keypoints2d import fast_error_share, slow_error
 from monocap.evaluate.metrics3d import joint_metrics
 from monocap.types import Detections
 
+#: Detections built from the ground truth and MediaPipe's, to tell its errors apart (module docstring).
+ORACLE_SOURCES = ("gt_cue", "mediapipe_slow")
+#: Frames over which ``mediapipe_slow`` averages MediaPipe's error (0.3 s at 30 frames/s).
+SLOW_WINDOW = 9
+
 
 def _detections(seq: Path, source: str) -> Detections:
-    """The sequence's ``gt`` / ``noisy`` detections, or MediaPipe's (detected on first use, then kept with the
-    detector's version beside them, and detected again when that version changes)."""
+    """The sequence's ``gt`` / ``noisy`` detections, MediaPipe's (detected on first use, then kept with the
+    detector's version beside them, and detected again when that version changes), or one of
+    ``ORACLE_SOURCES``."""
+    if source == "gt_cue":
+        return replace(Detections.load(seq / "detections_gt"), keypoints3d=_detections(seq, "mediapipe").keypoints3d)
+    if source == "mediapipe_slow":
+        detected, exact = _detections(seq, "mediapipe"), Detections.load(seq / "detections_gt").keypoints
+        slow, ok = slow_error(detected.keypoints, exact, SLOW_WINDOW)
+        keypoints = detected.keypoints.copy()
+        keypoints[..., :2] = np.where(ok[..., None], exact[..., :2] + slow, keypoints[..., :2])
+        return replace(detected, keypoints=keypoints)
     if source != "mediapipe":
         return Detections.load(seq / f"detections_{source}")
     from monocap.detect.mediapipe_pose import DETECTOR_VERSION, detect_video
@@ -49,6 +75,7 @@ def benchmark_fitting(
     prior = GMMPrior.load(default_prior_path("anny"))
     iterations = stage_iterations or FitConfig.stage_iterations
     rows: dict[str, dict] = {}
+    shares: dict[str, list[float]] = {}
     for name in info["sequences"]:
         seq = folder / name
         gt = np.load(seq / "gt.npz")
@@ -57,6 +84,9 @@ def benchmark_fitting(
         for source in sources:
             det = _detections(seq, source)
             keypoints = det.keypoints
+            if source not in ("gt", "gt_cue"):  # exact 2D has no error to split
+                exact = Detections.load(seq / "detections_gt").keypoints
+                shares.setdefault(source, []).append(fast_error_share(keypoints, exact, SLOW_WINDOW))
             for temporal in (False, True):
                 config = FitConfig(temporal=temporal, stage_iterations=iterations, lift_limbs=lift)
                 r = fit_sequence(keypoints, gt["K"], body, prior, config, det.keypoints3d if depth_cue else None)
@@ -81,6 +111,9 @@ def benchmark_fitting(
         "lift_limbs": lift,
         "depth_cue": depth_cue,
         "mean": means,
+        # per source, over the sequences: the share of its 2D error's energy that a 9-frame temporal filter
+        # removes (``fast_error_share``; ~0.9 for noise independent between frames, 0 for a constant error)
+        "fast_error_share": {k: round(float(np.nanmean(v)), 3) for k, v in shares.items()},
         "sequences": rows,
     }
 

@@ -14,8 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from monocap.errors import ValueRangeError
 from monocap.evaluate.image import mask_iou
 from monocap.layout import COCO23_NAMES
+from monocap.validate import check_shape
 
 
 @dataclass(frozen=True)
@@ -93,3 +95,49 @@ def compare_keypoints(
         per_keypoint=per,
         frames=len(gt),
     )
+
+
+def _reported_error(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(T, K, 3) detected and exact keypoints -> the error pred - gt (T, K, 2) pixels, 0 where either does not
+    report the keypoint, and (T, K) bool where both do (confidence > 0)."""
+    check_shape("pred", pred, (None, None, 3))
+    check_shape("gt", gt, pred.shape)
+    ok = (pred[..., 2] > 0) & (gt[..., 2] > 0)
+    return np.where(ok[..., None], pred[..., :2] - gt[..., :2], 0.0).astype(np.float64), ok
+
+
+def _window_mean(err: np.ndarray, ok: np.ndarray, window: int) -> np.ndarray:
+    """(T, K, 2) errors and (T, K) where they count -> their mean over a centred window of ``window`` frames
+    (over the frames that count; 0 where ``ok`` is False)."""
+    from scipy.ndimage import uniform_filter1d
+
+    if window < 1:
+        raise ValueRangeError(f"window must be at least 1 frame, got {window}")
+    total = uniform_filter1d(err, window, axis=0, mode="nearest")
+    count = uniform_filter1d(ok.astype(np.float64), window, axis=0, mode="nearest")[..., None]
+    return np.where(ok[..., None], total / np.maximum(count, 1e-12), 0.0)
+
+
+def slow_error(pred: np.ndarray, gt: np.ndarray, window: int = 9) -> tuple[np.ndarray, np.ndarray]:
+    """The part of a detector's error that a temporal filter cannot remove.
+
+    pred: (T, K, 3) detected keypoints (x, y, confidence); gt: (T, K, 3) exact ones (x, y, visible). Returns
+    the error pred - gt (T, K, 2) pixels averaged over a centred window of ``window`` frames (over the frames
+    of the window where both report the keypoint, confidence > 0), and (T, K) bool: where both report it (the
+    error is 0 elsewhere). Added to the exact keypoints it gives what an ideal temporal filter of the
+    detections would leave: the error that is constant over ``window`` frames."""
+    err, ok = _reported_error(pred, gt)
+    return _window_mean(err, ok, window), ok
+
+
+def fast_error_share(pred: np.ndarray, gt: np.ndarray, window: int = 9, clip_px: float = 30.0) -> float:
+    """The share of a detector's squared error (pixels) that a ``window``-frame temporal filter removes: the
+    energy of the error about its ``window``-frame average over its whole energy, on the keypoints both report,
+    each error first clipped to ``clip_px`` so that a few swaps do not decide. About 1 - 1/window for noise
+    independent from frame to frame, 0 for an error constant in time; NaN when nothing is reported.
+    pred, gt: (T, K, 3) as for ``slow_error``."""
+    err, ok = _reported_error(pred, gt)
+    norm = np.linalg.norm(err, axis=-1, keepdims=True)
+    err = err * np.minimum(1.0, clip_px / np.maximum(norm, 1e-12))
+    total = float((err**2).sum())
+    return float(((err - _window_mean(err, ok, window)) ** 2).sum() / total) if total > 0 else float("nan")
