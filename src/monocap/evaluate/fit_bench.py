@@ -3,8 +3,8 @@ synthetic suite's ground-truth (``gt``) and simulated-noisy (``noisy``) detectio
 rendered frames (``mediapipe``, detected once and kept as ``detections_mediapipe`` in the sequence's folder),
 scored on the 22 fitting joints.
 
-Two diagnostic sources split MediaPipe's error (``ORACLE_SOURCES``; they read the ground truth, so they are
-for finding where the error comes from, never for scoring the method):
+Two diagnostic sources split MediaPipe's error (they read the ground truth, so they are for finding where the
+error comes from, never for scoring the method):
 
 - ``gt_cue``: the exact 2D keypoints with MediaPipe's 3D keypoints as the depth cue: what the fit does with
   perfect 2D evidence and the cue it really has;
@@ -23,16 +23,16 @@ from monocap.evaluate.keypoints2d import fast_error_share, slow_error
 from monocap.evaluate.metrics3d import joint_metrics
 from monocap.types import Detections
 
-#: Detections built from the ground truth and MediaPipe's, to tell its errors apart (module docstring).
-ORACLE_SOURCES = ("gt_cue", "mediapipe_slow")
+#: Sources whose 2D keypoints are the exact ones: no 2D error to split (``fast_error_share``).
+EXACT_2D_SOURCES = ("gt", "gt_cue")
 #: Frames over which ``mediapipe_slow`` averages MediaPipe's error (0.3 s at 30 frames/s).
 SLOW_WINDOW = 9
 
 
 def _detections(seq: Path, source: str) -> Detections:
     """The sequence's ``gt`` / ``noisy`` detections, MediaPipe's (detected on first use, then kept with the
-    detector's version beside them, and detected again when that version changes), or one of
-    ``ORACLE_SOURCES``."""
+    detector's version beside them, and detected again when that version changes), or one of the diagnostic
+    sources (module docstring)."""
     if source == "gt_cue":
         return replace(Detections.load(seq / "detections_gt"), keypoints3d=_detections(seq, "mediapipe").keypoints3d)
     if source == "mediapipe_slow":
@@ -81,11 +81,11 @@ def benchmark_fitting(
         gt = np.load(seq / "gt.npz")
         names = list(gt["joint_names"])
         gt_joints = gt["joints_cam"][:, [names.index(f"{n}_joint") for n in body.joint_names]]
+        exact = Detections.load(seq / "detections_gt").keypoints
         for source in sources:
             det = _detections(seq, source)
             keypoints = det.keypoints
-            if source not in ("gt", "gt_cue"):  # exact 2D has no error to split
-                exact = Detections.load(seq / "detections_gt").keypoints
+            if source not in EXACT_2D_SOURCES:
                 shares.setdefault(source, []).append(fast_error_share(keypoints, exact, SLOW_WINDOW))
             for temporal in (False, True):
                 config = FitConfig(temporal=temporal, stage_iterations=iterations, lift_limbs=lift)
