@@ -1,7 +1,18 @@
+from pathlib import Path
+
 import pytest
 import torch
 
 from fake_smpl import write_fake_smpl
+
+#: The clone's development data: the train clips of the written split (not part of the installed package).
+TRAIN_CLIPS = Path(__file__).resolve().parents[1] / "data" / "mocap" / "train"
+
+
+@pytest.fixture(scope="session")
+def train_clips():
+    """The folder of the split's train clips in this clone."""
+    return TRAIN_CLIPS
 
 
 @pytest.fixture(scope="session")

@@ -1,11 +1,8 @@
-from pathlib import Path
-
 import numpy as np
 import pytest
 
+from conftest import TRAIN_CLIPS as CMU
 from monocap.mocap.bvh import BvhClip, BvhError, bvh_forward_kinematics, read_bvh, write_bvh
-
-CMU = Path(__file__).resolve().parents[1] / "data" / "mocap" / "cmu"
 
 
 def _chain(motion):

@@ -56,9 +56,9 @@ def test_run_on_one_image(tmp_path, capsys):
     import cv2
 
     from monocap.cli import main
-    from monocap.mocap.split import DATA_DIR
+    from monocap.paths import sample_video
 
-    with av.open(str(DATA_DIR / "sample" / "taiji.mp4")) as container:
+    with av.open(str(sample_video())) as container:
         for i, frame in enumerate(container.decode(video=0)):
             if i == 117:  # a wide stance, arms out
                 image = frame.to_ndarray(format="bgr24")

@@ -10,7 +10,7 @@ import torch
 from fake_smpl import write_fake_smplify_gmm
 from monocap.body import load_body_model
 from monocap.cli import main
-from monocap.errors import FormatError
+from monocap.errors import FormatError, MissingDataError
 from monocap.fit.pipeline import intrinsics_for
 from monocap.geometry import project_points
 from monocap.layout import LAYOUT_COCO23
@@ -44,7 +44,7 @@ def test_smplify_mixture_file_loads_and_marginalizes(tmp_path, fake_smpl_dir):
     (tmp_path / "bad.pkl").write_bytes(b"not a pickle")
     with pytest.raises(FormatError, match="not SMPLify's mixture file"):
         load_prior(smpl, tmp_path / "bad.pkl")
-    with pytest.raises(FormatError, match="--prior"):
+    with pytest.raises(MissingDataError, match="--prior"):
         load_prior(smpl)  # no prior ships for SMPL
     with pytest.raises(FormatError, match="body model smpl has 23 body joints"):
         load_prior(smpl, default_prior_path("anny"))  # Anny's prior does not fit SMPL
@@ -90,9 +90,9 @@ def test_run_with_smpl_on_one_image(tmp_path, fake_smpl_dir, capsys):
     import av
     import cv2
 
-    from monocap.mocap.split import DATA_DIR
+    from monocap.paths import sample_video
 
-    with av.open(str(DATA_DIR / "sample" / "taiji.mp4")) as container:
+    with av.open(str(sample_video())) as container:
         image = next(iter(container.decode(video=0))).to_ndarray(format="bgr24")
     cv2.imwrite(str(tmp_path / "one.jpg"), image)
     args = ["run", str(tmp_path / "one.jpg"), "--out", str(tmp_path / "out"), "--skip", "overlay"]

@@ -155,7 +155,7 @@ def test_trained_pose_prior_prefers_real_poses():
     assert (prior.energy(wild) > prior.energy(mild)).all()
 
 
-def test_trained_pose_prior_knows_the_held_out_clip():
+def test_trained_pose_prior_knows_the_held_out_clip(train_clips):
     """Poses the prior never saw cost tens, not hundreds: with a ridge of 1e-3 (no mirror images) the score
     clip's median energy was 152 and the rest pose's 805; now they are 35 and 71."""
     from monocap.body import load_body_model
@@ -168,7 +168,7 @@ def test_trained_pose_prior_knows_the_held_out_clip():
     split = load_split()
 
     def median_energy(which):
-        path = split.paths(which)[0]
+        path = (split.train_paths(train_clips) if which == "train" else split.score_paths())[0]
         motion = retarget_bvh(read_bvh(path), body, np.full(6, 0.5), fps=30.0, name=path.stem)
         x = torch.as_tensor(motion.pose[::3, 1:].reshape(len(motion.pose[::3]), -1))
         return float(prior.energy(x).median())

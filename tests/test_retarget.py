@@ -3,9 +3,10 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from conftest import TRAIN_CLIPS
 from monocap.mocap.bvh import BvhClip, bvh_forward_kinematics, read_bvh, write_bvh
 from monocap.mocap.retarget import RetargetError, resolve_joint_map, retarget_bvh
-from monocap.mocap.split import MOCAP_DIR, load_split
+from monocap.mocap.split import load_split, score_dir
 from monocap.synth.motions import PROCEDURAL, procedural_motion
 
 # CMU-style names for the fitting joints, used to write test BVH files from the Anny skeleton.
@@ -74,7 +75,7 @@ def test_bvh_of_known_poses_round_trips_to_joint_positions(anny_body, tmp_path):
 
 
 def test_cmu_bone_directions_are_reproduced(anny_body):
-    clip = read_bvh(MOCAP_DIR / "131_02.bvh")
+    clip = read_bvh(score_dir() / "131_02.bvh")
     motion = retarget_bvh(clip, anny_body, np.full(6, 0.5), fps=clip.fps)
     jmap = resolve_joint_map(clip.names)
     _, pos, _ = bvh_forward_kinematics(clip)
@@ -95,12 +96,19 @@ def test_cmu_bone_directions_are_reproduced(anny_body):
 
 def test_both_cmu_namings_map():
     for name in ("01_01", "131_01"):
-        jmap = resolve_joint_map(read_bvh(MOCAP_DIR / f"{name}.bvh").names)
+        jmap = resolve_joint_map(read_bvh(TRAIN_CLIPS / f"{name}.bvh").names)
         assert len(jmap) == 22
-    cmu01 = read_bvh(MOCAP_DIR / "01_01.bvh").names
+    cmu01 = read_bvh(TRAIN_CLIPS / "01_01.bvh").names
     assert cmu01[resolve_joint_map(cmu01)["left_collar"]] == "LeftShoulder"
-    cmu131 = read_bvh(MOCAP_DIR / "131_01.bvh").names
+    cmu131 = read_bvh(TRAIN_CLIPS / "131_01.bvh").names
     assert cmu131[resolve_joint_map(cmu131)["left_shoulder"]] == "LeftShoulder"
+
+
+def test_missing_train_clips_name_the_folder(tmp_path):
+    from monocap.errors import MissingDataError
+
+    with pytest.raises(MissingDataError, match="01_01.bvh.*development data"):
+        load_split().train_paths(tmp_path)
 
 
 def test_unmappable_skeleton_fails_clearly():
@@ -109,18 +117,20 @@ def test_unmappable_skeleton_fails_clearly():
 
 
 def test_resampling_to_30_fps(anny_body):
-    clip = read_bvh(MOCAP_DIR / "131_02.bvh")
+    clip = read_bvh(score_dir() / "131_02.bvh")
     motion = retarget_bvh(clip, anny_body, np.full(6, 0.5), fps=30)
     assert abs(len(motion.pose) - clip.num_frames / 4) <= 1
     assert np.isfinite(motion.pose).all() and np.isfinite(motion.translation).all()
 
 
-def test_split_is_written_and_disjoint():
+def test_split_is_written_and_disjoint(train_clips):
     split = load_split()
     assert split.train and split.score
     assert not set(split.train) & set(split.score)
-    for which in ("train", "score"):
-        assert all(p.is_file() for p in split.paths(which))
+    assert all(p.is_file() for p in split.train_paths(train_clips) + split.score_paths())
+    # Each folder holds exactly its side of the split: no train clip is ever shipped in the package.
+    assert sorted(p.stem for p in score_dir().glob("*.bvh")) == sorted(split.score)
+    assert sorted(p.stem for p in train_clips.glob("*.bvh")) == sorted(split.train)
     from monocap.synth.suites import SUITES, suite_specs
 
     for suite in SUITES:

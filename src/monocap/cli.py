@@ -11,11 +11,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import tyro
 
 from monocap.errors import MonocapError
+from monocap.mocap.split import TRAIN_DIR
 
 log = logging.getLogger("monocap")
 Pos = tyro.conf.Positional
@@ -344,7 +345,7 @@ def bench_detect(
     seed: int = 0,
     synth_dir: Path = Path("out/synth"),
     crop_ablation: bool = False,
-    speed_video: Path = Path("data/sample/taiji.mp4"),
+    speed_video: Path | None = None,
     speed_frames: int = 150,
     out: Path | None = None,
 ) -> None:
@@ -357,8 +358,8 @@ def bench_detect(
         seed: Suite seed.
         synth_dir: Where suites are (or get) rendered.
         crop_ablation: Also score MediaPipe without the small-person crop.
-        speed_video: Video for the speed figure (frames/s including decoding).
-        speed_frames: Frames of it to time.
+        speed_video: Video for the speed figure (frames/s including decoding; default: the packaged sample).
+        speed_frames: Frames of it to time (0: no speed figure).
         out: Also write the JSON report to this file.
     """
     from monocap.evaluate.detect_bench import benchmark_detection
@@ -624,19 +625,20 @@ def run(
         model_path: SMPL or SMPL-X model file or folder (required for smpl, smplx).
         prior: Pose prior: SMPLify's gmm_08.pkl (required for smpl, smplx) or a monocap .npz.
     """
-    body = _Body(body_model, model_path, prior).load()  # a missing model or prior fails before detection
     written = _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, overlay, not no_keypoints,
-                            set(skip), gt, body)  # fmt: skip
+                            set(skip), gt, _Body(body_model, model_path, prior))  # fmt: skip
     for name, (path, seconds) in written.items():
         print(f"  {name:<12} {seconds:6.1f} s  -> {path}")
 
 
 def _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, overlay, keypoints, skip, gt, body):
-    """The stages of `monocap run`, with ``body`` the loaded (model, pose prior); returns {stage: (output path,
-    seconds)}."""
-    from monocap.detect.mediapipe_pose import detect_video
+    """The stages of `monocap run`, with ``body`` the :class:`_Body` to fit; returns {stage: (output path,
+    seconds)}. A missing detector, body model or prior fails before any work is done."""
+    from monocap.detect.mediapipe_pose import detect_video, require_mediapipe
     from monocap.video import open_video
 
+    require_mediapipe()
+    body = body.load()
     written: dict[str, tuple[Path, float]] = {}
 
     def stage(name, fn):
@@ -700,35 +702,43 @@ def _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, ov
     return written
 
 
-def demo(video: Pos[Path], out: Path = Path("out/demo")) -> None:
-    """`monocap run` on one video with every output (what `make demo` runs on the bundled sample), then a
+def demo(
+    video: Pos[Annotated[Path | None, tyro.conf.arg(metavar="[VIDEO]")]] = None, out: Path = Path("out/demo")
+) -> None:
+    """`monocap run` with every output on a video (default: the sample video shipped with monocap), then a
     summary of what was done and what is not built yet.
 
     Args:
-        video: Video file, image folder or image.
+        video: Video file, image folder or image (default: the packaged sample, a tai chi clip).
         out: Output folder.
     """
+    if video is None:
+        from monocap.paths import sample_video
+
+        video = sample_video()
     t0 = time.perf_counter()
-    written = _run_pipeline(video, out, False, None, None, False, None, "mesh", True, set(), None, _Body().load())
+    written = _run_pipeline(video, out, False, None, None, False, None, "mesh", True, set(), None, _Body())
     print(f"monocap demo on {video}: {time.perf_counter() - t0:.1f} s")
     for name, (path, seconds) in written.items():
         print(f"  {name:<12} {seconds:6.1f} s  -> {path}")
     print("  not built yet: appearance refinement (002) and online scene reconstruction (001)")
 
 
-def train_prior(components: int = 8, seed: int = 0, out: Path | None = None) -> None:
-    """Train the Gaussian-mixture pose prior on the train clips of data/mocap/split.json (never the score
-    clips), retargeted to Anny's fitting skeleton at 30 fps, with their mirror images and the covariance ridge
-    chosen by leaving one train clip out, and save it (default: data/priors/anny_gmm8.npz).
+def train_prior(components: int = 8, seed: int = 0, clips: Path = TRAIN_DIR, out: Path | None = None) -> None:
+    """Train the Gaussian-mixture pose prior on the train clips of the written split (never the score clips),
+    retargeted to Anny's fitting skeleton at 30 fps, with their mirror images and the covariance ridge chosen by
+    leaving one train clip out, and save it (default: the packaged prior, monocap/data/priors/anny_gmm8.npz).
+    The train clips are development data: they are in a clone, not in the installed package.
 
     Args:
         components: Mixture components.
         seed: Seed of the k-means++ initialisation.
+        clips: Folder of the train clips (default: a clone's data/mocap/train, relative to the current folder).
         out: Output .npz (default: the prior the fitter loads).
     """
     from monocap.priors.gmm import default_prior_path, train_pose_prior
 
-    prior, n, scores = train_pose_prior(k=components, seed=seed)
+    prior, n, scores = train_pose_prior(k=components, seed=seed, clips_dir=clips)
     for ridge, score in scores.items():
         print(f"ridge {ridge:g}: held-out log-likelihood {score:.1f} per pose (leave one train clip out)")
     path = prior.save(out or default_prior_path("anny"))
@@ -763,7 +773,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
 
 def _usage(table: dict, prefix: str) -> str:
     lines = [
-        f"usage: {prefix} COMMAND [OPTIONS]   (-v for logs; COMMAND --help for its options)",
+        f"usage: {prefix} COMMAND [OPTIONS]   (-v for logs; COMMAND --help for its options; --version)",
         "",
         "commands:",
     ]
@@ -777,6 +787,11 @@ def _usage(table: dict, prefix: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
+    if args[:1] in (["--version"], ["-V"]):
+        from monocap import __version__
+
+        print(f"monocap {__version__}")
+        return 0
     verbose = any(a in ("-v", "--verbose") for a in args)
     args = [a for a in args if a not in ("-v", "--verbose")]
     logging.basicConfig(

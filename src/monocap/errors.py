@@ -31,3 +31,11 @@ class FormatError(InputFileError):
 
 class BodyModelError(MonocapError):
     """A body model cannot be built or loaded (missing model files, unknown model name)."""
+
+
+class MissingDataError(MonocapError):
+    """A file that should be shipped with the package, or development data a command needs, is not there."""
+
+
+class DependencyError(MonocapError):
+    """A package that a feature needs is not installed; the message gives the command that installs it."""

@@ -1,9 +1,44 @@
-"""Where monocap keeps its caches. Nothing here is hard-coded to a machine."""
+"""Where monocap finds its files: the data shipped inside the package, and its caches. Nothing here is
+hard-coded to a machine, and nothing reads the source tree: the packaged data is found with
+:mod:`importlib.resources`, so an installed wheel and an editable clone find the same files.
+
+What is packaged (``monocap/data/``, declared as package data in ``pyproject.toml``; the licences are in
+``monocap/data/LICENSES.md``):
+
+- ``priors/anny_gmm8.npz``: the trained pose prior for Anny (:func:`monocap.priors.gmm.default_prior_path`);
+- ``sample/taiji.mp4``: the sample video ``monocap demo`` runs on (:func:`sample_video`);
+- ``mocap/split.json`` and ``mocap/score/*.bvh``: the written train/score split and the score clips the
+  built-in synthetic suites use (:mod:`monocap.mocap.split`).
+
+The train clips are development data: they stay in a clone (``data/mocap/train/``) and out of the wheel.
+"""
 
 import os
+from importlib.resources import files
 from pathlib import Path
 
+from monocap.errors import MissingDataError
+
 CACHE_ENV = "MONOCAP_CACHE_DIR"
+
+
+def packaged(*parts: str) -> Path:
+    """The path of a file or folder shipped in ``monocap/data/`` (``packaged("sample", "taiji.mp4")``).
+
+    Raises :class:`MissingDataError` when it is not there, or when monocap is imported from an archive (a zip)
+    rather than installed as files."""
+    root = files("monocap") / "data"
+    if not isinstance(root, Path):
+        raise MissingDataError(f"monocap's data is not on the file system ({root!r}): install monocap as files")
+    path = root.joinpath(*parts)
+    if not path.exists():
+        raise MissingDataError(f"{path}: missing from the monocap installation (reinstall monocap)")
+    return path
+
+
+def sample_video() -> Path:
+    """The sample video shipped with the package (``monocap demo`` with no argument runs on it)."""
+    return packaged("sample", "taiji.mp4")
 
 
 def cache_dir() -> Path:

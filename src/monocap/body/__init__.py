@@ -29,7 +29,9 @@ def load_body_model(
         return load_anny(dtype)
     if name in ("smpl", "smplx"):
         from monocap.body.smpl_body import load_smpl
+        from monocap.deps import SMPLX, require
 
+        require(SMPLX)
         if model_path is None:
             raise BodyModelError(f"--model-path is required for the {name} body model (licensed files)")
         return load_smpl(name, Path(model_path), gender=gender, dtype=dtype)

@@ -36,7 +36,7 @@ def _per_keypoint(reports: list) -> dict:
 
 
 def benchmark_detection(
-    suite: str, seed: int, synth_dir: Path, crop_ablation: bool, speed_video: Path, speed_frames: int
+    suite: str, seed: int, synth_dir: Path, crop_ablation: bool, speed_video: Path | None, speed_frames: int
 ) -> dict:
     from monocap.detect.mediapipe_pose import DetectConfig, DetectionError, detect_video
     from monocap.synth.suites import ensure_suite
@@ -75,7 +75,11 @@ def benchmark_detection(
     results["simulated_noise"] = {"mean": _pool(reports, weights), "per_keypoint": _per_keypoint(reports)}
 
     speed = None
-    if speed_video and Path(speed_video).exists():
+    if speed_frames > 0:
+        if speed_video is None:
+            from monocap.paths import sample_video
+
+            speed_video = sample_video()
         v = open_video(speed_video, stop=speed_frames)
         start = time.perf_counter()
         detect_video(v, DetectConfig(), progress=False)

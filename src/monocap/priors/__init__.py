@@ -1,1 +1,1 @@
-"""Priors learned from motion capture (train clips of ``data/mocap/split.json`` only)."""
+"""Priors learned from motion capture (train clips of the written split (:mod:`monocap.mocap.split`) only)."""

@@ -20,11 +20,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from monocap.errors import FormatError
+from monocap.errors import FormatError, MissingDataError
 from monocap.layout import flip_indices
-from monocap.mocap.split import DATA_DIR
-
-PRIOR_DIR = DATA_DIR / "priors"
+from monocap.mocap.split import TRAIN_DIR
+from monocap.paths import packaged
 
 
 @dataclass(frozen=True)
@@ -161,20 +160,24 @@ def choose_ridge(clips: list[np.ndarray], k: int, seed: int = 0, ridges=RIDGES) 
     return max(scores, key=scores.get), scores
 
 
-def train_pose_prior(k: int = 8, seed: int = 0, stride: int = 1, ridge: float | None = None):
-    """Retarget the split's *train* clips to Anny, add each pose's mirror image, and fit the mixture, with the
-    covariance ridge chosen by :func:`choose_ridge` unless given. Returns a :class:`GMMPrior`, the number of
-    poses and the held-out scores per ridge ({} when the ridge was given)."""
+def train_pose_prior(
+    k: int = 8, seed: int = 0, stride: int = 1, ridge: float | None = None, clips_dir: Path = TRAIN_DIR
+):
+    """Retarget the split's *train* clips (in ``clips_dir``, a clone's development data) to Anny, add each
+    pose's mirror image, and fit the mixture, with the covariance ridge chosen by :func:`choose_ridge` unless
+    given. Returns a :class:`GMMPrior`, the number of poses and the held-out scores per ridge ({} when the ridge
+    was given)."""
     from monocap.body import load_body_model
     from monocap.mocap.bvh import read_bvh
     from monocap.mocap.retarget import retarget_bvh
     from monocap.mocap.split import load_split
 
+    split = load_split()
+    paths = split.train_paths(clips_dir)  # before the body model: a missing clip fails at once
     body = load_body_model("anny")
     names = tuple(body.joint_names[1:])
-    split = load_split()
     clips = []
-    for path in split.paths("train"):
+    for path in paths:
         motion = retarget_bvh(read_bvh(path), body, np.full(body.shape_dim, 0.5), fps=30.0, name=path.stem)
         pose = motion.pose[::stride, 1:]
         clips.append(np.concatenate([pose, mirror_body_pose(pose, names)]).reshape(2 * len(pose), -1))
@@ -188,7 +191,15 @@ def train_pose_prior(k: int = 8, seed: int = 0, stride: int = 1, ridge: float | 
 
 
 def default_prior_path(body_model: str = "anny") -> Path:
-    return PRIOR_DIR / f"{body_model}_gmm8.npz"
+    """The trained prior shipped for ``body_model`` (``monocap/data/priors/NAME_gmm8.npz``). Raises
+    :class:`MissingDataError` when none is shipped for it (SMPL and SMPL-X take SMPLify's own file)."""
+    try:
+        return packaged("priors", f"{body_model}_gmm8.npz")
+    except MissingDataError as err:
+        raise MissingDataError(
+            f"no pose prior shipped for body model {body_model}: pass --prior with SMPLify's gmm_08.pkl "
+            "(or a monocap .npz prior)"
+        ) from err
 
 
 def load_smplify_gmm(path: Path, joint_names: tuple[str, ...]) -> GMMPrior:
@@ -226,14 +237,7 @@ def load_prior(model, path: Path | None = None) -> GMMPrior:
     """The pose prior for body model ``model``: ``path`` if given (a monocap ``.npz`` or SMPLify's ``.pkl``),
     else the trained prior shipped for it (Anny's). Raises :class:`FormatError` when there is none or its
     dimensions do not fit the model."""
-    if path is None:
-        path = default_prior_path(model.name)
-        if not path.is_file():
-            raise FormatError(
-                f"no pose prior shipped for body model {model.name}: pass --prior with SMPLify's gmm_08.pkl "
-                "(or a monocap .npz prior)"
-            )
-    path = Path(path)
+    path = default_prior_path(model.name) if path is None else Path(path)
     prior = load_smplify_gmm(path, model.joint_names) if path.suffix == ".pkl" else GMMPrior.load(path)
     if prior.dim != 3 * (model.num_joints - 1):
         raise FormatError(

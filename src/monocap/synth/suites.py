@@ -3,7 +3,8 @@
 ``smoke``: 2 tiny sequences (320x240, 30 frames) exercising both camera paths and an occluder, for tests.
 ``static``, ``moving``, ``occlusion``: 6 sequences each, 150 frames at 640x480, 30 fps.
 ``distant``: 4 sequences with the camera 2.5 times farther (people 80-120 pixels tall), for small-person tests.
-BVH motions come only from the ``score`` clips of ``data/mocap/split.json``; the rest are procedural.
+BVH motions come only from the ``score`` clips of the written split (``monocap/data/mocap/split.json``, shipped
+with the package); the rest are procedural.
 """
 
 import json
@@ -25,7 +26,7 @@ def _seed(seed: int, index: int) -> int:
 def suite_specs(name: str, seed: int = 0) -> list[SequenceSpec]:
     """The sequence specs of a suite."""
     split = load_split()
-    clips = split.paths("score")
+    clips = split.score_paths()
     bvh = [f"bvh:{clips[i % len(clips)]}@{start}" for i, start in enumerate((0, 150))]
     if name == "smoke":
         rows = [
