@@ -26,14 +26,30 @@ def _commands(table=COMMANDS, prefix=()):
             yield (*prefix, name)
 
 
+def _function(command):
+    entry = COMMANDS
+    for name in command:
+        entry = entry[name]
+    return entry
+
+
 @pytest.mark.parametrize("command", list(_commands()))
 def test_every_command_documents_its_options(command, capsys):
+    """`--help` shows the command's summary and every option of its function, each with its description."""
+    import inspect
+
     with pytest.raises(SystemExit) as exc:
         main([*command, "--help"])
     assert exc.value.code == 0
-    text = capsys.readouterr().out
+    text = " ".join(capsys.readouterr().out.split())  # tyro wraps the lines
+    fn = _function(command)
     assert "usage" in text.lower() and "-h, --help" in text
-    assert "(required)" in text or "--" in text
+    assert " ".join(fn.__doc__.split()[:4]) in text
+    documented = inspect.getdoc(fn).split("Args:")[1] if "Args:" in (fn.__doc__ or "") else ""
+    for name, param in inspect.signature(fn).parameters.items():
+        if "Positional" not in str(param.annotation):
+            assert f"--{name.replace('_', '-')}" in text, (command, name)
+        assert f"{name}:" in documented, f"{command}: option {name} has no description in the docstring"
 
 
 def test_top_level_usage_lists_commands(capsys):

@@ -156,7 +156,8 @@ def test_run_writes_every_output_and_the_report_loads_in_chromium(smoke, tmp_pat
     assert main(args) == 0
     overlay, source = open_video(out / "overlay.mp4"), open_video(seq / "frames.mp4")
     assert overlay.num_frames == 30 and (overlay.width, overlay.height) == (source.width, source.height)
-    assert json.loads((out / "metrics.json").read_text())["mpjpe_mm"] > 0
+    metrics = json.loads((out / "metrics.json").read_text())  # measured: 104 / 61 mm with the guessed focal length
+    assert 30 < metrics["mpjpe_mm"] < 130 and metrics["pa_mpjpe_mm"] < 80, metrics
     page = (out / "report.html").read_text()
     assert page.count("<svg") == 4 and 'id="metrics"' in page and "http" not in page.split("<svg")[0]
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")

@@ -16,6 +16,26 @@ def test_intrinsics_options():
         intrinsics_for((640, 480), fov_deg=200)
 
 
+@pytest.mark.parametrize(
+    ("fov", "intrinsics", "message"),
+    [
+        (float("nan"), None, "fov"),
+        (float("inf"), None, "fov"),
+        (None, (float("nan"), 500, 320, 240), "finite"),
+        (None, (500, float("inf"), 320, 240), "finite"),
+        (None, (500, 500, float("nan"), 240), "finite"),
+        (None, (0, 500, 320, 240), "positive"),
+        (None, (500, 500, 640, 240), "principal point"),
+        (None, (500, 500, 320, -1), "principal point"),
+    ],
+)
+def test_intrinsics_reject_bad_values(fov, intrinsics, message):
+    from monocap.errors import ValueRangeError
+
+    with pytest.raises(ValueRangeError, match=message):
+        intrinsics_for((640, 480), fov_deg=fov, intrinsics=intrinsics)
+
+
 def test_ground_plane_and_world_frame():
     rng = np.random.default_rng(0)
     tilt = np.deg2rad(20)
@@ -95,7 +115,8 @@ def test_run_writes_a_motion_in_a_gravity_aligned_world(smoke, tmp_path, capsys)
     lowest = motion.joints_world[:, feet, 1].min(axis=1)
     assert np.median(np.abs(lowest)) < 0.05  # feet on the estimated ground
     up_true = gt["world_to_cam"][0, :3, :3] @ [0, 1.0, 0]
-    # Sanity bound only: the estimated up follows the fit, which is still off by 15-30 degrees here (issue 5).
-    assert np.degrees(np.arccos(camera.rotation[0] @ [0, 1.0, 0] @ up_true)) < 35
+    up_error = np.degrees(np.arccos(camera.rotation[0] @ [0, 1.0, 0] @ up_true))
     m = evaluate_motion(motion, seq)
-    assert m["pa_mpjpe_mm"] < 200 and m["pck150"] > 0.3
+    # measured: up 3.1 degrees off, MPJPE 100 mm, PA-MPJPE 59 mm, PCK@150 0.85 (MediaPipe on the 320x240 walk)
+    assert up_error < 8
+    assert m["mpjpe_mm"] < 125 and m["pa_mpjpe_mm"] < 75 and m["pck150"] > 0.75, m

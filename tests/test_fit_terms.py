@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from monocap.evaluate.metrics3d import joint_metrics, procrustes_align
+from monocap.evaluate.metrics3d import hip_indices, joint_metrics, procrustes_align
 from monocap.fit.energy import (
     acceleration,
     body_size,
@@ -210,24 +210,33 @@ def test_choose_ridge_prefers_the_ridge_that_generalizes():
 
 
 def test_joint_metrics_known_values_and_invariances():
+    """Hand-computed cases of the peers' protocol: the root is the hips' midpoint (joints 1 and 2 here), every
+    joint counts (no extra root joint with zero error), acceleration error in m/s^2."""
     rng = np.random.default_rng(0)
-    gt = rng.normal(size=(4, 10, 3))
+    gt = rng.normal(size=(5, 10, 3))
+    hips = (1, 2)
     shifted = gt + np.array([0.0, 0.0, 0.1])  # a rigid shift: root-aligned metrics unchanged
-    m = joint_metrics(shifted, gt)
+    m = joint_metrics(shifted, gt, hips, 30.0)
     assert m["mpjpe_mm"] == pytest.approx(0.0, abs=1e-9) and m["pck150"] == 1.0
+    assert m["accel_error_ms2"] == pytest.approx(0.0, abs=1e-9)
     pred = gt.copy()
-    pred[:, 1:] += np.array([0.05, 0.0, 0.0])  # every non-root joint 50 mm off
-    m = joint_metrics(pred, gt)
-    assert m["mpjpe_mm"] == pytest.approx(50 * 9 / 10)
+    pred[:, 3:] += np.array([0.05, 0.0, 0.0])  # 7 of 10 joints 50 mm off, the hips (the root) and joint 0 not
+    assert joint_metrics(pred, gt, hips, 30.0)["mpjpe_mm"] == pytest.approx(50 * 7 / 10)
+    hip_mid = gt.copy()
+    hip_mid[:, [1, 2]] += 0.04  # the hips move: every other joint is 40*sqrt(3) mm off about the new root
+    assert joint_metrics(hip_mid, gt, hips, 30.0)["mpjpe_mm"] == pytest.approx(40 * np.sqrt(3) * 8 / 10)
+    bump = gt.copy()
+    bump[2, 5] += [0.0, 0.01, 0.0]  # one joint 1 cm off in frame 2: second differences 0.01, -0.02, 0.01 m
+    assert joint_metrics(bump, gt, hips, 30.0)["accel_error_ms2"] == pytest.approx(0.04 / (3 * 10) * 30**2)
     theta = 0.7
     rot = np.array([[np.cos(theta), -np.sin(theta), 0], [np.sin(theta), np.cos(theta), 0], [0, 0, 1]])
     similar = 1.7 * gt @ rot.T + 3.0
-    assert joint_metrics(similar, gt)["pa_mpjpe_mm"] == pytest.approx(0.0, abs=1e-6)
+    assert joint_metrics(similar, gt, hips, 30.0)["pa_mpjpe_mm"] == pytest.approx(0.0, abs=1e-6)
     np.testing.assert_allclose(procrustes_align(similar, gt), gt, atol=1e-9)
 
 
 def test_fitter_lands_on_a_synthetic_person(smoke, anny_body):
-    """An accuracy floor for the work-in-progress fitter: exact 2D keypoints of the smoke walk, both modes."""
+    """An accuracy floor for the fitter: exact 2D keypoints of the smoke walk, both modes, 10 iterations a stage."""
     from monocap.fit.temporal import FitConfig, fit_sequence
     from monocap.types import Detections
 
@@ -242,8 +251,9 @@ def test_fitter_lands_on_a_synthetic_person(smoke, anny_body):
         with torch.no_grad():
             out = anny_body(torch.as_tensor(r.pose, dtype=torch.float32), torch.as_tensor(r.shape, dtype=torch.float32),
                             torch.as_tensor(r.translation, dtype=torch.float32))  # fmt: skip
-        m = joint_metrics(out.joints.double().numpy(), gt_joints)
-        assert m["pa_mpjpe_mm"] < 150 and m["pck150"] > 0.4, m
+        m = joint_metrics(out.joints.double().numpy(), gt_joints, hip_indices(anny_body.joint_names), 30.0)
+        # measured: MPJPE 74 / 79 mm, PA-MPJPE 47 / 46 mm, PCK@150 0.94 / 0.94 (per-frame / temporal)
+        assert m["mpjpe_mm"] < 95 and m["pa_mpjpe_mm"] < 60 and m["pck150"] > 0.88, m
         px = project(out.keypoints, torch.as_tensor(gt["K"], dtype=torch.float32)).numpy() - keypoints[..., :2]
         assert np.median(np.linalg.norm(px, axis=-1)[keypoints[..., 2] > 0]) < 5.0
 
@@ -291,7 +301,7 @@ def test_fit_recovers_a_known_motion_from_exact_2d(anny_body):
         with torch.no_grad():
             fit = anny_body(torch.as_tensor(r.pose, dtype=torch.float32), torch.as_tensor(r.shape, dtype=torch.float32),
                             torch.as_tensor(r.translation, dtype=torch.float32))  # fmt: skip
-        m = joint_metrics(fit.joints.double().numpy(), joints_cam)
+        m = joint_metrics(fit.joints.double().numpy(), joints_cam, hip_indices(anny_body.joint_names), 30.0)
         assert m["mpjpe_mm"] < 45 and m["pa_mpjpe_mm"] < 40 and m["pck150"] > 0.93, (temporal, m)
         px = project(fit.keypoints, torch.as_tensor(K, dtype=torch.float32)).numpy() - uv
         assert np.linalg.norm(px, axis=-1).mean() < 2.5
@@ -317,7 +327,7 @@ def test_a_true_depth_cue_turns_the_limbs_the_right_way(anny_body):
         with torch.no_grad():
             fit = anny_body(torch.as_tensor(r.pose, dtype=torch.float32), torch.as_tensor(r.shape, dtype=torch.float32),
                             torch.as_tensor(r.translation, dtype=torch.float32))  # fmt: skip
-        m = joint_metrics(fit.joints.double().numpy(), joints_cam)
+        m = joint_metrics(fit.joints.double().numpy(), joints_cam, hip_indices(anny_body.joint_names), 30.0)
         assert "depth_cue" in r.terms and m["mpjpe_mm"] < 15 and m["pa_mpjpe_mm"] < 11, (temporal, m)
     with pytest.raises(ShapeError, match="keypoints3d"):
         fit_sequence(keypoints, K, anny_body, prior, FitConfig(progress=False), cue[:-1])
@@ -352,3 +362,19 @@ def test_torso_length_sets_the_robust_scale():
     kp[:, COCO23_NAMES.index("left_hip"), 2] = 0
     with pytest.raises(FitError, match="no frame has the four torso keypoints"):
         torso_length(kp)
+
+
+def test_train_prior_end_to_end_reproduces_the_shipped_prior(train_clips, tmp_path, capsys):
+    """`monocap train-prior` on the clone's train clips (retarget, mirror, leave-one-clip-out ridge, EM) gives the
+    prior the package ships, to rounding; without the clips it names the missing files and writes nothing."""
+    from monocap.cli import main
+
+    out = tmp_path / "prior.npz"
+    assert main(["train-prior", "--clips", str(train_clips), "--out", str(out)]) == 0
+    assert "ridge 0.03" in capsys.readouterr().out
+    trained, shipped = GMMPrior.load(out), GMMPrior.load(default_prior_path("anny"))
+    assert trained.source == shipped.source and trained.joint_names == shipped.joint_names
+    for field in ("weights", "means", "precisions", "log_normalizers"):
+        np.testing.assert_allclose(getattr(trained, field), getattr(shipped, field), rtol=1e-5, atol=1e-6)
+    assert main(["train-prior", "--clips", str(tmp_path), "--out", str(tmp_path / "none.npz")]) == 1
+    assert "01_01.bvh" in capsys.readouterr().err and not (tmp_path / "none.npz").exists()

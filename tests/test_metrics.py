@@ -4,12 +4,13 @@ import pytest
 from monocap.errors import ShapeError, ValueRangeError
 from monocap.evaluate.image import mask_iou, out_of_mask_rate, psnr_db, ssim
 from monocap.evaluate.world import (
-    ate_rmse_m,
-    foot_skating_ratio,
+    accel_ms2,
+    ate_m,
     foot_sliding_mm,
-    ground_penetration_mm,
     jitter_10ms3,
     rte_percent,
+    skating_ratio,
+    toe_penetration_mm,
     umeyama,
     w_mpjpe,
 )
@@ -34,21 +35,62 @@ def test_jitter_of_a_known_cubic():
     assert jitter_10ms3(x, fps) == pytest.approx(0.6)
 
 
-def test_foot_skating_and_sliding_and_penetration():
-    fps = 10.0
-    feet = np.zeros((11, 1, 3))
-    feet[:, 0, 0] = np.linspace(0, 0.5, 11)  # 0.5 m/s on the ground: skating in every frame
-    assert foot_skating_ratio(feet, fps) == 1.0
-    lifted = feet.copy()
-    lifted[..., 1] = 0.3
-    assert foot_skating_ratio(lifted, fps) == 0.0
-    still = np.zeros((11, 1, 3))
-    assert foot_sliding_mm(feet, still, fps) == pytest.approx(50.0)  # 5 cm per frame during contact
-    points = np.zeros((3, 2, 3))
-    points[1, 0, 1] = -0.02
-    points[2, 1, 1] = -0.04
-    assert ground_penetration_mm(points) == pytest.approx(30.0)
-    assert ground_penetration_mm(np.abs(points)) == 0.0
+def test_acceleration_of_a_known_parabola():
+    fps = 30.0
+    time = np.arange(12) / fps
+    x = np.zeros((12, 2, 3))
+    x[:, :, 1] = 0.5 * 2.0 * time[:, None] ** 2  # 2 m/s^2 along y, both joints
+    assert accel_ms2(x, fps) == pytest.approx(2.0)
+    assert np.isnan(accel_ms2(x[:2], fps))
+
+
+def test_skating_ratio_follows_rohm_rule():
+    """002's Skat: a frame counts when both feet skate; a foot skates when its ankle and toe both move faster than
+    0.1 m/s horizontally, the ankle under 15 cm and the toe under 10 cm."""
+    fps, t = 10.0, 11
+    ankles, toes = np.zeros((t, 2, 3)), np.zeros((t, 2, 3))
+    ankles[..., 1], toes[..., 1] = 0.08, 0.03
+    ankles[..., 0] = toes[..., 0] = np.linspace(0, 0.5, t)[:, None]  # 0.5 m/s: both feet skate in all 10 frames
+    assert skating_ratio(ankles, toes, fps) == 1.0
+    half = ankles.copy(), toes.copy()
+    for x in half:
+        x[6:, 1, 0] = x[5, 1, 0]  # the right foot stops after frame 5: frames 1-5 of 10 have both skating
+    assert skating_ratio(*half, fps) == pytest.approx(0.5)
+    high = ankles.copy()
+    high[:, 0, 1] = 0.16  # the left ankle over 15 cm: that foot never skates, so no frame counts
+    assert skating_ratio(high, toes, fps) == 0.0
+    toe_high = toes.copy()
+    toe_high[:, 1, 1] = 0.11  # a toe over 10 cm
+    assert skating_ratio(ankles, toe_high, fps) == 0.0
+    slow = ankles.copy()
+    slow[..., 0] = np.linspace(0, 0.05, t)[:, None]  # ankles at 0.05 m/s: under the threshold
+    assert skating_ratio(slow, toes, fps) == 0.0
+    vertical = ankles.copy(), toes.copy()
+    for x in vertical:
+        x[..., 0] = 0.0
+        x[1::2, :, 1] += 0.05  # up and down 5 cm a frame (0.5 m/s), under both heights: not horizontal, no skating
+    assert skating_ratio(*vertical, fps) == 0.0
+
+
+def test_foot_sliding_follows_wham():
+    """Contact where the true point moves under 1 cm in a frame (in 3D, at any height); the predicted point's 3D
+    displacement over those point-frames, mm."""
+    t = 6
+    gt = np.zeros((t, 4, 3))
+    gt[..., 1] = 0.3  # no height test: a still point 30 cm up is in contact
+    gt[:, 0, 0] = np.arange(t) * 0.02  # point 0 moves 2 cm per frame: never in contact
+    pred = np.zeros((t, 4, 3))
+    pred[:, :, 0] = np.arange(t)[:, None] * 0.003
+    pred[:, :, 2] = np.arange(t)[:, None] * 0.004  # 5 mm per frame, in 3D
+    pred[:, 0, 0] = np.arange(t) * 0.1  # point 0's 100 mm per frame does not count
+    assert foot_sliding_mm(pred, gt) == pytest.approx(5.0)
+    assert np.isnan(foot_sliding_mm(pred, gt + np.arange(t)[:, None, None] * [0.02, 0, 0]))  # no contact
+
+
+def test_toe_penetration_follows_rohm():
+    toes = np.array([[[0, 0.01, 0], [0, 0.0, 0]], [[0, -0.02, 0], [0, 0, 0]], [[0, -0.01, 0], [0, -0.03, 0]]])
+    assert toe_penetration_mm(toes) == pytest.approx((0.02 + 0.01 + 0.03) / 6 * 1000)  # over every frame and toe
+    assert toe_penetration_mm(np.abs(toes)) == 0.0
 
 
 def test_world_mpjpe_alignments():
@@ -62,12 +104,17 @@ def test_world_mpjpe_alignments():
 
 
 def test_rte_and_ate():
-    path = np.c_[np.linspace(0, 10, 50), np.zeros(50), np.zeros(50)]
-    assert rte_percent(0.5 * path @ _rot(0.3).T + 7, path) == pytest.approx(0.0, abs=1e-9)
+    """RTE aligns rigidly (no scale, as WHAM / GVHMR / TRAM): a rigid move costs nothing, a change of scale does."""
+    x = np.linspace(0, 10, 50)
+    path = np.c_[x, np.zeros(50), np.zeros(50)]
+    assert rte_percent(path @ _rot(0.3).T + 7, path) == pytest.approx(0.0, abs=1e-9)
+    # half the size: the best rigid fit centres it, leaving |0.5 (x - 5)| per frame, over a 10 m path
+    assert rte_percent(0.5 * path @ _rot(0.3).T + 7, path) == pytest.approx(100 * np.abs(0.5 * (x - 5)).mean() / 10)
     bent = path.copy()
     bent[25:, 2] = 1.0
     assert rte_percent(bent, path) > 0
-    assert ate_rmse_m(path + np.array([0, 0, 1.0]), path, with_scale=False) == pytest.approx(0.0, abs=1e-9)
+    ate = ate_m(path + np.array([0, 0, 1.0]), path, with_scale=False)
+    assert ate["rmse"] == pytest.approx(0.0, abs=1e-9) and ate["mean"] == pytest.approx(0.0, abs=1e-9)
 
 
 def test_ate_agrees_with_evo():
@@ -89,10 +136,12 @@ def test_ate_agrees_with_evo():
         b.align(a, correct_scale=with_scale)
         ape = metrics.APE(metrics.PoseRelation.translation_part)
         ape.process_data((a, b))
-        return ape.get_statistic(metrics.StatisticsType.rmse)
+        return {k: ape.get_statistic(getattr(metrics.StatisticsType, k)) for k in ("rmse", "mean")}
 
     for with_scale in (True, False):
-        assert ate_rmse_m(pred, gt, with_scale) == pytest.approx(evo_ate(with_scale), rel=1e-9)
+        ours, evo = ate_m(pred, gt, with_scale), evo_ate(with_scale)
+        assert ours["rmse"] == pytest.approx(evo["rmse"], rel=1e-9)
+        assert ours["mean"] == pytest.approx(evo["mean"], rel=1e-9) and ours["mean"] < ours["rmse"]
 
 
 def test_mask_metrics_exclude_occluded_pixels():
@@ -101,11 +150,23 @@ def test_mask_metrics_exclude_occluded_pixels():
     pred = np.zeros_like(gt)
     pred[0, 1:3] = True  # 4 inside, 4 outside
     assert mask_iou(pred, gt) == pytest.approx(4 / 12)
-    assert out_of_mask_rate(pred, gt) == pytest.approx(0.5)
+    assert out_of_mask_rate(pred, gt) == pytest.approx(4 / 8)
     occluded = np.zeros_like(gt)
     occluded[0, 2] = True  # the predicted pixels outside the mask are hidden by the scene: not counted
     assert out_of_mask_rate(pred, gt, occluded) == 0.0
     assert mask_iou(pred, gt, occluded) == pytest.approx(4 / 8)
+
+
+def test_out_of_mask_rate_is_relative_to_the_mask_per_frame():
+    """002's OMR: |P \\ G| / |G| in each frame, averaged over frames (not pooled, not over |P|)."""
+    gt = np.zeros((3, 4, 4), bool)
+    gt[0, :2] = True  # 8 pixels
+    gt[1, 0] = True  # 4 pixels
+    pred = np.zeros_like(gt)
+    pred[0, 1, 0] = pred[0, 2, :3] = True  # 1 inside, 3 outside: 3 / 8
+    pred[1, 3, :2] = True  # 2 outside: 2 / 4
+    pred[2, 0, 0] = True  # no ground truth in frame 2: not counted
+    assert out_of_mask_rate(pred, gt) == pytest.approx((3 / 8 + 2 / 4) / 2)
 
 
 def test_psnr_and_ssim_agree_with_scikit_image():
@@ -157,7 +218,7 @@ def test_eval_command_on_perfect_and_perturbed_motions(smoke, tmp_path, capsys):
     motion(gt["joints_world"] + noise, gt["joints_cam"] + noise).save(tmp_path / "noisy")
     assert main(["eval", str(tmp_path / "noisy.npz"), str(seq), "--out", str(tmp_path / "n.json")]) == 0
     n = json.loads((tmp_path / "n.json").read_text())
-    assert 20 < n["mpjpe_mm"] < 60 and n["accel_error_mm"] > 10 and n["jitter_10ms3"] > m["jitter_10ms3"]
+    assert 20 < n["mpjpe_mm"] < 60 and n["accel_error_ms2"] > 10 and n["jitter_10ms3"] > m["jitter_10ms3"]
     assert main(["eval", str(tmp_path / "noisy.npz"), str(tmp_path)]) == 1  # no gt.npz there
 
 
@@ -170,12 +231,47 @@ def test_bench_suite_runs_the_pipeline_and_reports(smoke, tmp_path, capsys):
     assert main(["bench", "--suite", "smoke", "--synth-dir", str(synth_dir), "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["input"] == "mediapipe" and set(report["sequences"]) == {"walk_static", "mocap_shake_pillar"}
-    for row in report["sequences"].values():
-        assert row["detect_seconds"] > 0 and row["fit_seconds"] > 0 and 0 < row["mpjpe_mm"] < 1000
-    assert "| **mean** |" in (tmp_path / "report.md").read_text()
+    assert report["failed"] == {}
+    # measured: MPJPE 98 / 215 mm, PA-MPJPE 57 / 165 mm (the 320x240 smoke clips; the second shaken and occluded)
+    bounds = {"walk_static": (130, 75), "mocap_shake_pillar": (280, 215)}
+    for name, row in report["sequences"].items():
+        assert row["detect_seconds"] > 0 and row["fit_seconds"] > 0
+        assert row["mpjpe_mm"] < bounds[name][0] and row["pa_mpjpe_mm"] < bounds[name][1], (name, row)
+    assert "| **mean** (2 of 2 scored) |" in (tmp_path / "report.md").read_text()
     args = ["bench", "suite", "--suite", "smoke", "--synth-dir", str(synth_dir), "--stages", "fit", "--source", "gt"]
     assert main([*args, "--out", str(tmp_path / "gt")]) == 0
-    assert json.loads((tmp_path / "gt" / "report.json").read_text())["input"] == "gt"
+    gt_report = json.loads((tmp_path / "gt" / "report.json").read_text())
+    assert gt_report["input"] == "gt"
+    walk = gt_report["sequences"]["walk_static"]  # from exact 2D: measured 67 / 40 mm, mask IoU 0.92
+    assert walk["mpjpe_mm"] < 85 and walk["pa_mpjpe_mm"] < 52 and walk["mask_iou"] > 0.88
+
+
+def test_bench_suite_counts_a_failed_detection(smoke, tmp_path, monkeypatch, capsys):
+    """A sequence where the detector finds nobody is reported as failed and counted as PCK 0, not left out."""
+    import json
+
+    import monocap.detect.mediapipe_pose as mp_pose
+    from monocap.cli import main
+
+    real = mp_pose.detect_video
+
+    def nobody_in_the_walk(video, *args, **kwargs):
+        if "walk_static" in str(video.source):
+            raise mp_pose.DetectionError("no person detected in any frame")
+        return real(video, *args, **kwargs)
+
+    monkeypatch.setattr(mp_pose, "detect_video", nobody_in_the_walk)
+    synth_dir = smoke[0].parent
+    args = ["bench", "--suite", "smoke", "--synth-dir", str(synth_dir), "--stages", "detect", "--out", str(tmp_path)]
+    assert main(args) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert list(report["failed"]) == ["walk_static"] and "no person" in report["failed"]["walk_static"]
+    pck = report["sequences"]["mocap_shake_pillar"]["pck_coco17"]
+    assert report["sequences"]["walk_static"]["pck_coco17"] == 0.0 and pck > 0.3
+    assert report["mean"]["pck_coco17"] == pytest.approx(pck / 2)
+    text = (tmp_path / "report.md").read_text()
+    assert "Failed: 1 of 2 sequences" in text and "(1 of 2 scored)" in text
+    assert "Failed: 1 of 2 sequences" in capsys.readouterr().out
 
 
 def test_mesh_metrics_of_the_true_mesh_and_of_a_shifted_one(smoke, anny_body):
@@ -231,12 +327,12 @@ def test_a_rigid_camera_motion_changes_mpjpe_but_not_pa_mpjpe_and_auc_known_valu
     theta = 0.2  # the same skeleton seen by a camera turned 0.2 rad and moved
     rot = np.array([[1, 0, 0], [0, np.cos(theta), -np.sin(theta)], [0, np.sin(theta), np.cos(theta)]])
     moved = gt @ rot.T + [0.3, -0.1, 0.5]
-    m = joint_metrics(moved, gt)
+    m = joint_metrics(moved, gt, (1, 2), 30.0)
     assert m["mpjpe_mm"] > 50 and m["pa_mpjpe_mm"] == pytest.approx(0.0, abs=1e-6)
     off = gt.copy()
-    off[:, 1:] += [0.0, 0.0, 0.0725]  # 72.5 mm: counted at thresholds 75..150 mm, i.e. 16 of 31
-    m = joint_metrics(off, gt)
-    assert m["auc"] == pytest.approx((1 / 12 * 15 + 16) / 31) and m["pck150"] == 1.0
+    off[:, 3:] += [0.0, 0.0, 0.0725]  # 72.5 mm: counted at thresholds 75..150 mm, i.e. 16 of 31
+    m = joint_metrics(off, gt, (1, 2), 30.0)
+    assert m["auc"] == pytest.approx((3 / 12 * 31 + 9 / 12 * 16) / 31) and m["pck150"] == 1.0
 
 
 def _keypoints(rng, t=40, k=5):
@@ -299,3 +395,29 @@ def test_fit_bench_oracle_sources_split_mediapipe_from_the_truth(tmp_path):
     err_slow = np.abs(slow.keypoints[..., :2] - exact[..., :2] - [2.0, 1.0]).mean()
     assert err_slow < 0.45 * err_raw  # the jitter is mostly gone, the constant error stays
     assert np.array_equal(slow.keypoints[3, 4, :2], detected[3, 4, :2])  # unreported: left as detected
+
+
+def test_bench_fit_on_the_smoke_suite_temporal_beats_per_frame_on_noisy_2d(smoke):
+    """The fit benchmark end to end (the README's fit tables come from it), and the claim it measures: on
+    simulated-noisy 2D the temporal fit beats the per-frame baseline in MPJPE, PA-MPJPE and acceleration."""
+    from monocap.evaluate.fit_bench import benchmark_fitting
+
+    report = benchmark_fitting("smoke", 0, smoke[0].parent, ("noisy",), stage_iterations=20)
+    per_frame, temporal = report["mean"]["noisy/per_frame"], report["mean"]["noisy/temporal"]
+    assert set(report["sequences"]) == {
+        f"{n}/noisy/{m}" for n in smoke[1]["sequences"] for m in ("per_frame", "temporal")
+    }
+    assert temporal["mpjpe_mm"] < per_frame["mpjpe_mm"] and temporal["pa_mpjpe_mm"] < per_frame["pa_mpjpe_mm"]
+    assert temporal["accel_error_ms2"] < per_frame["accel_error_ms2"] / 3
+    assert 0 < report["fast_error_share"]["noisy"] <= 1
+
+
+def test_bench_detect_on_the_smoke_suite(smoke):
+    from monocap.evaluate.detect_bench import benchmark_detection
+
+    report = benchmark_detection("smoke", 0, smoke[0].parent, False, None, 10)
+    mediapipe, simulated = report["results"]["mediapipe"]["mean"], report["results"]["simulated_noise"]["mean"]
+    assert set(report["results"]["mediapipe"]["sequences"]) == set(smoke[1]["sequences"])
+    assert mediapipe["pck_coco17"] > 0.5 and mediapipe["detected"] > 0.8 and simulated["pck"] > 0.8
+    speed = report["speed_including_decode"]
+    assert speed["frames"] == 10 and speed["video"].endswith("taiji.mp4") and speed["frames_per_second"] > 1

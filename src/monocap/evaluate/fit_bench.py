@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from monocap.evaluate.keypoints2d import fast_error_share, slow_error
-from monocap.evaluate.metrics3d import joint_metrics
+from monocap.evaluate.metrics3d import hip_indices, joint_metrics
 from monocap.types import Detections
 
 #: Sources whose 2D keypoints are the exact ones: no 2D error to split (``fast_error_share``).
@@ -74,6 +74,7 @@ def benchmark_fitting(
     body = load_body_model("anny")
     prior = GMMPrior.load(default_prior_path("anny"))
     iterations = stage_iterations or FitConfig.stage_iterations
+    hips = hip_indices(body.joint_names)
     rows: dict[str, dict] = {}
     shares: dict[str, list[float]] = {}
     for name in info["sequences"]:
@@ -96,7 +97,7 @@ def benchmark_fitting(
                         torch.as_tensor(r.shape, dtype=body.dtype),
                         torch.as_tensor(r.translation, dtype=body.dtype),
                     )
-                m = joint_metrics(out.joints.double().numpy(), gt_joints)
+                m = joint_metrics(out.joints.double().numpy(), gt_joints, hips, float(gt["fps"]))
                 m["frames_per_second"] = len(keypoints) / r.seconds
                 rows[f"{name}/{source}/{'temporal' if temporal else 'per_frame'}"] = m
     means = {}

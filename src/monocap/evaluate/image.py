@@ -5,7 +5,9 @@ occlusion mask) are excluded from both the prediction and the ground truth befor
 a rendered body covering an occluded region is neither rewarded nor punished.
 
 - ``mask_iou``: mean over frames (with a non-empty ground truth) of |P & G| / |P | G|;
-- ``out_of_mask_rate``: fraction of predicted person pixels that fall outside the ground-truth mask;
+- ``out_of_mask_rate``: 002's OMR: per frame, the predicted person pixels outside the ground-truth mask
+  relative to the size of the ground-truth mask, |P \\ G| / |G|, averaged over the frames with a non-empty
+  ground truth (so it can exceed 1);
 - ``psnr_db``: 10 log10(peak^2 / MSE); ``ssim``: Wang et al.'s structural similarity (Gaussian window,
   sigma 1.5, as scikit-image with ``gaussian_weights=True``), averaged over channels.
 """
@@ -28,8 +30,8 @@ def mask_iou(pred: np.ndarray, gt: np.ndarray, occluded: np.ndarray | None = Non
 
 def out_of_mask_rate(pred: np.ndarray, gt: np.ndarray, occluded: np.ndarray | None = None) -> float:
     pred, gt = _exclude(pred.astype(bool), gt.astype(bool), occluded)
-    total = pred.sum()
-    return float((pred & ~gt).sum() / total) if total else float("nan")
+    rates = [(p & ~g).sum() / g.sum() for p, g in zip(pred, gt, strict=True) if g.any()]
+    return float(np.mean(rates)) if rates else float("nan")
 
 
 def psnr_db(pred: np.ndarray, gt: np.ndarray, peak: float = 1.0) -> float:

@@ -4,6 +4,10 @@ Stages: ``detect`` (MediaPipe on ``frames.mp4``; without it the fit uses the sui
 or, with ``--input gt``, ``detections_gt``) and ``fit`` (temporal fitting with the suite's true intrinsics,
 the mesh kept for PVE and the mask metrics).
 Writes ``report.json`` and ``report.md`` with per-sequence figures, means and the time of every stage.
+
+Failures count: a sequence in which the detector found nobody has no motion to score, so the means of the fit's
+figures are over the sequences that were fitted, and the report says how many failed and which (``failed``,
+also printed); a mask IoU of 0 is a 0, not a missing value.
 """
 
 import json
@@ -23,9 +27,11 @@ KEYS = (
     "pa_mpjpe_mm",
     "pck150",
     "auc",
-    "accel_error_mm",
+    "accel_error_ms2",
     "wa_mpjpe100_mm",
     "rte_percent",
+    "skating_ratio",
+    "foot_sliding_mm",
     "pve_mm",
     "mask_iou",
     "out_of_mask_rate",
@@ -45,6 +51,7 @@ def benchmark_pipeline(suite: str, seed: int, synth_dir: Path, stages: tuple[str
     model = load_body_model("anny") if "fit" in stages else None
     prior = GMMPrior.load(default_prior_path("anny")) if "fit" in stages else None
     rows = {}
+    failed: dict[str, str] = {}
     for name in info["sequences"]:
         seq = folder / name
         gt = np.load(seq / "gt.npz")
@@ -53,15 +60,19 @@ def benchmark_pipeline(suite: str, seed: int, synth_dir: Path, stages: tuple[str
             t0 = time.perf_counter()
             try:
                 det = detect_video(open_video(seq / "frames.mp4"), progress=False)
-            except DetectionError:
+            except DetectionError as err:
                 det = None
+                failed[name] = f"detection: {err}"
+                row["pck_coco17"] = 0.0  # nobody found: no keypoint within the threshold (as bench detect counts)
             row["detect_seconds"] = time.perf_counter() - t0
             if det is not None:
                 r = compare_keypoints(
                     det.keypoints, gt["keypoints2d"], det.masks, np.load(seq / "masks.npz")["visible"]
                 )
                 row.update(
-                    pck_coco17=r.pck_coco17, mean_error_px=r.mean_error_px, detect_mask_iou=r.mask_iou or float("nan")
+                    pck_coco17=r.pck_coco17,
+                    mean_error_px=r.mean_error_px,
+                    detect_mask_iou=float("nan") if r.mask_iou is None else r.mask_iou,
                 )
         else:
             det = Detections.load(seq / f"detections_{source}")
@@ -81,6 +92,7 @@ def benchmark_pipeline(suite: str, seed: int, synth_dir: Path, stages: tuple[str
         "seed": seed,
         "stages": list(stages),
         "input": "mediapipe" if "detect" in stages else source,
+        "failed": failed,
         "mean": mean,
         "sequences": rows,
     }
@@ -89,7 +101,12 @@ def benchmark_pipeline(suite: str, seed: int, synth_dir: Path, stages: tuple[str
     shown = [k for k in (*KEYS, "detect_seconds", "fit_seconds", "eval_seconds") if k in keys]
     lines = [f"# monocap bench: suite {suite} (seed {seed}), stages {', '.join(stages)}, input {report['input']}", "",
              "| sequence | " + " | ".join(shown) + " |", "|---" * (len(shown) + 1) + "|"]  # fmt: skip
-    for name, r in [*rows.items(), ("**mean**", mean)]:
+    done = len(rows) - len(failed)
+    for name, r in [*rows.items(), (f"**mean** ({done} of {len(rows)} scored)", mean)]:
         lines.append(f"| {name} | " + " | ".join(f"{r.get(k, float('nan')):.3g}" for k in shown) + " |")
+    lines += [
+        "",
+        f"Failed: {len(failed)} of {len(rows)} sequences" + "".join(f"\n- {n}: {why}" for n, why in failed.items()),
+    ]
     (out / "report.md").write_text("\n".join(lines) + "\n")
     return report

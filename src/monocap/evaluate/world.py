@@ -1,19 +1,25 @@
-"""World-frame motion and camera metrics (metres in; the unit of each result is in its name).
+"""World-frame motion and camera metrics (metres in; the unit of each result is in its name), each following a
+named peer's protocol (the README's metric table gives the peer's function).
 
 Conventions: world frame +Y up, ground plane y = 0 unless given; positions (T, J, 3); fps frames per second.
 
-- ``jitter_10ms3``: mean norm of the third difference x fps^3, in units of 10 m/s^3 (as WHAM / GVHMR report);
-- ``foot_skating_ratio``: fraction of frames where a foot is within 10 cm of the ground while moving faster
-  than 10 cm/s horizontally (002's definition), over the given foot joints;
-- ``foot_sliding_mm``: mean horizontal displacement per frame of a foot during its ground-truth contacts
-  (contact: ground-truth foot height under 5 cm and speed under 20 cm/s), GVHMR-style, in millimetres;
-- ``ground_penetration_mm``: mean depth below the ground of the lowest foot point, over frames where it is
-  below, in millimetres (0 when never below);
-- ``w_mpjpe100_mm`` / ``wa_mpjpe100_mm``: 100-frame chunks; the prediction is aligned to the ground truth by
-  the similarity transform fitted on the chunk's first two frames (W) or on the whole chunk (WA);
-- ``rte_percent``: root (pelvis) trajectory error after a rigid + scale alignment of the whole trajectory,
-  as a percentage of the ground-truth path length;
-- ``ate_rmse_m``: camera positions' RMSE after Umeyama alignment, with or without scale.
+- ``jitter_10ms3``: mean norm of the third difference x fps^3, in units of 10 m/s^3 (WHAM / GVHMR);
+- ``accel_ms2``: mean norm of the joints' second difference x fps^2, m/s^2 (002's ``Acc``, a motion-quality
+  figure needing no ground truth);
+- ``skating_ratio``: 002's ``Skat`` as RoHM's evaluation computes it: a foot skates in a frame when its ankle and
+  its toe both move faster than 0.1 m/s horizontally with the ankle under 15 cm and the toe under 10 cm; a frame
+  counts when both feet skate;
+- ``foot_sliding_mm``: WHAM's / GVHMR's: over four foot points (heel and toe of each foot), contact where the
+  ground-truth point moves less than 1 cm in a frame (no height test); the mean 3D displacement of the
+  predicted point over those frames, mm;
+- ``toe_penetration_mm``: 002's ``Dist`` (RoHM's): the toe joints' depth below the ground, max(0, -y), averaged
+  over every frame and toe, mm;
+- ``w_mpjpe`` (W-MPJPE100 / WA-MPJPE100): 100-frame chunks; the prediction is aligned to the ground truth by the
+  similarity fitted on the chunk's first two frames (W) or on the whole chunk (WA) (WHAM / GVHMR);
+- ``rte_percent``: WHAM's / GVHMR's / TRAM's RTE: the root path rigidly aligned (rotation and translation, no
+  scale) to the ground truth's, the mean per-frame error over the ground-truth path length, in %;
+- ``ate_m``: camera positions after Umeyama alignment, with or without scale: RMSE (as ODHSR reports) and mean
+  (evo's ``mean``, as TRAM reports).
 """
 
 import numpy as np
@@ -46,34 +52,55 @@ def jitter_10ms3(x: np.ndarray, fps: float) -> float:
     return float(np.linalg.norm(j, axis=-1).mean() * fps**3 / 10)
 
 
-def foot_skating_ratio(feet: np.ndarray, fps: float, height: float = 0.10, speed: float = 0.10) -> float:
-    """(T, F, 3) foot positions (world, y up, ground y = 0) -> fraction of (frame, foot) pairs that are near
-    the ground and sliding: y < ``height`` m and horizontal speed > ``speed`` m/s."""
-    if len(feet) < 2:
+def accel_ms2(x: np.ndarray, fps: float) -> float:
+    """(T, J, 3) positions -> mean |second difference| * fps^2 over frames and joints, m/s^2 (002's Acc)."""
+    if len(x) < 3:
         return float("nan")
-    v = np.linalg.norm(np.diff(feet[..., [0, 2]], axis=0), axis=-1) * fps
-    near = feet[1:, :, 1] < height
-    return float((near & (v > speed)).mean())
+    return float(np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=-1).mean() * fps**2)
 
 
-def foot_sliding_mm(
-    pred_feet: np.ndarray, gt_feet: np.ndarray, fps: float, height: float = 0.05, speed: float = 0.2
+def skating_ratio(
+    ankles: np.ndarray,
+    toes: np.ndarray,
+    fps: float,
+    speed: float = 0.1,
+    ankle_height: float = 0.15,
+    toe_height: float = 0.10,
 ) -> float:
-    """Mean horizontal displacement (mm / frame) of predicted feet over ground-truth contact frames."""
-    if len(gt_feet) < 2:
+    """002's skating ratio (RoHM's rule). ankles, toes: (T, 2, 3) world positions of the left and right foot's
+    ankle and toe joints (ground y = 0). A foot skates in frame t (1 <= t < T) when its ankle and toe both moved
+    faster than ``speed`` m/s horizontally from frame t-1, the ankle is under ``ankle_height`` m and the toe under
+    ``toe_height`` m at frame t; returns the fraction of those T-1 frames in which both feet skate."""
+    if len(ankles) < 2:
         return float("nan")
-    gt_v = np.linalg.norm(np.diff(gt_feet, axis=0), axis=-1) * fps
-    contact = (gt_feet[1:, :, 1] < height) & (gt_v < speed)
-    disp = np.linalg.norm(np.diff(pred_feet[..., [0, 2]], axis=0), axis=-1)
+
+    def horizontal_speed(x):
+        return np.linalg.norm(np.diff(x[..., [0, 2]], axis=0), axis=-1) * fps  # (T-1, 2)
+
+    skate = (
+        (horizontal_speed(ankles) > speed)
+        & (horizontal_speed(toes) > speed)
+        & (ankles[1:, :, 1] < ankle_height)
+        & (toes[1:, :, 1] < toe_height)
+    )
+    return float(skate.all(axis=1).mean())
+
+
+def foot_sliding_mm(pred_points: np.ndarray, gt_points: np.ndarray, threshold: float = 0.01) -> float:
+    """WHAM's / GVHMR's foot sliding. (T, P, 3) foot points (their four: heel and toe of each foot): contact where
+    the ground-truth point moved less than ``threshold`` m since the previous frame; the mean 3D displacement of
+    the predicted point over those point-frames, mm (NaN without contact)."""
+    if len(gt_points) < 2:
+        return float("nan")
+    contact = np.linalg.norm(np.diff(gt_points, axis=0), axis=-1) < threshold
+    disp = np.linalg.norm(np.diff(pred_points, axis=0), axis=-1)
     return float(disp[contact].mean() * 1000) if contact.any() else float("nan")
 
 
-def ground_penetration_mm(points: np.ndarray) -> float:
-    """(T, P, 3) foot points (world, ground y = 0) -> mean depth below ground of each frame's lowest point,
-    over the frames where it is below; 0 when never below."""
-    lowest = points[..., 1].min(axis=1)
-    below = lowest < 0
-    return float(-lowest[below].mean() * 1000) if below.any() else 0.0
+def toe_penetration_mm(toes: np.ndarray) -> float:
+    """002's Dist (RoHM's): (T, F, 3) toe joints (world, ground y = 0) -> mean of max(0, -y) over every frame and
+    toe, mm."""
+    return float(np.maximum(0.0, -toes[..., 1]).mean() * 1000)
 
 
 def w_mpjpe(pred: np.ndarray, gt: np.ndarray, chunk: int = 100, whole_chunk: bool = False) -> float:
@@ -89,14 +116,17 @@ def w_mpjpe(pred: np.ndarray, gt: np.ndarray, chunk: int = 100, whole_chunk: boo
 
 
 def rte_percent(pred_root: np.ndarray, gt_root: np.ndarray) -> float:
-    """(T, 3) root paths -> mean error after rigid + scale alignment, in % of the ground-truth path length."""
-    s, r, t = umeyama(pred_root, gt_root)
+    """(T, 3) root paths -> WHAM's RTE: mean error after a rigid alignment (no scale) of the whole path, in % of
+    the ground-truth path length (NaN when the ground truth does not move)."""
+    s, r, t = umeyama(pred_root, gt_root, with_scale=False)
     err = np.linalg.norm(_apply(s, r, t, pred_root) - gt_root, axis=-1).mean()
     length = np.linalg.norm(np.diff(gt_root, axis=0), axis=-1).sum()
     return float(100 * err / length) if length > 0 else float("nan")
 
 
-def ate_rmse_m(pred_positions: np.ndarray, gt_positions: np.ndarray, with_scale: bool) -> float:
-    """(T, 3) camera centres -> RMSE (m) after Umeyama alignment, with or without scale."""
+def ate_m(pred_positions: np.ndarray, gt_positions: np.ndarray, with_scale: bool) -> dict[str, float]:
+    """(T, 3) camera centres -> {"rmse": ..., "mean": ...} of the position errors (m) after Umeyama alignment,
+    with or without scale (evo's ``rmse`` and ``mean`` of APE on translations)."""
     s, r, t = umeyama(pred_positions, gt_positions, with_scale)
-    return float(np.sqrt((np.linalg.norm(_apply(s, r, t, pred_positions) - gt_positions, axis=-1) ** 2).mean()))
+    err = np.linalg.norm(_apply(s, r, t, pred_positions) - gt_positions, axis=-1)
+    return {"rmse": float(np.sqrt((err**2).mean())), "mean": float(err.mean())}

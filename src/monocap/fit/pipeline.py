@@ -4,7 +4,7 @@ import numpy as np
 import torch
 
 from monocap.body.base import BodyModel
-from monocap.errors import MonocapError
+from monocap.errors import MonocapError, ValueRangeError
 from monocap.fit.ground import fit_ground_plane, world_from_ground
 from monocap.fit.temporal import FitConfig, fit_sequence, observed_frames
 from monocap.layout import COCO23_NAMES
@@ -18,16 +18,25 @@ def intrinsics_for(
     intrinsics: tuple[float, float, float, float] | None = None,
 ) -> np.ndarray:
     """K from ``--intrinsics FX FY CX CY``, else from a horizontal ``--fov`` in degrees, else the default
-    f = sqrt(W^2 + H^2) (about 47 degrees horizontally at 16:9, 53 at 4:3) with the principal point centred."""
+    f = sqrt(W^2 + H^2) (about 47 degrees horizontally at 16:9, 53 at 4:3) with the principal point centred.
+    Raises :class:`ValueRangeError` for non-finite values, non-positive focal lengths, or a principal point
+    outside the image (pixel centres at integer coordinates: 0 <= cx <= W - 1, 0 <= cy <= H - 1)."""
     width, height = image_size
     if intrinsics is not None:
-        fx, fy, cx, cy = intrinsics
+        fx, fy, cx, cy = (float(v) for v in intrinsics)
+        if not np.isfinite([fx, fy, cx, cy]).all():
+            raise ValueRangeError(f"--intrinsics: values must be finite, got {fx}, {fy}, {cx}, {cy}")
         if fx <= 0 or fy <= 0:
-            raise MonocapError(f"--intrinsics: focal lengths must be positive, got {fx}, {fy}")
+            raise ValueRangeError(f"--intrinsics: focal lengths must be positive, got {fx}, {fy}")
+        if not (0 <= cx <= width - 1 and 0 <= cy <= height - 1):
+            raise ValueRangeError(
+                f"--intrinsics: principal point ({cx}, {cy}) lies outside the {width}x{height} image "
+                f"(0..{width - 1}, 0..{height - 1})"
+            )
     else:
         if fov_deg is not None:
-            if not 1 < fov_deg < 179:
-                raise MonocapError(f"--fov must be between 1 and 179 degrees, got {fov_deg}")
+            if not 1 < fov_deg < 179:  # NaN fails this too
+                raise ValueRangeError(f"--fov must be between 1 and 179 degrees, got {fov_deg}")
             fx = fy = (width / 2) / np.tan(np.deg2rad(fov_deg) / 2)
         else:
             fx = fy = float(np.hypot(width, height))
