@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -378,3 +380,56 @@ def test_train_prior_end_to_end_reproduces_the_shipped_prior(train_clips, tmp_pa
         np.testing.assert_allclose(getattr(trained, field), getattr(shipped, field), rtol=1e-5, atol=1e-6)
     assert main(["train-prior", "--clips", str(tmp_path), "--out", str(tmp_path / "none.npz")]) == 1
     assert "01_01.bvh" in capsys.readouterr().err and not (tmp_path / "none.npz").exists()
+
+
+@pytest.mark.slow
+def test_a_long_clip_is_fitted_as_one(anny_body):
+    """A 700-frame walk solved in three overlapping windows (300 frames, 30 shared) against the same clip solved
+    in one window: one shape for the clip, joints close to the one-window fit, and no seam at the window
+    borders (the acceleration there is like anywhere else)."""
+    from monocap.fit.temporal import FitConfig, fit_sequence
+
+    keypoints, K, _, joints_cam, _ = _walk_seen_exactly(anny_body, frames=700)
+    prior = GMMPrior.load(default_prior_path("anny"))
+    config = FitConfig(progress=False)
+
+    def joints(r):
+        with torch.no_grad():
+            return anny_body(*(torch.as_tensor(x, dtype=torch.float32) for x in (r.pose, r.shape, r.translation)))
+
+    windowed = fit_sequence(keypoints, K, anny_body, prior, config)
+    whole = fit_sequence(keypoints, K, anny_body, prior, replace(config, window=700))
+    assert np.ptp(windowed.shape, axis=0).max() == 0 and np.ptp(whole.shape, axis=0).max() == 0
+    jw, jh = (joints(r).joints.double().numpy() for r in (windowed, whole))
+    difference = np.linalg.norm(jw - jh, axis=-1).mean() * 1000
+    shape_gap = np.abs(windowed.shape[0] - whole.shape[0]).max()
+    hips = hip_indices(anny_body.joint_names)
+    mw, mh = (joint_metrics(j, joints_cam, hips, 30.0) for j in (jw, jh))
+    accel = np.linalg.norm(jw[2:] - 2 * jw[1:-1] + jw[:-2], axis=-1).mean(-1)  # (T - 2,), frame t + 1
+    borders = np.zeros(len(accel), bool)
+    for start in (270, 540):  # the overlaps [270, 300) and [540, 570), with the frames on either side
+        borders[start - 6 : start + 36] = True
+    print("LONG", difference, shape_gap, mw, mh, accel[borders].max(), np.percentile(accel[~borders], 99))
+    assert difference < 30 and shape_gap < 0.05, (difference, shape_gap)
+    assert mw["mpjpe_mm"] < mh["mpjpe_mm"] + 5 and mw["pa_mpjpe_mm"] < mh["pa_mpjpe_mm"] + 5
+    assert accel[borders].max() < 1.5 * np.percentile(accel[~borders], 99)
+
+
+def test_crossfade_of_two_window_solutions_known_values():
+    """Across an overlap of N frames the solution moves from the previous window's to the next one's: frame i
+    takes (i + 1) / (N + 1) of the next, by slerp (the shortest arc) and linearly in the translation."""
+    from monocap.fit.temporal import crossfade
+    from monocap.geometry import slerp_rotvecs
+
+    n = 3
+    pose_a, pose_b = np.zeros((n, 2, 3)), np.zeros((n, 2, 3))
+    pose_b[:, 0, 2] = np.pi / 2  # joint 0 turns 90 degrees about z; joint 1 is the same in both
+    transl_a, transl_b = np.zeros((n, 3)), np.tile([0.4, 0.0, 0.0], (n, 1))
+    pose, transl = crossfade(pose_a, transl_a, pose_b, transl_b)
+    np.testing.assert_allclose(pose[:, 0, 2], np.pi / 2 * np.array([1, 2, 3]) / 4, atol=1e-12)
+    np.testing.assert_allclose(pose[:, 1], 0.0, atol=1e-12)
+    np.testing.assert_allclose(transl[:, 0], 0.4 * np.array([1, 2, 3]) / 4, atol=1e-12)
+    # slerp takes the shorter way: from +3 rad to -3 rad about z is 0.28 rad through pi, not 6 rad through 0
+    half = slerp_rotvecs(np.array([0, 0, 3.0]), np.array([0, 0, -3.0]), 0.5)
+    assert np.isclose(abs(half[2]), np.pi) and np.allclose(half[:2], 0)
+    np.testing.assert_allclose(slerp_rotvecs(pose_a, pose_b, 1.0), pose_b, atol=1e-12)

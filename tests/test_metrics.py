@@ -228,8 +228,10 @@ def test_bench_suite_runs_the_pipeline_and_reports(smoke, tmp_path, capsys):
     from monocap.cli import main
 
     synth_dir = smoke[0].parent
-    assert main(["bench", "--suite", "smoke", "--synth-dir", str(synth_dir), "--out", str(tmp_path)]) == 0
+    args = ["bench", "--suite", "smoke", "--synth-dir", str(synth_dir), "--intrinsics", "true"]
+    assert main([*args, "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "report.json").read_text())
+    assert report["intrinsics"] == "true" and set(report["focal_error_percent"].values()) == {0.0}
     assert report["input"] == "mediapipe" and set(report["sequences"]) == {"walk_static", "mocap_shake_pillar"}
     assert report["failed"] == {}
     # measured: MPJPE 98 / 215 mm, PA-MPJPE 57 / 165 mm (the 320x240 smoke clips; the second shaken and occluded)
@@ -241,9 +243,9 @@ def test_bench_suite_runs_the_pipeline_and_reports(smoke, tmp_path, capsys):
     args = ["bench", "suite", "--suite", "smoke", "--synth-dir", str(synth_dir), "--stages", "fit", "--source", "gt"]
     assert main([*args, "--out", str(tmp_path / "gt")]) == 0
     gt_report = json.loads((tmp_path / "gt" / "report.json").read_text())
-    assert gt_report["input"] == "gt"
-    walk = gt_report["sequences"]["walk_static"]  # from exact 2D: measured 67 / 40 mm, mask IoU 0.92
-    assert walk["mpjpe_mm"] < 85 and walk["pa_mpjpe_mm"] < 52 and walk["mask_iou"] > 0.88
+    assert gt_report["input"] == "gt" and gt_report["intrinsics"] == "guessed"
+    walk = gt_report["sequences"]["walk_static"]  # exact 2D, guessed focal: measured 75 / 42 mm, mask IoU 0.92
+    assert walk["mpjpe_mm"] < 95 and walk["pa_mpjpe_mm"] < 55 and walk["mask_iou"] > 0.88
 
 
 def test_bench_suite_counts_a_failed_detection(smoke, tmp_path, monkeypatch, capsys):
@@ -410,6 +412,11 @@ def test_bench_fit_on_the_smoke_suite_temporal_beats_per_frame_on_noisy_2d(smoke
     assert temporal["mpjpe_mm"] < per_frame["mpjpe_mm"] and temporal["pa_mpjpe_mm"] < per_frame["pa_mpjpe_mm"]
     assert temporal["accel_error_ms2"] < per_frame["accel_error_ms2"] / 3
     assert 0 < report["fast_error_share"]["noisy"] <= 1
+    # the main figure: the focal length a user's run guesses (sqrt(W^2 + H^2) = 400 px on these 320x240 clips)
+    assert report["intrinsics"] == "guessed" and set(report["focal_error_percent"]) == set(smoke[1]["sequences"])
+    for name, error in report["focal_error_percent"].items():
+        true_f = np.load(smoke[0] / name / "gt.npz")["K"][0, 0]
+        assert error == pytest.approx(100 * (400 / true_f - 1), abs=0.05)
 
 
 def test_bench_detect_on_the_smoke_suite(smoke):

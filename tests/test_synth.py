@@ -193,3 +193,33 @@ def test_people_look_dressed_and_differ(anny_body):
         assert np.allclose(p.colors[foot], p.colors[foot][0])  # shoes are one colour
     shirts = np.array([np.median(p.colors[~thigh & ~face & ~foot], axis=0) for p in people])
     assert np.ptp(shirts, axis=0).max() > 0.2
+
+
+def test_a_suite_of_an_older_noise_version_gets_its_noisy_detections_simulated_again(smoke, tmp_path):
+    """ensure_suite keeps the rendering and simulates only the noisy detections again, from each sequence's own
+    stream (the same as when rendered), when the simulated detector changed."""
+    import json
+    import shutil
+
+    from monocap.synth.sequence import NOISE_VERSION
+    from monocap.synth.suites import ensure_suite
+    from monocap.types import Detections
+
+    shutil.copytree(smoke[0], tmp_path / "smoke")
+    summary = tmp_path / "smoke" / "suite.json"
+    fresh = Detections.load(tmp_path / "smoke" / "walk_static" / "detections_noisy").keypoints
+    report = json.loads(summary.read_text())
+    assert report["noise_version"] == NOISE_VERSION
+    report["noise_version"] = NOISE_VERSION - 1
+    summary.write_text(json.dumps(report))
+    stale = Detections.load(tmp_path / "smoke" / "walk_static" / "detections_noisy")
+    Detections(np.zeros_like(fresh), stale.layout, stale.image_size, stale.fps, stale.frame_indices).save(
+        tmp_path / "smoke" / "walk_static" / "detections_noisy"
+    )
+    frames = (tmp_path / "smoke" / "walk_static" / "frames.mp4").stat().st_mtime_ns
+    assert ensure_suite("smoke", 0, tmp_path)["noise_version"] == NOISE_VERSION
+    np.testing.assert_array_equal(
+        Detections.load(tmp_path / "smoke" / "walk_static" / "detections_noisy").keypoints, fresh
+    )
+    assert (tmp_path / "smoke" / "walk_static" / "frames.mp4").stat().st_mtime_ns == frames  # not rendered again
+    assert json.loads(summary.read_text())["noise_version"] == NOISE_VERSION

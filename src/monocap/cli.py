@@ -372,33 +372,41 @@ def bench_fit(
     suite: Suite = "static",
     seed: int = 0,
     synth_dir: Path = Path("out/synth"),
-    sources: tuple[Literal["gt", "noisy", "mediapipe", "gt_cue", "mediapipe_slow"], ...] = ("gt", "noisy"),
+    sources: tuple[Literal["gt", "noisy", "noisy_flat", "mediapipe", "gt_cue", "mediapipe_slow"], ...] = (
+        "gt",
+        "noisy",
+    ),
     stage_iterations: int | None = None,
     no_lift: bool = False,
     no_depth_cue: bool = False,
+    intrinsics: Literal["guessed", "true"] = "guessed",
     out: Path | None = None,
 ) -> None:
     """Score the fitter on a synthetic suite: per-frame baseline against temporal fitting, from the suite's
     exact (gt) or simulated-noisy 2D detections, or MediaPipe's; prints JSON with MPJPE, PA-MPJPE, PCK@150 mm,
-    AUC, acceleration error (mm) and frames/s, and each source's share of 2D error a temporal filter removes.
+    AUC (about the hips' midpoint), acceleration error (m/s^2) and frames/s, and each source's share of 2D error
+    a temporal filter removes.
 
     Args:
         suite: Synthetic suite (rendered first if missing).
         seed: Suite seed.
         synth_dir: Where suites are (or get) rendered.
-        sources: Which detections to fit: gt (exact), noisy (simulated), mediapipe (MediaPipe on the rendered
-            frames, detected once and kept beside the sequence); to split MediaPipe's error (diagnostics built
+        sources: Which detections to fit: gt (exact), noisy (simulated), noisy_flat (simulated, every
+            confidence the same: an ablation), mediapipe (MediaPipe on the rendered frames, detected once and
+            kept beside the sequence); to split MediaPipe's error (diagnostics built
             from the ground truth): gt_cue (exact 2D with MediaPipe's 3D keypoints), mediapipe_slow
             (MediaPipe's 2D through an ideal 9-frame temporal filter: only its error constant over 9 frames).
         stage_iterations: L-BFGS iterations per stage, both modes (default: the fitter's own, 30).
         no_lift: Both modes start their limbs from the rest posture, without limb lifting (an ablation).
         no_depth_cue: Ignore MediaPipe's 3D keypoints (the fit's depth cue; an ablation).
+        intrinsics: guessed (the default focal length a user's run takes without --intrinsics: the main
+            figure) or true (the suite's camera).
         out: Also write the JSON report to this file.
     """
     from monocap.evaluate.fit_bench import benchmark_fitting
 
     report = benchmark_fitting(
-        suite, seed, synth_dir, tuple(sources), stage_iterations, lift=not no_lift, depth_cue=not no_depth_cue
+        suite, seed, synth_dir, tuple(sources), stage_iterations, not no_lift, not no_depth_cue, intrinsics
     )
     _print_json(report, out)
 
@@ -409,6 +417,7 @@ def bench_suite(
     synth_dir: Path = Path("out/synth"),
     stages: tuple[Literal["detect", "fit"], ...] = ("detect", "fit"),
     source: Literal["noisy", "gt"] = "noisy",
+    intrinsics: Literal["guessed", "true"] = "guessed",
     out: Path = Path("out/bench"),
 ) -> None:
     """Run the pipeline on a synthetic suite (rendered first if missing) and score it: 2D figures for the
@@ -421,11 +430,13 @@ def bench_suite(
         synth_dir: Where suites are (or get) rendered.
         stages: detect (MediaPipe on the rendered frames) and/or fit.
         source: Without the detect stage, which of the suite's detections the fit uses.
+        intrinsics: guessed (the default focal length a user's run takes without --intrinsics: the main
+            figure) or true (the suite's camera).
         out: Report folder.
     """
     from monocap.evaluate.pipeline_bench import benchmark_pipeline
 
-    report = benchmark_pipeline(suite, seed, synth_dir, tuple(stages), source, out)
+    report = benchmark_pipeline(suite, seed, synth_dir, tuple(stages), source, out, intrinsics)
     print((out / "report.md").read_text())
     print(f"wrote {out / 'report.json'} ({len(report['sequences'])} sequences)")
 

@@ -48,3 +48,15 @@ def min_rotation_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     axis = np.where(sin > 1e-9, axis / np.maximum(sin, 1e-12), fallback)
     rotvec = (axis * np.arctan2(sin, cos)).reshape(-1, 3)
     return Rotation.from_rotvec(rotvec).as_matrix().reshape(*a.shape[:-1], 3, 3)
+
+
+def slerp_rotvecs(a: np.ndarray, b: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """(..., 3) rotation vectors a, b (numpy) and weights broadcastable to (...) -> (..., 3) the rotation a
+    fraction ``weight`` of the way from a to b along the shortest arc (0: a, 1: b)."""
+    from scipy.spatial.transform import Rotation
+
+    a, b = np.broadcast_arrays(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
+    w = np.broadcast_to(np.asarray(weight, dtype=np.float64), a.shape[:-1]).reshape(-1, 1)
+    ra, rb = Rotation.from_rotvec(a.reshape(-1, 3)), Rotation.from_rotvec(b.reshape(-1, 3))
+    step = (ra.inv() * rb).as_rotvec()  # the relative rotation, angle in [0, pi]: the shortest arc
+    return (ra * Rotation.from_rotvec(w * step)).as_rotvec().reshape(a.shape)

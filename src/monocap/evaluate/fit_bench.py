@@ -11,6 +11,10 @@ error comes from, never for scoring the method):
 - ``mediapipe_slow``: MediaPipe's keypoints with their error against the exact ones averaged over 9 frames
   (``monocap.evaluate.keypoints2d.slow_error``): an ideal temporal filter of MediaPipe's 2D, which leaves only
   its error that is constant over 9 frames (its 3D keypoints as they are).
+
+One ablation of the simulated detector: ``noisy_flat``, the ``noisy`` keypoints with every reported keypoint's
+confidence replaced by their mean, so the fit learns nothing from the confidences (what the simulated detector
+says about occlusion, which a real one knows only from the image).
 """
 
 from dataclasses import replace
@@ -41,6 +45,12 @@ def _detections(seq: Path, source: str) -> Detections:
         keypoints = detected.keypoints.copy()
         keypoints[..., :2] = np.where(ok[..., None], exact[..., :2] + slow, keypoints[..., :2])
         return replace(detected, keypoints=keypoints)
+    if source == "noisy_flat":
+        noisy = Detections.load(seq / "detections_noisy")
+        keypoints = noisy.keypoints.copy()
+        reported = keypoints[..., 2] > 0
+        keypoints[..., 2][reported] = keypoints[..., 2][reported].mean()
+        return replace(noisy, keypoints=keypoints)
     if source != "mediapipe":
         return Detections.load(seq / f"detections_{source}")
     from monocap.detect.mediapipe_pose import DETECTOR_VERSION, detect_video
@@ -55,6 +65,27 @@ def _detections(seq: Path, source: str) -> Detections:
     return det
 
 
+def camera_intrinsics(gt, intrinsics: str) -> np.ndarray:
+    """K of a synthetic sequence (its ``gt.npz``) as a method under test gets it: ``true`` (the suite's
+    camera) or ``guessed`` (the default a user's `monocap run` takes when no intrinsics are given)."""
+    from monocap.fit.pipeline import intrinsics_for
+
+    if intrinsics == "true":
+        return gt["K"]
+    if intrinsics == "guessed":
+        return intrinsics_for(tuple(int(v) for v in gt["image_size"]))
+    raise ValueError(f"intrinsics must be 'true' or 'guessed', got {intrinsics!r}")
+
+
+def focal_errors(folder: Path, info: dict, intrinsics: str) -> dict[str, float]:
+    """Per sequence: the focal length used against the true one, in % (0 with the true intrinsics)."""
+    out = {}
+    for name in info["sequences"]:
+        gt = np.load(folder / name / "gt.npz")
+        out[name] = round(100 * (camera_intrinsics(gt, intrinsics)[0, 0] / gt["K"][0, 0] - 1), 1)
+    return out
+
+
 def benchmark_fitting(
     suite: str,
     seed: int,
@@ -63,7 +94,11 @@ def benchmark_fitting(
     stage_iterations: int | None = None,
     lift: bool = True,
     depth_cue: bool = True,
+    intrinsics: str = "guessed",
 ) -> dict:
+    """Per-frame against temporal fits of every sequence and source, scored on the fitting joints.
+    ``intrinsics``: ``guessed`` (what a user gets without ``--intrinsics``: monocap's default focal length,
+    :func:`~monocap.fit.pipeline.intrinsics_for`) or ``true`` (the suite's camera)."""
     from monocap.body import load_body_model
     from monocap.fit.temporal import FitConfig, fit_sequence
     from monocap.priors.gmm import GMMPrior, default_prior_path
@@ -90,7 +125,8 @@ def benchmark_fitting(
                 shares.setdefault(source, []).append(fast_error_share(keypoints, exact, SLOW_WINDOW))
             for temporal in (False, True):
                 config = FitConfig(temporal=temporal, stage_iterations=iterations, lift_limbs=lift)
-                r = fit_sequence(keypoints, gt["K"], body, prior, config, det.keypoints3d if depth_cue else None)
+                K = camera_intrinsics(gt, intrinsics)
+                r = fit_sequence(keypoints, K, body, prior, config, det.keypoints3d if depth_cue else None)
                 with torch.no_grad():
                     out = body(
                         torch.as_tensor(r.pose, dtype=body.dtype),
@@ -111,6 +147,8 @@ def benchmark_fitting(
         "stage_iterations": iterations,
         "lift_limbs": lift,
         "depth_cue": depth_cue,
+        "intrinsics": intrinsics,
+        "focal_error_percent": focal_errors(folder, info, intrinsics),
         "mean": means,
         # per source, over the sequences: the share of its 2D error's energy that a 9-frame temporal filter
         # removes (``fast_error_share``; ~0.9 for noise independent between frames, 0 for a constant error)

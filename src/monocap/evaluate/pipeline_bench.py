@@ -1,8 +1,9 @@
 """``monocap bench --suite``: run the pipeline on a synthetic suite and score every stage that ran.
 
 Stages: ``detect`` (MediaPipe on ``frames.mp4``; without it the fit uses the suite's ``detections_noisy``
-or, with ``--input gt``, ``detections_gt``) and ``fit`` (temporal fitting with the suite's true intrinsics,
-the mesh kept for PVE and the mask metrics).
+or, with ``--source gt``, ``detections_gt``) and ``fit`` (temporal fitting, the mesh kept for PVE and the mask
+metrics), with the intrinsics a user's run would take (``guessed``: the default focal length, the main figure)
+or the suite's true ones (``true``).
 Writes ``report.json`` and ``report.md`` with per-sequence figures, means and the time of every stage.
 
 Failures count: a sequence in which the detector found nobody has no motion to score, so the means of the fit's
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from monocap.evaluate.fit_bench import camera_intrinsics, focal_errors
 from monocap.evaluate.keypoints2d import compare_keypoints
 from monocap.evaluate.motion_eval import evaluate_motion
 from monocap.types import Detections
@@ -38,7 +40,10 @@ KEYS = (
 )
 
 
-def benchmark_pipeline(suite: str, seed: int, synth_dir: Path, stages: tuple[str, ...], source: str, out: Path) -> dict:
+def benchmark_pipeline(
+    suite: str, seed: int, synth_dir: Path, stages: tuple[str, ...], source: str, out: Path, intrinsics: str = "guessed"
+) -> dict:
+    """``intrinsics``: ``guessed`` (monocap's default focal length, what a user gets) or ``true``."""
     from monocap.body import load_body_model
     from monocap.detect.mediapipe_pose import DetectionError, detect_video
     from monocap.fit.pipeline import fit_detections
@@ -78,7 +83,7 @@ def benchmark_pipeline(suite: str, seed: int, synth_dir: Path, stages: tuple[str
             det = Detections.load(seq / f"detections_{source}")
         if "fit" in stages and det is not None:
             t0 = time.perf_counter()
-            motion, _ = fit_detections(det, gt["K"], model, prior, save_vertices=True)
+            motion, _ = fit_detections(det, camera_intrinsics(gt, intrinsics), model, prior, save_vertices=True)
             row["fit_seconds"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             metrics = evaluate_motion(motion, seq, model)
@@ -92,6 +97,8 @@ def benchmark_pipeline(suite: str, seed: int, synth_dir: Path, stages: tuple[str
         "seed": seed,
         "stages": list(stages),
         "input": "mediapipe" if "detect" in stages else source,
+        "intrinsics": intrinsics,
+        "focal_error_percent": focal_errors(folder, info, intrinsics),
         "failed": failed,
         "mean": mean,
         "sequences": rows,
@@ -99,7 +106,8 @@ def benchmark_pipeline(suite: str, seed: int, synth_dir: Path, stages: tuple[str
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     shown = [k for k in (*KEYS, "detect_seconds", "fit_seconds", "eval_seconds") if k in keys]
-    lines = [f"# monocap bench: suite {suite} (seed {seed}), stages {', '.join(stages)}, input {report['input']}", "",
+    lines = [f"# monocap bench: suite {suite} (seed {seed}), stages {', '.join(stages)}, input {report['input']}, "
+             f"{intrinsics} intrinsics", "",
              "| sequence | " + " | ".join(shown) + " |", "|---" * (len(shown) + 1) + "|"]  # fmt: skip
     done = len(rows) - len(failed)
     for name, r in [*rows.items(), (f"**mean** ({done} of {len(rows)} scored)", mean)]:

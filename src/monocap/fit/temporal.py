@@ -23,8 +23,11 @@ refined on the torso and head with only the global orientation and translation f
 lifted (``monocap.fit.lift``: each arm and leg put in the depth that fits its 2D keypoints, of the
 candidates the pose prior and joint limits like best; smoothed over time in the temporal mode), and four
 stages follow with all parameters free, the prior weights relaxed coarse to fine and the smoothness terms
-ramped up (the ground plane joins from the second stage). Long clips are solved in overlapping windows;
-each window starts from the previous window's solution (warm start). The per-frame baseline
+ramped up (the ground plane joins from the second stage). Long clips are solved in overlapping windows
+(``window`` frames, ``overlap`` shared with the next): each window starts from the previous window's
+solution (warm start), the first window fits the clip's one shape and the later ones keep it, and across each
+overlap the solution cross-fades from the previous window's to the next one's (slerp of every joint's
+rotation, linear in the translation), so there is no seam at the border. The per-frame baseline
 (``temporal=False``) drops the temporal and contact terms and the warm start, picks each frame's best
 hypothesis and lifted limbs, and fits a shape per frame.
 
@@ -57,6 +60,7 @@ from monocap.fit.energy import (
 )
 from monocap.fit.ground import fit_ground_plane
 from monocap.fit.limbs import hinges, limb_bones
+from monocap.geometry import slerp_rotvecs
 from monocap.layout import COCO23_NAMES, SOLE_NAMES
 from monocap.priors.gmm import GMMPrior
 from monocap.validate import check_shape
@@ -373,7 +377,10 @@ def _fit_window(
     contacts=None,
     lift_frames=None,
     cue=None,
+    fit_shape: bool = True,
 ):
+    """One window's staged fit. ``fit_shape`` False holds the shape at ``init_shape`` (a long clip's later
+    windows keep the shape the first one fitted)."""
     dtype = model.dtype
     t = observed.shape[0]
     kp_obs = torch.as_tensor(observed, dtype=dtype)
@@ -381,7 +388,7 @@ def _fit_window(
     orient = torch.tensor(init_orient, dtype=dtype, requires_grad=True)
     transl = torch.tensor(init_transl, dtype=dtype, requires_grad=True)
     body = torch.tensor(init_body, dtype=dtype, requires_grad=True)
-    shape_free = torch.tensor(init_shape, dtype=dtype, requires_grad=True)
+    shape_free = torch.tensor(init_shape, dtype=dtype, requires_grad=fit_shape)
     names = model.joint_names
     limits = hinges(model)
     evidence = _evidence_index(names)
@@ -484,7 +491,7 @@ def _fit_window(
             with torch.no_grad():
                 out_now = forward()[1]
             plane = _initial_plane(out_now.keypoints[:, sole] * unit(out_now.joints), planted)
-        run(stage, [orient, transl, body, shape_free, *plane], config.stage_iterations)
+        run(stage, [orient, transl, body, *([shape_free] if fit_shape else []), *plane], config.stage_iterations)
     with torch.no_grad():
         pose, _ = forward()
         shape = model.shape_from_free(shape_free.detach()).expand(t, -1)
@@ -505,6 +512,16 @@ def _initial_plane(feet: torch.Tensor, planted: torch.Tensor) -> list[torch.Tens
         return []
     n, d = fit_ground_plane(points)
     return [torch.tensor(v, dtype=feet.dtype, requires_grad=True) for v in (n, d)]
+
+
+def crossfade(
+    pose_a: np.ndarray, transl_a: np.ndarray, pose_b: np.ndarray, transl_b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Two solutions of the same N frames, (N, J, 3) rotation vectors and (N, 3) translations, blended from a's
+    (before the first frame) to b's (after the last): frame i takes (i + 1) / (N + 1) of b, by slerp for the
+    rotations and linearly for the translation. Used across the overlap of two windows."""
+    w = (np.arange(1, len(pose_a) + 1) / (len(pose_a) + 1))[:, None]
+    return slerp_rotvecs(pose_a, pose_b, w), (1 - w) * transl_a + w * transl_b
 
 
 def fit_sequence(
@@ -573,9 +590,11 @@ def fit_sequence(
             contacts[begin:end],
             np.arange(n) >= ov if config.lift_limbs else None,  # the overlap keeps the warm start
             None if keypoints3d is None else keypoints3d[begin:end],
+            fit_shape=begin == 0,  # one shape for the clip: the first window fits it, the others keep it
         )
+        p[:ov], tr[:ov] = crossfade(pose[begin : begin + ov], transl[begin : begin + ov], p[:ov], tr[:ov])
         pose[begin:end], shape[begin:end], transl[begin:end] = p, s, tr
-        shape_free = model.free_from_shape(s[:1])  # the next window starts from this one's shape
+        shape_free = model.free_from_shape(s[:1])
         bar.update(end - max(begin, bar.n))
         if end == t:
             break

@@ -9,8 +9,12 @@ What a real 2D detector does, and what this reproduces (all rates are parameters
 - occluded keypoints that are reported are guessed: larger noise (``occluded_sigma``) and low confidence;
 - left/right swaps: with probability ``swap_prob`` per frame a swap starts and lasts a few frames, exchanging
   the left and right keypoints of the legs or of the whole body (a classic detector failure);
-- confidences: visible keypoints draw from about 0.55-0.98, lower when their error is large; occluded from
-  about 0.05-0.45.
+- confidences know only what a detector could: not the error of a point (a jittered, far-off or swapped
+  keypoint is reported as confidently as any other), and whether it is hidden only as a detector sees it,
+  imperfectly: a keypoint that looks visible draws from 0.55-0.98, one that looks hidden from 0.05-0.45, and
+  ``looks_hidden`` of the visible ones and ``looks_visible`` of the hidden ones look the other way. (Until
+  noise version 2 the confidence fell with the point's true error, 0.6-0.98 minus twice the error over the
+  person's size: ground truth that no detector has.)
 """
 
 from dataclasses import dataclass
@@ -31,6 +35,8 @@ class NoiseConfig:
     occluded_sigma: float = 0.05
     swap_prob: float = 0.01
     swap_frames: tuple[int, int] = (1, 6)
+    looks_hidden: float = 0.03
+    looks_visible: float = 0.15
 
 
 LEG_NAMES = {"hip", "knee", "ankle", "big_toe", "small_toe", "heel"}
@@ -82,10 +88,9 @@ def simulate_detections(
         else:
             i += 1
 
-    error = np.linalg.norm(out_xy - xy, axis=-1) / size[..., 0]
-    conf_visible = np.clip(rng.uniform(0.6, 0.98, (t, k)) - 2.0 * error, 0.3, 0.99)
-    conf_hidden = rng.uniform(0.05, 0.45, (t, k))
-    conf = np.where(visible, conf_visible, conf_hidden)
+    flipped = rng.uniform(size=(t, k)) < np.where(visible, config.looks_hidden, config.looks_visible)
+    looks_visible = visible ^ flipped
+    conf = np.where(looks_visible, rng.uniform(0.55, 0.98, (t, k)), rng.uniform(0.05, 0.45, (t, k)))
     dropped = rng.uniform(size=(t, k)) < np.where(visible, config.dropout_visible, config.dropout_occluded)
     conf[dropped | ~inside] = 0.0
     out_xy[conf == 0] = 0.0

@@ -111,6 +111,19 @@ def _in_view_fraction(kp_cam: np.ndarray, K: np.ndarray, size: tuple[int, int], 
     return float(ok.all(axis=1).mean())
 
 
+#: Changes whenever the simulated detections change; a suite rendered under another version has its
+#: ``detections_noisy`` simulated again (``monocap.synth.suites.ensure_suite``), the rest kept.
+NOISE_VERSION = 2
+
+
+def noisy_detections(exact: Detections, seed: int) -> Detections:
+    """The simulated detector's output (:mod:`monocap.synth.noise`) for a sequence's exact detections
+    (``detections_gt``: x, y and 1 where visible), from its own stream of the sequence's ``seed``."""
+    rng = np.random.default_rng([seed, 7])
+    noisy = simulate_detections(exact.keypoints.astype(np.float64), exact.image_size, rng, NoiseConfig())
+    return Detections(noisy, LAYOUT_COCO23, exact.image_size, exact.fps, exact.frame_indices)
+
+
 def render_sequence(spec: SequenceSpec, body: AnnyBody, out_dir: Path, progress=None) -> dict:
     """Render ``spec`` into ``out_dir/spec.name``; returns the summary written to ``sequence.json``."""
     rng = np.random.default_rng(spec.seed)
@@ -243,8 +256,7 @@ def render_sequence(spec: SequenceSpec, body: AnnyBody, out_dir: Path, progress=
     Detections(gt_det.astype(np.float32), LAYOUT_COCO23, size, spec.fps, frame_indices, masks=visible).save(
         tmp / "detections_gt"
     )
-    noisy = simulate_detections(keypoints2d, size, rng, NoiseConfig())
-    Detections(noisy, LAYOUT_COCO23, size, spec.fps, frame_indices).save(tmp / "detections_noisy")
+    noisy_detections(Detections.load(tmp / "detections_gt"), spec.seed).save(tmp / "detections_noisy")
     summary = {
         "spec": asdict(spec),
         "fov_deg": fov,

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from monocap.mocap.split import load_split
-from monocap.synth.sequence import SequenceSpec
+from monocap.synth.sequence import NOISE_VERSION, SequenceSpec, noisy_detections
 
 SUITES = ("smoke", "static", "moving", "occlusion", "distant")
 
@@ -197,6 +197,7 @@ def render_suite(
     report = {
         "suite": name,
         "seed": seed,
+        "noise_version": NOISE_VERSION,
         "sequences": {s.name: summaries[s.name] for s in specs},
         "frames": total,
         "jobs": jobs,
@@ -214,7 +215,18 @@ def ensure_suite(name: str, seed: int, synth_dir: Path) -> dict:
     summary = synth_dir / name / "suite.json"
     if not summary.is_file() or json.loads(summary.read_text()).get("seed") != seed:
         render_suite(name, seed, synth_dir, jobs=2)
-    return json.loads(summary.read_text())
+    report = json.loads(summary.read_text())
+    if report.get("noise_version", 1) != NOISE_VERSION:  # the simulated detector changed: only it runs again
+        from monocap.types import Detections
+
+        for seq_name, seq in report["sequences"].items():
+            folder = synth_dir / name / seq_name
+            noisy_detections(Detections.load(folder / "detections_gt"), seq["spec"]["seed"]).save(
+                folder / "detections_noisy"
+            )
+        report["noise_version"] = NOISE_VERSION
+        summary.write_text(json.dumps(report, indent=2) + "\n")
+    return report
 
 
 def write_contact_sheet(folder: Path, names: list[str], path: Path, per_row: int = 4, tile: int = 240) -> Path:
