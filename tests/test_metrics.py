@@ -232,6 +232,9 @@ def test_bench_suite_runs_the_pipeline_and_reports(smoke, tmp_path, capsys):
     assert main([*args, "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["intrinsics"] == "true" and set(report["focal_error_percent"].values()) == {0.0}
+    # the smoke suite's mocap sequence comes from the score clip that shares subject and action with a train clip
+    assert "train clip 131_01" in report["score_clip_notes"]["131_02"]
+    assert "Note on the score clip 131_02" in (tmp_path / "report.md").read_text()
     assert report["input"] == "mediapipe" and set(report["sequences"]) == {"walk_static", "mocap_shake_pillar"}
     assert report["failed"] == {}
     # measured: MPJPE 98 / 215 mm, PA-MPJPE 57 / 165 mm (the 320x240 smoke clips; the second shaken and occluded)
@@ -414,6 +417,7 @@ def test_bench_fit_on_the_smoke_suite_temporal_beats_per_frame_on_noisy_2d(smoke
     assert 0 < report["fast_error_share"]["noisy"] <= 1
     # the main figure: the focal length a user's run guesses (sqrt(W^2 + H^2) = 400 px on these 320x240 clips)
     assert report["intrinsics"] == "guessed" and set(report["focal_error_percent"]) == set(smoke[1]["sequences"])
+    assert list(report["score_clip_notes"]) == ["131_02"]
     for name, error in report["focal_error_percent"].items():
         true_f = np.load(smoke[0] / name / "gt.npz")["K"][0, 0]
         assert error == pytest.approx(100 * (400 / true_f - 1), abs=0.05)

@@ -102,7 +102,7 @@ def benchmark_fitting(
     from monocap.body import load_body_model
     from monocap.fit.temporal import FitConfig, fit_sequence
     from monocap.priors.gmm import GMMPrior, default_prior_path
-    from monocap.synth.suites import ensure_suite
+    from monocap.synth.suites import ensure_suite, score_clip_notes
 
     folder = synth_dir / suite
     info = ensure_suite(suite, seed, synth_dir)
@@ -149,6 +149,7 @@ def benchmark_fitting(
         "depth_cue": depth_cue,
         "intrinsics": intrinsics,
         "focal_error_percent": focal_errors(folder, info, intrinsics),
+        "score_clip_notes": score_clip_notes(info),
         "mean": means,
         # per source, over the sequences: the share of its 2D error's energy that a 9-frame temporal filter
         # removes (``fast_error_share``; ~0.9 for noise independent between frames, 0 for a constant error)

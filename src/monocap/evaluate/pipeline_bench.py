@@ -48,7 +48,7 @@ def benchmark_pipeline(
     from monocap.detect.mediapipe_pose import DetectionError, detect_video
     from monocap.fit.pipeline import fit_detections
     from monocap.priors.gmm import GMMPrior, default_prior_path
-    from monocap.synth.suites import ensure_suite
+    from monocap.synth.suites import ensure_suite, score_clip_notes
     from monocap.video import open_video
 
     folder = synth_dir / suite
@@ -100,6 +100,7 @@ def benchmark_pipeline(
         "intrinsics": intrinsics,
         "focal_error_percent": focal_errors(folder, info, intrinsics),
         "failed": failed,
+        "score_clip_notes": score_clip_notes(info),
         "mean": mean,
         "sequences": rows,
     }
@@ -116,5 +117,6 @@ def benchmark_pipeline(
         "",
         f"Failed: {len(failed)} of {len(rows)} sequences" + "".join(f"\n- {n}: {why}" for n, why in failed.items()),
     ]
+    lines += [f"Note on the score clip {clip}: {note}." for clip, note in report["score_clip_notes"].items()]
     (out / "report.md").write_text("\n".join(lines) + "\n")
     return report

@@ -7,7 +7,7 @@ prior is given their folder.
 """
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from monocap.errors import FormatError, MissingDataError
@@ -29,10 +29,12 @@ def score_dir() -> Path:
 
 @dataclass(frozen=True)
 class MocapSplit:
-    """Clip names (BVH file stems): ``train`` may train priors, ``score`` only evaluates."""
+    """Clip names (BVH file stems): ``train`` may train priors, ``score`` only evaluates; ``notes``: what a
+    reader of a clip's figures should know (a score clip close to a train clip, say), by clip name."""
 
     train: tuple[str, ...]
     score: tuple[str, ...]
+    notes: dict[str, str] = field(default_factory=dict)
 
     def score_paths(self) -> list[Path]:
         """The score clips, shipped with the package."""
@@ -62,7 +64,7 @@ def load_split(path: Path | None = None) -> MocapSplit:
     path = split_file() if path is None else Path(path)
     try:
         data = json.loads(path.read_text())
-        split = MocapSplit(train=tuple(data["train"]), score=tuple(data["score"]))
+        split = MocapSplit(train=tuple(data["train"]), score=tuple(data["score"]), notes=dict(data.get("notes", {})))
     except (OSError, json.JSONDecodeError, KeyError, TypeError) as err:
         raise FormatError(f"{path}: cannot read the mocap split: {err}") from err
     overlap = set(split.train) & set(split.score)

@@ -209,6 +209,14 @@ def render_suite(
     return report
 
 
+def score_clip_notes(info: dict) -> dict[str, str]:
+    """The split's notes on the score clips a suite's sequences (``info``: its ``suite.json``) use, by clip."""
+    notes = load_split().notes
+    used = {Path(seq["spec"]["motion"][4:].rsplit("@", 1)[0]).stem for seq in info["sequences"].values()
+            if seq["spec"]["motion"].startswith("bvh:")}  # fmt: skip
+    return {clip: notes[clip] for clip in sorted(used) if clip in notes}
+
+
 def ensure_suite(name: str, seed: int, synth_dir: Path) -> dict:
     """The ``suite.json`` summary of ``synth_dir/name``, rendering the suite first when it is missing or was
     rendered with another seed."""
