@@ -120,3 +120,23 @@ def test_run_writes_a_motion_in_a_gravity_aligned_world(smoke, tmp_path, capsys)
     # measured: up 3.1 degrees off, MPJPE 100 mm, PA-MPJPE 59 mm, PCK@150 0.85 (MediaPipe on the 320x240 walk)
     assert up_error < 8
     assert m["mpjpe_mm"] < 125 and m["pa_mpjpe_mm"] < 75 and m["pck150"] > 0.75, m
+
+
+def test_the_run_is_a_library_call(smoke, tmp_path):
+    """`monocap.pipeline.run_video` is what `monocap run` composes: records and exports in the output folder,
+    every stage timed, in order; bad options are refused before any work."""
+    from monocap.pipeline import FitOptions, RunConfig, run_video
+
+    seq = smoke[0] / "walk_static"
+    K = np.load(seq / "gt.npz")["K"]
+    config = RunConfig(fit=FitOptions(intrinsics=(K[0, 0], K[1, 1], K[0, 2], K[1, 2])), skip=frozenset({"overlay"}))
+    result = run_video(seq / "frames.mp4", tmp_path, config)
+    assert list(result.stages) == ["detect", "fit", "bvh", "glb", "trajectory", "report"] and result.notes == ()
+    assert all(r.path.is_file() and r.seconds > 0 for r in result.stages.values())
+    assert Motion.load(tmp_path / "motion").num_frames == 30 and Camera.load(tmp_path / "camera").static
+    assert not (tmp_path / "overlay.mp4").exists()
+    with pytest.raises(MonocapError, match="unknown outputs to skip"):
+        RunConfig(skip=frozenset({"overlays"}))
+    with pytest.raises(MonocapError, match="file not found|does not exist|no such"):
+        run_video(tmp_path / "missing.mp4", tmp_path / "never")
+    assert not (tmp_path / "never").exists()

@@ -9,7 +9,6 @@ import logging
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -530,36 +529,10 @@ def export(
     print(f"wrote {written} ({record.num_frames} frames)")
 
 
-Output = Literal["overlay", "trajectory", "bvh", "glb", "report"]
+Output = Literal["overlay", "trajectory", "bvh", "glb", "report"]  # monocap.pipeline.OUTPUTS
 
 
 BodyName = Literal["anny", "smpl", "smplx"]
-
-
-@dataclass(frozen=True)
-class _Body:
-    """Which body model to fit, and its pose prior: the embedded Anny with its trained prior, or SMPL /
-    SMPL-X from the user's files with SMPLify's mixture file (or a monocap prior)."""
-
-    name: BodyName = "anny"
-    model_path: Path | None = None
-    prior: Path | None = None
-
-    def load(self):
-        from monocap.body import load_body_model
-        from monocap.priors.gmm import load_prior
-
-        model = load_body_model(self.name, self.model_path)
-        return model, load_prior(model, self.prior)
-
-
-def _fit(det, per_frame: bool, intrinsics, fov, save_vertices: bool, model, prior):
-    from monocap.fit.pipeline import fit_detections, intrinsics_for
-    from monocap.fit.temporal import FitConfig
-
-    K = intrinsics_for(det.image_size, fov, intrinsics)
-    motion, camera = fit_detections(det, K, model, prior, FitConfig(temporal=not per_frame), save_vertices)
-    return motion, camera
 
 
 def fit(
@@ -587,11 +560,13 @@ def fit(
         prior: Pose prior: SMPLify's gmm_08.pkl (required for smpl, smplx) or a monocap .npz (default:
             Anny's, trained on the train clips).
     """
+    from monocap.pipeline import BodyChoice, FitOptions, fit_detections_with
     from monocap.types import Detections
 
     t0 = time.perf_counter()
-    model, pose_prior = _Body(body_model, model_path, prior).load()
-    motion, camera = _fit(Detections.load(detections), per_frame, intrinsics, fov, save_vertices, model, pose_prior)
+    model, pose_prior = BodyChoice(body_model, model_path, prior).load()
+    options = FitOptions(per_frame, intrinsics, fov, save_vertices)
+    motion, camera = fit_detections_with(Detections.load(detections), options, model, pose_prior)
     path = motion.save(out / "motion")
     camera.save(out / "camera")
     mode = "per-frame" if per_frame else "temporal"
@@ -636,81 +611,25 @@ def run(
         model_path: SMPL or SMPL-X model file or folder (required for smpl, smplx).
         prior: Pose prior: SMPLify's gmm_08.pkl (required for smpl, smplx) or a monocap .npz.
     """
-    written = _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, overlay, not no_keypoints,
-                            set(skip), gt, _Body(body_model, model_path, prior))  # fmt: skip
-    for name, (path, seconds) in written.items():
-        print(f"  {name:<12} {seconds:6.1f} s  -> {path}")
+    from monocap.pipeline import BodyChoice, FitOptions, RunConfig, run_video
+
+    config = RunConfig(
+        fit=FitOptions(per_frame, intrinsics, fov, save_vertices),
+        body=BodyChoice(body_model, model_path, prior),
+        fps=fps,
+        overlay=overlay,
+        draw_keypoints=not no_keypoints,
+        skip=frozenset(skip),
+        gt=gt,
+    )
+    _print_stages(run_video(video, out, config))
 
 
-def _run_pipeline(video, out, per_frame, intrinsics, fov, save_vertices, fps, overlay, keypoints, skip, gt, body):
-    """The stages of `monocap run`, with ``body`` the :class:`_Body` to fit; returns {stage: (output path,
-    seconds)}. A missing detector, body model or prior fails before any work is done."""
-    from monocap.detect.mediapipe_pose import detect_video, require_mediapipe
-    from monocap.video import open_video
-
-    require_mediapipe()
-    body = body.load()
-    written: dict[str, tuple[Path, float]] = {}
-
-    def stage(name, fn):
-        t0 = time.perf_counter()
-        path = fn()
-        written[name] = (path, time.perf_counter() - t0)
-        return path
-
-    v = open_video(video, fps=fps)
-    v.save(out / "video")
-    t0 = time.perf_counter()
-    det = detect_video(v)
-    det_path = det.save(out / "detections")
-    written["detect"] = (det_path, time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    model = body[0]
-    motion, camera = _fit(det, per_frame, intrinsics, fov, save_vertices, *body)
-    motion_path = motion.save(out / "motion")
-    camera.save(out / "camera")
-    written["fit"] = (motion_path, time.perf_counter() - t0)
-    if "bvh" not in skip:
-        from monocap.export.bvh import export_bvh
-
-        stage("bvh", lambda: export_bvh(motion, model, out / "motion.bvh"))
-    if "glb" not in skip and not model.has_skin_rig:
-        print(f"  glb          skipped: the {model.name} model's skinning rig is not exported")
-    elif "glb" not in skip:
-        from monocap.export.gltf import export_glb
-
-        stage("glb", lambda: export_glb(motion, model, out / "motion.glb"))
-    if "overlay" not in skip:
-        from monocap.export.overlay import write_overlay
-
-        def draw():
-            write_overlay(v, motion, camera, out / "overlay.mp4", model, overlay, det if keypoints else None)
-            return out / "overlay.mp4"
-
-        stage("overlay", draw)
-    if "trajectory" not in skip:
-        from monocap.export.overlay import plot_trajectory
-
-        stage("trajectory", lambda: plot_trajectory(motion, out / "trajectory.png"))
-    metrics = None
-    if gt is not None:
-        from monocap.evaluate.motion_eval import evaluate_motion
-
-        metrics = evaluate_motion(motion, gt, model if motion.vertices_cam is not None else None)
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    if "report" not in skip:
-        from monocap.export.report import write_report
-
-        summary = {
-            "video": f"{v.source} ({v.kind}, {v.width}x{v.height}, {v.num_frames} frames at {v.fps:.3f} fps)",
-            "person detected": f"{int((det.keypoints[..., 2] > 0).any(axis=1).sum())} of {det.num_frames} frames",
-            "fit": ("per-frame" if per_frame else "temporal") + f", body model {motion.body_model}",
-            "focal length (px)": f"{motion.K[0, 0]:.1f}",
-            "outputs": ", ".join(p.name for p, _ in written.values()),
-        }
-        timings = {name: seconds for name, (_, seconds) in written.items()}
-        stage("report", lambda: write_report(out / "report.html", motion, det, timings, summary, metrics))
-    return written
+def _print_stages(result) -> None:
+    for note in result.notes:
+        print(f"  {note}")
+    for name, r in result.stages.items():
+        print(f"  {name:<12} {r.seconds:6.1f} s  -> {r.path}")
 
 
 def demo(
@@ -727,11 +646,12 @@ def demo(
         from monocap.paths import sample_video
 
         video = sample_video()
+    from monocap.pipeline import run_video
+
     t0 = time.perf_counter()
-    written = _run_pipeline(video, out, False, None, None, False, None, "mesh", True, set(), None, _Body())
+    result = run_video(video, out)
     print(f"monocap demo on {video}: {time.perf_counter() - t0:.1f} s")
-    for name, (path, seconds) in written.items():
-        print(f"  {name:<12} {seconds:6.1f} s  -> {path}")
+    _print_stages(result)
     print("  not built yet: appearance refinement (002) and online scene reconstruction (001)")
 
 

@@ -1,0 +1,192 @@
+"""The run as a library call: what ``monocap run`` and ``monocap demo`` compose, for Python users and for the
+commands that wrap it (batch, refine, reconstruct), stage by stage.
+
+``run_video(video, out, RunConfig(...))`` decodes the video's frame selection, detects (MediaPipe), fits and
+writes every output into ``out`` (the records ``video``, ``detections``, ``motion``, ``camera``, then
+``motion.bvh``, ``motion.glb``, ``overlay.mp4``, ``trajectory.png``, ``report.html`` and, with a ground-truth
+sequence, ``metrics.json``), and returns what each stage wrote and how long it took. A missing detector, body
+model or prior fails before any work is done, and before anything is written.
+"""
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from monocap.errors import MonocapError
+
+#: The exports `monocap run --skip` can leave out.
+OUTPUTS = ("overlay", "trajectory", "bvh", "glb", "report")
+
+
+@dataclass(frozen=True)
+class BodyChoice:
+    """Which body model to fit, and its pose prior.
+
+    name: ``anny`` (embedded, with its trained prior), ``smpl`` or ``smplx`` (the user's files).
+    model_path: SMPL or SMPL-X model file or folder (required for smpl, smplx).
+    prior: pose prior file: SMPLify's ``gmm_08.pkl`` (required for smpl, smplx) or a monocap ``.npz``.
+    """
+
+    name: str = "anny"
+    model_path: Path | None = None
+    prior: Path | None = None
+
+    def load(self):
+        """(body model, pose prior); raises the loaders' typed errors for missing files."""
+        from monocap.body import load_body_model
+        from monocap.priors.gmm import load_prior
+
+        model = load_body_model(self.name, self.model_path)
+        return model, load_prior(model, self.prior)
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """How the fit stage runs.
+
+    per_frame: the per-frame baseline (no temporal terms, no warm start).
+    intrinsics: FX FY CX CY in pixels; else ``fov``, a horizontal field of view in degrees; else monocap's
+    default focal length (:func:`monocap.fit.pipeline.intrinsics_for`).
+    save_vertices: also store the mesh (``vertices_cam``, ``faces``) in the motion record.
+    """
+
+    per_frame: bool = False
+    intrinsics: tuple[float, float, float, float] | None = None
+    fov: float | None = None
+    save_vertices: bool = False
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Options of :func:`run_video` (the flags of ``monocap run``).
+
+    fit: how the fit runs; body: which body model and prior.
+    fps: image folders' frame rate (default 30); for a video file a target rate (sets the stride).
+    overlay: draw the fitted ``mesh`` or ``skeleton`` in ``overlay.mp4``; draw_keypoints: the detections too.
+    skip: exports not to write (a subset of :data:`OUTPUTS`).
+    gt: a synthetic sequence folder to score the motion against (``metrics.json``, and in the report).
+    """
+
+    fit: FitOptions = field(default_factory=FitOptions)
+    body: BodyChoice = field(default_factory=BodyChoice)
+    fps: float | None = None
+    overlay: str = "mesh"
+    draw_keypoints: bool = True
+    skip: frozenset[str] = frozenset()
+    gt: Path | None = None
+
+    def __post_init__(self) -> None:
+        unknown = set(self.skip) - set(OUTPUTS)
+        if unknown:
+            raise MonocapError(f"unknown outputs to skip: {sorted(unknown)}; choose from {', '.join(OUTPUTS)}")
+        if self.overlay not in ("mesh", "skeleton"):
+            raise MonocapError(f"overlay must be 'mesh' or 'skeleton', got {self.overlay!r}")
+
+
+@dataclass(frozen=True)
+class StageResult:
+    """What one stage wrote (its main file) and how long it took (seconds)."""
+
+    path: Path
+    seconds: float
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """stages: {stage: :class:`StageResult`} in the order they ran (``detect``, ``fit``, then the exports);
+    notes: exports left out for a reason other than ``skip``, and why."""
+
+    stages: dict[str, StageResult]
+    notes: tuple[str, ...] = ()
+
+
+def fit_detections_with(detections, options: FitOptions, model, prior):
+    """The fit stage: (Motion, Camera) of ``detections`` with ``options``' intrinsics and mode."""
+    from monocap.fit.pipeline import fit_detections, intrinsics_for
+    from monocap.fit.temporal import FitConfig
+
+    K = intrinsics_for(detections.image_size, options.fov, options.intrinsics)
+    return fit_detections(detections, K, model, prior, FitConfig(temporal=not options.per_frame), options.save_vertices)
+
+
+def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunResult:
+    """Detect, fit and export ``video`` (a file, an image folder or one image) into the folder ``out``."""
+    from monocap.detect.mediapipe_pose import detect_video, require_mediapipe
+    from monocap.video import open_video
+
+    config = config or RunConfig()
+    require_mediapipe()
+    model, prior = config.body.load()
+    v = open_video(video, fps=config.fps)  # a missing or unreadable video fails here, before anything is written
+    written: dict[str, StageResult] = {}
+    notes: list[str] = []
+
+    def stage(name: str, fn: Callable[[], Path]) -> Path:
+        t0 = time.perf_counter()
+        path = fn()
+        written[name] = StageResult(path, time.perf_counter() - t0)
+        return path
+
+    v.save(out / "video")
+    det = None
+
+    def detect() -> Path:
+        nonlocal det
+        det = detect_video(v)
+        return det.save(out / "detections")
+
+    stage("detect", detect)
+    motion = camera = None
+
+    def fit() -> Path:
+        nonlocal motion, camera
+        motion, camera = fit_detections_with(det, config.fit, model, prior)
+        camera.save(out / "camera")
+        return motion.save(out / "motion")
+
+    stage("fit", fit)
+    skip = config.skip
+    if "bvh" not in skip:
+        from monocap.export.bvh import export_bvh
+
+        stage("bvh", lambda: export_bvh(motion, model, out / "motion.bvh"))
+    if "glb" not in skip and not model.has_skin_rig:
+        notes.append(f"glb skipped: the {model.name} model's skinning rig is not exported")
+    elif "glb" not in skip:
+        from monocap.export.gltf import export_glb
+
+        stage("glb", lambda: export_glb(motion, model, out / "motion.glb"))
+    if "overlay" not in skip:
+        from monocap.export.overlay import write_overlay
+
+        def draw() -> Path:
+            keypoints = det if config.draw_keypoints else None
+            write_overlay(v, motion, camera, out / "overlay.mp4", model, config.overlay, keypoints)
+            return out / "overlay.mp4"
+
+        stage("overlay", draw)
+    if "trajectory" not in skip:
+        from monocap.export.overlay import plot_trajectory
+
+        stage("trajectory", lambda: plot_trajectory(motion, out / "trajectory.png"))
+    metrics = None
+    if config.gt is not None:
+        from monocap.evaluate.motion_eval import evaluate_motion
+
+        metrics = evaluate_motion(motion, config.gt, model if motion.vertices_cam is not None else None)
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    if "report" not in skip:
+        from monocap.export.report import write_report
+
+        summary = {
+            "video": f"{v.source} ({v.kind}, {v.width}x{v.height}, {v.num_frames} frames at {v.fps:.3f} fps)",
+            "person detected": f"{int((det.keypoints[..., 2] > 0).any(axis=1).sum())} of {det.num_frames} frames",
+            "fit": ("per-frame" if config.fit.per_frame else "temporal") + f", body model {motion.body_model}",
+            "focal length (px)": f"{motion.K[0, 0]:.1f}",
+            "outputs": ", ".join(r.path.name for r in written.values()),
+        }
+        timings = {name: r.seconds for name, r in written.items()}
+        stage("report", lambda: write_report(out / "report.html", motion, det, timings, summary, metrics))
+    return RunResult(written, tuple(notes))
