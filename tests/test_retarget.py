@@ -1,10 +1,12 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
 from conftest import TRAIN_CLIPS
-from monocap.mocap.bvh import BvhClip, bvh_forward_kinematics, read_bvh, write_bvh
+from monocap.mocap.bvh import BvhClip, BvhError, bvh_forward_kinematics, read_bvh, write_bvh
 from monocap.mocap.retarget import RetargetError, resolve_joint_map, retarget_bvh
 from monocap.mocap.split import load_split, score_dir
 from monocap.synth.motions import PROCEDURAL, procedural_motion
@@ -195,3 +197,69 @@ def test_synth_from_a_folder_of_bvh_clips(anny_body, tmp_path, capsys):
     empty.mkdir()
     (empty / "bad.bvh").write_text("nonsense")
     assert main(["synth", "--suite", "static", "--motions", str(empty), "--out", str(out)]) == 1
+
+
+#: Character Creator's rig of the CMU clips (development data beside the repository, see ../shared/data/README.md).
+CMU_CC = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap" / "cmu_cc"
+
+
+def test_character_creator_names_map():
+    names = ("RL_BoneRoot", "CC_Base_Hip", "CC_Base_Pelvis", "CC_Base_L_Thigh", "CC_Base_L_Calf", "CC_Base_L_Foot",
+             "CC_Base_L_ToeBase", "CC_Base_R_Thigh", "CC_Base_R_Calf", "CC_Base_R_Foot", "CC_Base_R_ToeBase",
+             "CC_Base_Waist", "CC_Base_Spine01", "CC_Base_Spine02", "CC_Base_NeckTwist01", "CC_Base_NeckTwist02",
+             "CC_Base_Head", "CC_Base_L_Clavicle", "CC_Base_L_Upperarm", "CC_Base_L_Forearm", "CC_Base_L_Hand",
+             "CC_Base_R_Clavicle", "CC_Base_R_Upperarm", "CC_Base_R_Forearm", "CC_Base_R_Hand",
+             "CC_Base_L_ThighTwist01", "CC_Base_L_KneeShareBone")  # fmt: skip
+    jmap = {k: names[v] for k, v in resolve_joint_map(names).items()}
+    assert jmap["pelvis"] == "CC_Base_Pelvis" and jmap["left_knee"] == "CC_Base_L_Calf"
+    assert jmap["neck"] == "CC_Base_NeckTwist01" and jmap["spine1"] == "CC_Base_Waist"
+    assert jmap["spine2"] == "CC_Base_Spine01" and jmap["spine3"] == "CC_Base_Spine02"
+    assert jmap["left_collar"] == "CC_Base_L_Clavicle" and jmap["right_wrist"] == "CC_Base_R_Hand"
+    assert "CC_Base_L_ThighTwist01" not in jmap.values() and "CC_Base_L_KneeShareBone" not in jmap.values()
+
+
+def test_xz_compressed_bvh_reads_like_the_plain_file(tmp_path):
+    import lzma
+
+    plain = score_dir() / "131_02.bvh"
+    packed = tmp_path / "131_02.bvh.xz"
+    with lzma.open(packed, "wt") as f:
+        f.write(plain.read_text())
+    a, b = read_bvh(plain), read_bvh(packed)
+    assert a.names == b.names and np.array_equal(a.motion, b.motion)
+    (tmp_path / "broken.bvh.xz").write_bytes(b"\xfd7zXZ\x00 not really")
+    with pytest.raises(BvhError, match="broken.bvh.xz: cannot read"):
+        read_bvh(tmp_path / "broken.bvh.xz")
+
+
+@pytest.mark.skipif(not CMU_CC.is_dir(), reason="the CMU clips on Character Creator's rig are not beside the repo")
+def test_a_rig_whose_zero_pose_is_not_standing_retargets_from_a_standing_frame(anny_body):
+    """Character Creator's zero pose follows its bones' own axes (the calves point up), so it cannot be the
+    reference pose: a standing frame of the clip is. Checked on a walk: every posed bone points where the BVH's
+    does (after the one rotation between the two frames' axes), and the knees bend about their hinge with no
+    twist (measured: 0.5 degrees; knee |y| 0.04 rad; from the zero pose it was 2.4 rad, the shins turned)."""
+    clip = read_bvh(CMU_CC / "002_01.bvh.xz")
+    jmap = resolve_joint_map(clip.names)
+    _, positions, _ = bvh_forward_kinematics(clip)
+    motion = retarget_bvh(clip, anny_body, np.full(6, 0.5), fps=clip.fps)  # no resampling: frame for frame
+    with torch.no_grad():
+        out = anny_body(torch.as_tensor(motion.pose, dtype=torch.float32), torch.full((1, 6), 0.5),
+                        torch.as_tensor(motion.translation, dtype=torch.float32))  # fmt: skip
+    joints = out.joints.double().numpy()
+    names = anny_body.joint_names
+    bones = [("left_hip", "left_knee"), ("left_knee", "left_ankle"), ("right_knee", "right_ankle"),
+             ("left_shoulder", "left_elbow"), ("right_elbow", "right_wrist"), ("left_ankle", "left_foot")]  # fmt: skip
+
+    def unit(v):
+        return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+    ours = np.concatenate([unit(joints[:, names.index(b)] - joints[:, names.index(a)]) for a, b in bones])
+    theirs = np.concatenate([unit(positions[:, jmap[b]] - positions[:, jmap[a]]) for a, b in bones])
+    axes, _ = Rotation.align_vectors(theirs, ours)
+    error = np.degrees(np.arccos(np.clip((axes.apply(ours) * theirs).sum(-1), -1, 1)))
+    assert np.median(error) < 1.5 and np.percentile(error, 99) < 5
+    knees = motion.pose[:, [names.index("left_knee"), names.index("right_knee")]]
+    assert np.abs(knees[..., 1]).mean() < 0.15 and np.abs(knees[..., 2]).mean() < 0.15  # flexion about x only
+    assert np.abs(knees[..., 0]).mean() > 0.2  # and the knees do bend in a walk
+    feet = out.keypoints.double().numpy()[..., 1].min(axis=1)
+    assert np.median(feet) < 0.08  # on the ground

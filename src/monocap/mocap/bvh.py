@@ -66,13 +66,20 @@ def _axis_rotation(axis: int, degrees: np.ndarray) -> np.ndarray:
 
 
 def read_bvh(path: str | Path) -> BvhClip:
-    """Parse a BVH file; raises :class:`BvhError` naming the file and what is wrong."""
+    """Parse a BVH file (``.bvh``, or xz-compressed ``.bvh.xz``); raises :class:`BvhError` naming the file and
+    what is wrong."""
+    import lzma
+
     path = Path(path)
     if not path.is_file():
         raise BvhError(f"{path}: no such BVH file")
     try:
-        text = path.read_text(errors="strict")
-    except (OSError, UnicodeDecodeError) as err:
+        if path.suffix == ".xz":
+            with lzma.open(path, "rt", errors="strict") as f:
+                text = f.read()
+        else:
+            text = path.read_text(errors="strict")
+    except (OSError, UnicodeDecodeError, lzma.LZMAError, EOFError) as err:
         raise BvhError(f"{path}: cannot read: {err}") from err
     head, sep, tail = text.partition("MOTION")
     if not sep:

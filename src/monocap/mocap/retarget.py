@@ -7,8 +7,14 @@ resolved in ``RESOLUTION_ORDER`` so that an ambiguous name (CMU's ``LeftShoulder
 ignored (their rotation still moves their children through the chain). At least the pelvis, hips, knees,
 ankles, shoulders, elbows, spine and head must be found.
 
-Axes: the BVH rest skeleton (all rotations zero) tells its up (hips to head), left (right hip to left hip)
-and forward directions, giving the rotation into the canonical frame (+Y up, +Z facing, +X left).
+Reference pose: the BVH's rest skeleton (all rotations zero) when it is a standing pose (CMU's, MotionBuilder's:
+legs down, below the hips); otherwise (Character Creator's rig, whose zero pose follows the bones' own axes,
+its calves pointing up) the clip's own frame nearest to standing straight (``standing_frame``: the least knee
+and elbow bend). Every rotation below is relative to the reference pose; in it the body model's rest limbs
+are turned onto the BVH's with the least rotation, so a straight standing leg carries no twist.
+
+Axes: the reference pose tells its up (hips to head), left (right hip to left hip) and forward directions,
+giving the rotation into the canonical frame (+Y up, +Z facing, +X left).
 
 Rest-pose alignment: for a fitting joint ``j`` driven by BVH joint ``k``, ``G_j = W_k Q_j``, where ``W_k`` is
 ``k``'s world rotation relative to the BVH rest pose (canonical axes) and ``Q_j`` rotates the body model's rest
@@ -49,7 +55,7 @@ JOINT_MAP: dict[str, tuple[str, ...]] = {
     "spine1": ("LowerBack", "Spine", "Abdomen", "abdomen", "Spine0", "Waist"),
     "spine2": ("Spine", "Chest", "Spine1", "Spine01"),
     "spine3": ("Spine1", "Chest2", "Spine2", "UpperChest", "Chest", "Spine02", "Thorax"),
-    "neck": ("LowerNeck", "Neck", "Neck1"),
+    "neck": ("LowerNeck", "Neck", "Neck1", "NeckTwist01"),
     "head": ("Head",),
     "left_collar": ("LeftCollar", "LeftClavicle", "lCollar", "LClavicle", "LeftShoulder"),
     "right_collar": ("RightCollar", "RightClavicle", "rCollar", "RClavicle", "RightShoulder"),
@@ -76,7 +82,13 @@ class RetargetError(InputFileError):
 
 
 def _norm(name: str) -> str:
-    return re.sub(r"[\s_\-]", "", name.split(":")[-1]).lower()
+    """A joint name compared without case, separators or a ``prefix:``; Character Creator's ``CC_Base_L_X`` /
+    ``CC_Base_R_X`` read as ``LeftX`` / ``RightX`` and ``CC_Base_X`` as ``X``."""
+    name = name.split(":")[-1]
+    cc = re.fullmatch(r"CC_Base_(?:(L|R)_)?(.+)", name)
+    if cc:
+        name = {"L": "Left", "R": "Right", None: ""}[cc.group(1)] + cc.group(2)
+    return re.sub(r"[\s_\-]", "", name).lower()
 
 
 def resolve_joint_map(names: tuple[str, ...]) -> dict[str, int]:
@@ -150,13 +162,17 @@ def retarget_bvh(
     fps: output frame rate (the clip is resampled: slerp for rotations, linear for the translation).
     """
     jmap = resolve_joint_map(clip.names)
-    g_rot, g_pos, _ = bvh_forward_kinematics(clip)
+    g_rot, g_pos, g_ends = bvh_forward_kinematics(clip)
     rest_clip = BvhClip(
         clip.names, clip.parents, clip.offsets, clip.channels, clip.end_sites, clip.end_parents, clip.frame_time,
         np.zeros((1, clip.motion.shape[1])),
     )  # fmt: skip
-    _, r_pos, r_ends = bvh_forward_kinematics(rest_clip)  # the rest pose: every channel zero
-    rest_pos, rest_ends = r_pos[0], r_ends[0]
+    ref_rot, r_pos, r_ends = bvh_forward_kinematics(rest_clip)  # the rest pose: every channel zero
+    ref_rot, rest_pos, rest_ends = ref_rot[0], r_pos[0], r_ends[0]
+    if not _is_standing(rest_pos, jmap):
+        f = standing_frame(g_pos, jmap)
+        ref_rot, rest_pos, rest_ends = g_rot[f], g_pos[f], g_ends[f]
+        log.info("%s: the BVH rest pose is not standing; frame %d is the reference pose", name or "clip", f)
     p = {j: rest_pos[i] for j, i in jmap.items()}
     names = model.joint_names
     parents = model.joint_parents
@@ -221,7 +237,8 @@ def retarget_bvh(
     world = np.zeros((n_frames, len(names), 3, 3))
     for j, joint in enumerate(names):
         if joint in jmap:
-            w = c @ g_rot[:, jmap[joint]] @ c.T  # rest rotations are identity in BVH
+            k = jmap[joint]
+            w = c @ g_rot[:, k] @ ref_rot[k].T @ c.T  # the rotation from the reference pose, canonical axes
             world[:, j] = w @ q[joint]
         else:
             world[:, j] = world[:, parents[j]]  # an unmapped joint follows its parent
@@ -244,6 +261,43 @@ def retarget_bvh(
     pose, translation = resample(rotvecs, root, clip.fps, fps)
     translation = ground(model, shape, pose, translation)
     return RetargetedMotion(pose=pose, translation=translation, fps=fps, name=name)
+
+
+def _bend_degrees(pos: np.ndarray, jmap: dict[str, int], a: str, b: str, c: str) -> np.ndarray:
+    """(..., J, 3) positions -> (...,) the angle between the bones a->b and b->c (0: straight), degrees."""
+    u, v = pos[..., jmap[b], :] - pos[..., jmap[a], :], pos[..., jmap[c], :] - pos[..., jmap[b], :]
+    cos = (u * v).sum(-1) / np.maximum(np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1), 1e-12)
+    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+LIMBS = (
+    ("left_hip", "left_knee", "left_ankle"), ("right_hip", "right_knee", "right_ankle"),
+    ("left_shoulder", "left_elbow", "left_wrist"), ("right_shoulder", "right_elbow", "right_wrist"),
+)  # fmt: skip
+
+
+def _is_standing(pos: np.ndarray, jmap: dict[str, int]) -> bool:
+    """Whether (J, 3) positions stand: both legs nearly straight (under 20 degrees of knee bend) and their
+    ankles below the hips (against the pelvis-to-head direction)."""
+    up = pos[jmap["head"]] - pos[jmap["pelvis"]]
+    for side in ("left", "right"):
+        if _bend_degrees(pos, jmap, f"{side}_hip", f"{side}_knee", f"{side}_ankle") > 20:
+            return False
+        if (pos[jmap[f"{side}_ankle"]] - pos[jmap[f"{side}_hip"]]) @ up >= 0:
+            return False
+    return True
+
+
+def standing_frame(positions: np.ndarray, jmap: dict[str, int]) -> int:
+    """(F, J, 3) BVH joint positions -> the frame nearest to standing straight: the least summed knee and elbow
+    bend among the frames whose ankles are below the hips (any frame when none is)."""
+    bend = sum(_bend_degrees(positions, jmap, *limb) for limb in LIMBS)
+    up = positions[:, jmap["head"]] - positions[:, jmap["pelvis"]]
+    below = np.ones(len(positions), bool)
+    for side in ("left", "right"):
+        leg = positions[:, jmap[f"{side}_ankle"]] - positions[:, jmap[f"{side}_hip"]]
+        below &= (leg * up).sum(-1) < 0
+    return int(np.argmin(np.where(below, bend, bend + 1e6) if below.any() else bend))
 
 
 def resample(pose: np.ndarray, translation: np.ndarray, fps_in: float, fps_out: float) -> tuple[np.ndarray, np.ndarray]:
