@@ -237,7 +237,8 @@ def test_a_rig_whose_zero_pose_is_not_standing_retargets_from_a_standing_frame(a
     """Character Creator's zero pose follows its bones' own axes (the calves point up), so it cannot be the
     reference pose: a standing frame of the clip is. Checked on a walk: every posed bone points where the BVH's
     does (after the one rotation between the two frames' axes), and the knees bend about their hinge with no
-    twist (measured: 0.5 degrees; knee |y| 0.04 rad; from the zero pose it was 2.4 rad, the shins turned)."""
+    twist (measured: bones exact, knee |y| 0.07 rad; from the zero pose it was 2.4 rad, the shins turned), and the
+    feet stay on a level ground."""
     clip = read_bvh(CMU_CC / "002_01.bvh.xz")
     jmap = resolve_joint_map(clip.names)
     _, positions, _ = bvh_forward_kinematics(clip)
@@ -262,4 +263,7 @@ def test_a_rig_whose_zero_pose_is_not_standing_retargets_from_a_standing_frame(a
     assert np.abs(knees[..., 1]).mean() < 0.15 and np.abs(knees[..., 2]).mean() < 0.15  # flexion about x only
     assert np.abs(knees[..., 0]).mean() > 0.2  # and the knees do bend in a walk
     feet = out.keypoints.double().numpy()[..., 1].min(axis=1)
-    assert np.median(feet) < 0.08  # on the ground
+    half = len(feet) // 2
+    assert np.median(feet) < 0.05  # on the ground
+    # level: the path is not tilted by the standing frame's lean (it was: 17 cm of climb over a 4 m walk)
+    assert abs(np.median(feet[:half]) - np.median(feet[half:])) < 0.03

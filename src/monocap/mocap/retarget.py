@@ -169,7 +169,8 @@ def retarget_bvh(
     )  # fmt: skip
     ref_rot, r_pos, r_ends = bvh_forward_kinematics(rest_clip)  # the rest pose: every channel zero
     ref_rot, rest_pos, rest_ends = ref_rot[0], r_pos[0], r_ends[0]
-    if not _is_standing(rest_pos, jmap):
+    from_frame = not _is_standing(rest_pos, jmap)
+    if from_frame:
         f = standing_frame(g_pos, jmap)
         ref_rot, rest_pos, rest_ends = g_rot[f], g_pos[f], g_ends[f]
         log.info("%s: the BVH rest pose is not standing; frame %d is the reference pose", name or "clip", f)
@@ -182,10 +183,18 @@ def retarget_bvh(
     left = p["left_hip"] - p["right_hip"]
     if np.linalg.norm(up) < 1e-9 or np.linalg.norm(left) < 1e-9:
         raise RetargetError("degenerate rest skeleton (zero-length hips or spine)")
-    # BVH axes -> canonical: the rotation that best takes the BVH rest skeleton's left and up directions onto
-    # the body model's (so a BVH of the model's own skeleton maps with the identity).
     model_left = rest_j[jidx["left_hip"]] - rest_j[jidx["right_hip"]]
     model_up = rest_j[jidx["head"]] - rest_j[0]
+    if from_frame:
+        # A standing frame leans a little: the clip's up is the file's axis nearest the body's up (the floor's
+        # normal), and left the hips' direction made horizontal, so a lean does not tilt the whole path.
+        axis = int(np.argmax(np.abs(up)))
+        up = np.eye(3)[axis] * np.sign(up[axis])
+        left = left - (left @ up) * up
+        model_up = np.array([0.0, 1.0, 0.0])  # onto the canonical up (+Y), not the rest spine's slight lean
+        model_left = model_left - model_left[1] * model_up
+    # BVH axes -> canonical: the rotation that best takes the BVH reference pose's left and up directions onto
+    # the body model's (so a BVH of the model's own skeleton maps with the identity).
     c = _fit_rotation([left, up], [model_left, model_up])
 
     def child_direction_bvh(joint: str) -> np.ndarray | None:
