@@ -267,3 +267,33 @@ def test_a_rig_whose_zero_pose_is_not_standing_retargets_from_a_standing_frame(a
     assert np.median(feet) < 0.05  # on the ground
     # level: the path is not tilted by the standing frame's lean (it was: 17 cm of climb over a 4 m walk)
     assert abs(np.median(feet[:half]) - np.median(feet[half:])) < 0.03
+
+
+def test_standing_frame_prefers_straight_limbs_and_an_upright_trunk():
+    """The reference frame of a rig whose zero pose is not standing: limbs straight and the trunk upright
+    (a lunge with straight limbs but a 50-degree lean loses to an upright frame with slightly bent elbows)."""
+    from monocap.mocap.retarget import standing_frame, vertical_axis
+
+    names = ["pelvis", "head", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
+             "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist"]  # fmt: skip
+    jmap = {n: i for i, n in enumerate(names)}
+
+    def body(lean_deg=0.0, knee_deg=0.0, elbow_deg=0.0):
+        x = np.zeros((len(names), 3))
+        lean = np.radians(lean_deg)
+        x[jmap["head"]] = [0, 0.6 * np.cos(lean), 0.6 * np.sin(lean)]
+        for side, s in (("left", 1), ("right", -1)):
+            x[jmap[f"{side}_hip"]] = [0.1 * s, 0, 0]
+            x[jmap[f"{side}_knee"]] = [0.1 * s, -0.45, 0]
+            k = np.radians(knee_deg)
+            x[jmap[f"{side}_ankle"]] = x[jmap[f"{side}_knee"]] + [0, -0.45 * np.cos(k), -0.45 * np.sin(k)]
+            top = x[jmap["head"]] * 0.8
+            x[jmap[f"{side}_shoulder"]] = top + [0.2 * s, 0, 0]
+            x[jmap[f"{side}_elbow"]] = x[jmap[f"{side}_shoulder"]] + [0, -0.3, 0]
+            e = np.radians(elbow_deg)
+            x[jmap[f"{side}_wrist"]] = x[jmap[f"{side}_elbow"]] + [0, -0.25 * np.cos(e), 0.25 * np.sin(e)]
+        return x + [0, 1.0, 0]
+
+    frames = np.stack([body(knee_deg=30), body(lean_deg=50), body(elbow_deg=10)] + [body(knee_deg=40)] * 4)
+    np.testing.assert_array_equal(vertical_axis(frames, jmap), [0, 1.0, 0])
+    assert standing_frame(frames, jmap) == 2

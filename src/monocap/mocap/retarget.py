@@ -186,10 +186,9 @@ def retarget_bvh(
     model_left = rest_j[jidx["left_hip"]] - rest_j[jidx["right_hip"]]
     model_up = rest_j[jidx["head"]] - rest_j[0]
     if from_frame:
-        # A standing frame leans a little: the clip's up is the file's axis nearest the body's up (the floor's
-        # normal), and left the hips' direction made horizontal, so a lean does not tilt the whole path.
-        axis = int(np.argmax(np.abs(up)))
-        up = np.eye(3)[axis] * np.sign(up[axis])
+        # A standing frame leans a little: the clip's up is the file's axis nearest the body's up over the clip
+        # (the floor's normal), and left the hips' direction made horizontal, so a lean does not tilt the path.
+        up = vertical_axis(g_pos, jmap)
         left = left - (left @ up) * up
         model_up = np.array([0.0, 1.0, 0.0])  # onto the canonical up (+Y), not the rest spine's slight lean
         model_left = model_left - model_left[1] * model_up
@@ -297,11 +296,23 @@ def _is_standing(pos: np.ndarray, jmap: dict[str, int]) -> bool:
     return True
 
 
+def vertical_axis(positions: np.ndarray, jmap: dict[str, int]) -> np.ndarray:
+    """(F, J, 3) BVH joint positions -> (3,) the file's up: the signed coordinate axis nearest the clip's median
+    pelvis-to-head direction (a person is upright most of the time; the floor's normal is a file axis)."""
+    spine = positions[:, jmap["head"]] - positions[:, jmap["pelvis"]]
+    median = np.median(spine / np.linalg.norm(spine, axis=-1, keepdims=True), axis=0)
+    axis = int(np.argmax(np.abs(median)))
+    return np.eye(3)[axis] * np.sign(median[axis])
+
+
 def standing_frame(positions: np.ndarray, jmap: dict[str, int]) -> int:
     """(F, J, 3) BVH joint positions -> the frame nearest to standing straight: the least summed knee and elbow
-    bend among the frames whose ankles are below the hips (any frame when none is)."""
-    bend = sum(_bend_degrees(positions, jmap, *limb) for limb in LIMBS)
+    bend plus trunk lean (from ``vertical_axis``), in degrees, among the frames whose ankles are below the hips
+    (any frame when none is)."""
     up = positions[:, jmap["head"]] - positions[:, jmap["pelvis"]]
+    vertical = vertical_axis(positions, jmap)
+    lean = np.degrees(np.arccos(np.clip(up @ vertical / np.linalg.norm(up, axis=-1), -1, 1)))
+    bend = sum(_bend_degrees(positions, jmap, *limb) for limb in LIMBS) + lean
     below = np.ones(len(positions), bool)
     for side in ("left", "right"):
         leg = positions[:, jmap[f"{side}_ankle"]] - positions[:, jmap[f"{side}_hip"]]
