@@ -409,7 +409,6 @@ def test_a_long_clip_is_fitted_as_one(anny_body):
     borders = np.zeros(len(accel), bool)
     for start in (270, 540):  # the overlaps [270, 300) and [540, 570), with the frames on either side
         borders[start - 6 : start + 36] = True
-    print("LONG", difference, shape_gap, mw, mh, accel[borders].max(), np.percentile(accel[~borders], 99))
     assert difference < 30 and shape_gap < 0.05, (difference, shape_gap)
     assert mw["mpjpe_mm"] < mh["mpjpe_mm"] + 5 and mw["pa_mpjpe_mm"] < mh["pa_mpjpe_mm"] + 5
     assert accel[borders].max() < 1.5 * np.percentile(accel[~borders], 99)
