@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 
@@ -131,12 +133,34 @@ def test_the_run_is_a_library_call(smoke, tmp_path):
     K = np.load(seq / "gt.npz")["K"]
     config = RunConfig(fit=FitOptions(intrinsics=(K[0, 0], K[1, 1], K[0, 2], K[1, 2])), skip=frozenset({"overlay"}))
     result = run_video(seq / "frames.mp4", tmp_path, config)
-    assert list(result.stages) == ["detect", "fit", "bvh", "glb", "trajectory", "report"] and result.notes == ()
+    assert list(result.stages) == ["detect", "camera", "fit", "bvh", "glb", "trajectory", "report"]
+    assert len(result.notes) == 1 and result.notes[0].startswith("camera: static (background motion 0.00 px")
+    assert json.loads((tmp_path / "camera_check.json").read_text())["static"] is True
     assert all(r.path.is_file() and r.seconds > 0 for r in result.stages.values())
     assert Motion.load(tmp_path / "motion").num_frames == 30 and Camera.load(tmp_path / "camera").static
     assert not (tmp_path / "overlay.mp4").exists()
     with pytest.raises(MonocapError, match="unknown outputs to skip"):
         RunConfig(skip=frozenset({"overlays"}))
+    with pytest.raises(MonocapError, match="camera must be"):
+        RunConfig(camera="moving")
     with pytest.raises(MonocapError, match="file not found|does not exist|no such"):
         run_video(tmp_path / "missing.mp4", tmp_path / "never")
     assert not (tmp_path / "never").exists()
+
+
+def test_camera_motion_check_tells_a_still_camera_from_a_shaking_one(smoke):
+    """The background, the person masked out: the smoke suite's static walk is still, its shaken clip moves
+    (measured on the 6 + 6 sequences of the static and moving suites: every camera that moves is found moving,
+    every still one still; see the README)."""
+    from monocap.camera.motion import detect_camera_motion
+    from monocap.video import open_video
+
+    verdicts = {}
+    for name in ("walk_static", "mocap_shake_pillar"):
+        seq = smoke[0] / name
+        result = detect_camera_motion(open_video(seq / "frames.mp4"), Detections.load(seq / "detections_gt"))
+        verdicts[name] = result
+        assert result.measured == 25 and result.motion_px.shape == (25,)  # 30 frames, pairs 5 apart
+    assert verdicts["walk_static"].static and np.nanmedian(verdicts["walk_static"].motion_px) < 0.2
+    assert not verdicts["mocap_shake_pillar"].static and np.nanmedian(verdicts["mocap_shake_pillar"].motion_px) > 1
+    assert verdicts["mocap_shake_pillar"].as_dict()["decision"].startswith("moving (")

@@ -589,6 +589,7 @@ def run(
     body_model: BodyName = "anny",
     model_path: Path | None = None,
     prior: Path | None = None,
+    camera: Literal["auto", "static"] = "auto",
 ) -> None:
     """Detect, fit and export: VIDEO (a file, image folder or one image) -> OUT/ detections, motion, camera
     (records), overlay.mp4 (the fit drawn over the video), trajectory.png (world path from the side and
@@ -610,6 +611,8 @@ def run(
             skinning rig is not exported).
         model_path: SMPL or SMPL-X model file or folder (required for smpl, smplx).
         prior: Pose prior: SMPLify's gmm_08.pkl (required for smpl, smplx) or a monocap .npz.
+        camera: auto: check whether the camera stands still (the background, the person masked out), record
+            the decision and warn when it moves (only static cameras are fitted so far); static: skip the check.
     """
     from monocap.pipeline import BodyChoice, FitOptions, RunConfig, run_video
 
@@ -621,6 +624,7 @@ def run(
         draw_keypoints=not no_keypoints,
         skip=frozenset(skip),
         gt=gt,
+        camera=camera,
     )
     _print_stages(run_video(video, out, config))
 

@@ -67,6 +67,9 @@ class RunConfig:
     overlay: draw the fitted ``mesh`` or ``skeleton`` in ``overlay.mp4``; draw_keypoints: the detections too.
     skip: exports not to write (a subset of :data:`OUTPUTS`).
     gt: a synthetic sequence folder to score the motion against (``metrics.json``, and in the report).
+    camera: ``auto`` checks whether the camera stands still (:mod:`monocap.camera.motion`), records the decision
+    (``camera_check.json``, the report) and warns when it moves (only static cameras are fitted so far, so a
+    moving camera's motion ends up in the person's world trajectory); ``static`` skips the check.
     """
 
     fit: FitOptions = field(default_factory=FitOptions)
@@ -76,6 +79,7 @@ class RunConfig:
     draw_keypoints: bool = True
     skip: frozenset[str] = frozenset()
     gt: Path | None = None
+    camera: str = "auto"
 
     def __post_init__(self) -> None:
         unknown = set(self.skip) - set(OUTPUTS)
@@ -83,6 +87,8 @@ class RunConfig:
             raise MonocapError(f"unknown outputs to skip: {sorted(unknown)}; choose from {', '.join(OUTPUTS)}")
         if self.overlay not in ("mesh", "skeleton"):
             raise MonocapError(f"overlay must be 'mesh' or 'skeleton', got {self.overlay!r}")
+        if self.camera not in ("auto", "static"):
+            raise MonocapError(f"camera must be 'auto' or 'static', got {self.camera!r}")
 
 
 @dataclass(frozen=True)
@@ -138,6 +144,23 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         return det.save(out / "detections")
 
     stage("detect", detect)
+    if config.camera == "auto":
+        from monocap.camera.motion import detect_camera_motion
+
+        def check() -> Path:
+            result = detect_camera_motion(v, det)
+            path = out / "camera_check.json"
+            path.write_text(json.dumps(result.as_dict(), indent=2) + "\n")
+            notes.append(f"camera: {result.describe()}")
+            if not result.static:
+                notes.append(
+                    "warning: the camera moves, and monocap fits static cameras only so far (moving-camera "
+                    "tracking is not built yet): this fit treats the camera as still, so its motion ends up in the "
+                    "person's world trajectory"
+                )
+            return path
+
+        stage("camera", check)
     motion = camera = None
 
     def fit() -> Path:
@@ -185,6 +208,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
             "person detected": f"{int((det.keypoints[..., 2] > 0).any(axis=1).sum())} of {det.num_frames} frames",
             "fit": ("per-frame" if config.fit.per_frame else "temporal") + f", body model {motion.body_model}",
             "focal length (px)": f"{motion.K[0, 0]:.1f}",
+            "camera": next((n.split(": ", 1)[1] for n in notes if n.startswith("camera: ")), "static (not checked)"),
             "outputs": ", ".join(r.path.name for r in written.values()),
         }
         timings = {name: r.seconds for name, r in written.items()}

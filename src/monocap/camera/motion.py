@@ -1,0 +1,156 @@
+"""Does the camera move? A check on the background, the person masked out, before a static-camera fit.
+
+Each pair of frames ``gap`` apart (downscaled to at most ``width`` pixels wide, grey; a gap of a few frames
+makes a slow pan stand out of the noise): corners are found on the earlier frame away from the person (their
+mask from the detections, dilated by ``margin`` pixels, and the box of their keypoints), tracked into the
+later frame (pyramidal Lucas-Kanade, checked forward and backward), and a similarity transform is fitted to
+the tracks (RANSAC). The pair's camera motion is how far that transform moves the image's corners, in pixels
+at the ``width`` scale (median of the four); chaining the pairs 0 -> gap -> 2 gap ... gives the drift from the
+first frame. The camera counts as static when the median pair's motion is under ``still_px`` and the drift
+stays under ``drift_share`` of the width: a slow pan drifts, a shaking hand moves every pair, while a
+tripod's few pixels of vibration or creep over a long clip (the sample video: 0.45 px per 5 frames, 1.7% of
+the width in 17 s) do neither. Pairs with too few background corners are not counted.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from monocap.errors import MonocapError
+from monocap.types import Detections, Video
+
+
+@dataclass(frozen=True)
+class CameraMotionConfig:
+    """width: frames are downscaled to this width (pixels) before tracking; gap: frames between the two frames
+    of a pair (or fewer in a shorter clip); margin: person mask dilation
+    (pixels at that width); corners / min_corners: corners sought per frame / needed to measure it;
+    still_px: the median pair's motion (pixels at ``width``) under which the camera may be static; drift_share:
+    the largest drift from the first frame, as a share of the width, under which it may be static."""
+
+    width: int = 640
+    gap: int = 5
+    margin: int = 12
+    corners: int = 300
+    min_corners: int = 25
+    still_px: float = 1.0
+    drift_share: float = 0.03
+
+
+@dataclass(frozen=True)
+class CameraMotion:
+    """static: the decision; motion_px: (T - gap,) each pair's camera motion (frame t against frame t + gap),
+    pixels at the check's width (NaN where it could not be measured); drift_share: the largest drift from the
+    first frame over the width; measured: how many pairs were measured; gap: the frames between a pair's two."""
+
+    static: bool
+    motion_px: np.ndarray
+    drift_share: float
+    measured: int
+    gap: int = 1
+
+    def as_dict(self) -> dict:
+        """The check as JSON-ready values (``camera_check.json``): the decision, its figures, every pair's
+        motion (null where not measured)."""
+        return {
+            "static": self.static,
+            "decision": self.describe(),
+            "gap": self.gap,
+            "measured": self.measured,
+            "drift_share": round(self.drift_share, 5),
+            "motion_px": [round(float(m), 4) if np.isfinite(m) else None for m in self.motion_px],
+        }
+
+    def describe(self) -> str:
+        """One line: the decision and the figures it rests on."""
+        if self.measured == 0:
+            return "static (assumed: no background to track)"
+        median = float(np.nanmedian(self.motion_px))
+        return (
+            f"{'static' if self.static else 'moving'} (background motion {median:.2f} px per {self.gap} frames "
+            f"median over {self.measured} frame pairs, drift up to {100 * self.drift_share:.1f}% of the width)"
+        )
+
+
+def _person_mask(detections: Detections | None, t: int, shape: tuple[int, int], scale: float, margin: int):
+    """(h, w) uint8: 255 where corners may be sought (the background), 0 on the person (dilated)."""
+    import cv2
+
+    h, w = shape
+    allowed = np.full((h, w), 255, np.uint8)
+    if detections is None:
+        return allowed
+    if detections.masks is not None:
+        person = cv2.resize(detections.masks[t].astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
+        kernel = np.ones((2 * margin + 1, 2 * margin + 1), np.uint8)
+        allowed[cv2.dilate(person, kernel) > 0] = 0
+    kp = detections.keypoints[t]
+    seen = kp[:, 2] > 0
+    if seen.any():  # the keypoints' box too: a mask can miss a limb
+        x0, y0 = np.floor(kp[seen, :2].min(0) * scale).astype(int) - 2 * margin
+        x1, y1 = np.ceil(kp[seen, :2].max(0) * scale).astype(int) + 2 * margin
+        allowed[max(y0, 0) : max(y1, 0), max(x0, 0) : max(x1, 0)] = 0
+    return allowed
+
+
+def detect_camera_motion(
+    video: Video, detections: Detections | None = None, config: CameraMotionConfig | None = None
+) -> CameraMotion:
+    """Measure the camera's motion over ``video``'s frames (see the module docstring). ``detections`` (the same
+    frames) mask the person out; without them the whole frame is tracked."""
+    import cv2
+
+    from monocap.video import iter_frames
+
+    config = config or CameraMotionConfig()
+    if detections is not None and detections.num_frames != video.num_frames:
+        raise MonocapError(f"detections have {detections.num_frames} frames, the video {video.num_frames}")
+    scale = min(1.0, config.width / video.width)
+    size = (max(1, round(video.width * scale)), max(1, round(video.height * scale)))
+    w, h = size
+    corners_px = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], np.float32)
+    gap = max(1, min(config.gap, video.num_frames - 1))
+    motion = []
+    chain = np.eye(3)  # frame 0 -> the latest frame of the chained pairs 0 -> gap -> 2 gap ...
+    drift = 0.0
+    earlier: list[np.ndarray] = []  # the last ``gap`` grey frames
+    for t, frame in enumerate(iter_frames(video)):
+        grey = cv2.cvtColor(cv2.resize(frame, size, interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
+        if len(earlier) == gap:
+            allowed = _person_mask(detections, t - gap, (h, w), scale, config.margin)
+            transform = _pair_transform(earlier.pop(0), grey, allowed, config)
+            motion.append(float("nan") if transform is None else _corner_motion(transform, corners_px))
+            if t % gap == 0 and transform is not None:
+                chain = np.vstack([transform, [0, 0, 1]]) @ chain
+                drift = max(drift, _corner_motion(chain[:2], corners_px))
+        earlier.append(grey)
+    motion_px = np.array(motion, dtype=np.float64)
+    measured = int(np.isfinite(motion_px).sum())
+    median = float(np.nanmedian(motion_px)) if measured else 0.0
+    static = median < config.still_px and drift < config.drift_share * w
+    return CameraMotion(static, motion_px, drift / w, measured, gap)
+
+
+def _corner_motion(transform: np.ndarray, corners_px: np.ndarray) -> float:
+    """How far a (2, 3) image transform moves the image's corners: the median of the four, pixels."""
+    moved = corners_px @ transform[:, :2].T + transform[:, 2]
+    return float(np.median(np.linalg.norm(moved - corners_px, axis=-1)))
+
+
+def _pair_transform(a: np.ndarray, b: np.ndarray, allowed: np.ndarray, config) -> np.ndarray | None:
+    """The (2, 3) similarity taking grey frame a's background onto b's, None when too few corners track."""
+    import cv2
+
+    points = cv2.goodFeaturesToTrack(a, config.corners, 0.01, 8, mask=allowed)
+    if points is None or len(points) < config.min_corners:
+        return None
+    lk = {"winSize": (21, 21), "maxLevel": 3}
+    forward, ok, _ = cv2.calcOpticalFlowPyrLK(a, b, points, None, **lk)
+    back, ok_back, _ = cv2.calcOpticalFlowPyrLK(b, a, forward, None, **lk)
+    good = (ok[:, 0] == 1) & (ok_back[:, 0] == 1) & (np.linalg.norm(back - points, axis=-1)[:, 0] < 0.5)
+    if good.sum() < config.min_corners:
+        return None
+    transform, _ = cv2.estimateAffinePartial2D(
+        points[good], forward[good], method=cv2.RANSAC, ransacReprojThreshold=1.0
+    )
+    return transform
