@@ -379,7 +379,7 @@ def test_train_prior_end_to_end_reproduces_the_shipped_prior(train_clips, tmp_pa
     for field in ("weights", "means", "precisions", "log_normalizers"):
         np.testing.assert_allclose(getattr(trained, field), getattr(shipped, field), rtol=1e-5, atol=1e-6)
     assert main(["train-prior", "--clips", str(tmp_path), "--out", str(tmp_path / "none.npz")]) == 1
-    assert "01_01.bvh" in capsys.readouterr().err and not (tmp_path / "none.npz").exists()
+    assert "01_01" in capsys.readouterr().err and not (tmp_path / "none.npz").exists()
 
 
 @pytest.mark.slow

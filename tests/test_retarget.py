@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 from conftest import TRAIN_CLIPS
 from monocap.mocap.bvh import BvhClip, BvhError, bvh_forward_kinematics, read_bvh, write_bvh
 from monocap.mocap.retarget import RetargetError, resolve_joint_map, retarget_bvh
-from monocap.mocap.split import load_split, score_dir
+from monocap.mocap.split import clip_name, load_split, score_dir
 from monocap.synth.motions import PROCEDURAL, procedural_motion
 
 # CMU-style names for the fitting joints, used to write test BVH files from the Anny skeleton.
@@ -109,8 +109,21 @@ def test_both_cmu_namings_map():
 def test_missing_train_clips_name_the_folder(tmp_path):
     from monocap.errors import MissingDataError
 
-    with pytest.raises(MissingDataError, match="01_01.bvh.*development data"):
+    with pytest.raises(MissingDataError, match=f"01_01.*not found in {tmp_path}.*development data"):
         load_split().train_paths(tmp_path)
+    # several folders are searched in order, .bvh or .bvh.xz: a clip in the second folder is found there
+    import lzma
+    import shutil
+
+    first, second = tmp_path / "a", tmp_path / "b"
+    first.mkdir(), second.mkdir()
+    split = load_split()
+    for name in split.train[:-1]:
+        shutil.copy(TRAIN_CLIPS / f"{name}.bvh", first / f"{name}.bvh")
+    with lzma.open(second / f"{split.train[-1]}.bvh.xz", "wt") as f:
+        f.write((TRAIN_CLIPS / f"{split.train[-1]}.bvh").read_text())
+    paths = split.train_paths((first, second))
+    assert paths[-1] == second / f"{split.train[-1]}.bvh.xz" and all(p.parent == first for p in paths[:-1])
 
 
 def test_unmappable_skeleton_fails_clearly():
@@ -131,14 +144,14 @@ def test_split_is_written_and_disjoint(train_clips):
     assert not set(split.train) & set(split.score)
     assert all(p.is_file() for p in split.train_paths(train_clips) + split.score_paths())
     # Each folder holds exactly its side of the split: no train clip is ever shipped in the package.
-    assert sorted(p.stem for p in score_dir().glob("*.bvh")) == sorted(split.score)
-    assert sorted(p.stem for p in train_clips.glob("*.bvh")) == sorted(split.train)
+    assert sorted(clip_name(p) for p in score_dir().glob("*.bvh*")) == sorted(split.score)
+    assert set(split.train) >= {clip_name(p) for p in train_clips.glob("*.bvh*")}
     from monocap.synth.suites import SUITES, suite_specs
 
     for suite in SUITES:
         for spec in suite_specs(suite):
             if spec.motion.startswith("bvh:"):
-                stem = spec.motion[4:].rsplit("@", 1)[0].rsplit("/", 1)[-1].removesuffix(".bvh")
+                stem = clip_name(spec.motion[4:].rsplit("@", 1)[0])
                 assert stem in split.score and stem not in split.train
 
 

@@ -15,7 +15,7 @@ from typing import Annotated, Literal
 import tyro
 
 from monocap.errors import MonocapError
-from monocap.mocap.split import TRAIN_DIR
+from monocap.mocap.split import TRAIN_DIRS
 
 log = logging.getLogger("monocap")
 Pos = tyro.conf.Positional
@@ -659,7 +659,9 @@ def demo(
     print("  not built yet: appearance refinement (002) and online scene reconstruction (001)")
 
 
-def train_prior(components: int = 8, seed: int = 0, clips: Path = TRAIN_DIR, out: Path | None = None) -> None:
+def train_prior(
+    components: int = 8, seed: int = 0, clips: tuple[Path, ...] = TRAIN_DIRS, out: Path | None = None
+) -> None:
     """Train the Gaussian-mixture pose prior on the train clips of the written split (never the score clips),
     retargeted to Anny's fitting skeleton at 30 fps, with their mirror images and the covariance ridge chosen by
     leaving one train clip out, and save it (default: the packaged prior, monocap/data/priors/anny_gmm8.npz).
@@ -668,12 +670,13 @@ def train_prior(components: int = 8, seed: int = 0, clips: Path = TRAIN_DIR, out
     Args:
         components: Mixture components.
         seed: Seed of the k-means++ initialisation.
-        clips: Folder of the train clips (default: a clone's data/mocap/train, relative to the current folder).
+        clips: Folders of the train clips, searched in order (default: a clone's data/mocap/train and
+            ../shared/data/mocap/cmu_cc, relative to the current folder).
         out: Output .npz (default: the prior the fitter loads).
     """
     from monocap.priors.gmm import default_prior_path, train_pose_prior
 
-    prior, n, scores = train_pose_prior(k=components, seed=seed, clips_dir=clips)
+    prior, n, scores = train_pose_prior(k=components, seed=seed, clips_dirs=tuple(clips))
     for ridge, score in scores.items():
         print(f"ridge {ridge:g}: held-out log-likelihood {score:.1f} per pose (leave one train clip out)")
     path = prior.save(out or default_prior_path("anny"))

@@ -1,9 +1,11 @@
 """The written train/score split of the motion-capture clips (``monocap/data/mocap/split.json``).
 
-The split file and the ``score`` clips are shipped with the package (``monocap/data/mocap/score/NAME.bvh``):
-the built-in synthetic suites draw their motions from them. The ``train`` clips are development data, kept in a
-clone (``data/mocap/train/NAME.bvh``, :data:`TRAIN_DIR`) and never in the installed package; whatever trains a
-prior is given their folder.
+The split file and the ``score`` clips are shipped with the package (``monocap/data/mocap/score/``): the
+built-in synthetic suites draw their motions from them. The ``train`` clips are development data, never in the
+installed package: whatever trains a prior is given the folders that hold them (default :data:`TRAIN_DIRS`,
+relative to a clone's root: its ``data/mocap/train/`` and the CMU clips on Character Creator's rig beside the
+clone, ``../shared/data/mocap/cmu_cc/``). A clip ``NAME`` is the file ``NAME.bvh`` or ``NAME.bvh.xz`` in the first
+folder that has one; names are unique across the folders.
 """
 
 import json
@@ -13,8 +15,8 @@ from pathlib import Path
 from monocap.errors import FormatError, MissingDataError
 from monocap.paths import packaged
 
-#: Where the train clips are in a clone, relative to its root (the default of ``monocap train-prior --clips``).
-TRAIN_DIR = Path("data/mocap/train")
+#: Where the train clips are, relative to a clone's root (the default of ``monocap train-prior --clips``).
+TRAIN_DIRS = (Path("data/mocap/train"), Path("../shared/data/mocap/cmu_cc"))
 
 
 def split_file() -> Path:
@@ -38,23 +40,38 @@ class MocapSplit:
 
     def score_paths(self) -> list[Path]:
         """The score clips, shipped with the package."""
-        return _clip_paths(self.score, score_dir(), "score clips (reinstall monocap)")
+        return clip_paths(self.score, (score_dir(),), "score clips (reinstall monocap)")
 
-    def train_paths(self, folder: Path = TRAIN_DIR) -> list[Path]:
-        """The train clips in ``folder``; raises :class:`MissingDataError` naming the ones not there."""
-        return _clip_paths(
+    def train_paths(self, folders: Path | tuple[Path, ...] = TRAIN_DIRS) -> list[Path]:
+        """The train clips, found in ``folders`` (one folder or several); raises :class:`MissingDataError`
+        naming the folders searched and the clips not there."""
+        folders = (folders,) if isinstance(folders, (str, Path)) else tuple(folders)
+        return clip_paths(
             self.train,
-            Path(folder),
+            tuple(Path(f) for f in folders),
             "train clips: development data, not part of the installed package; run from a clone's root or give "
-            "the folder that holds them",
+            "the folders that hold them",
         )
 
 
-def _clip_paths(names: tuple[str, ...], folder: Path, what: str) -> list[Path]:
-    paths = [folder / f"{name}.bvh" for name in names]
-    missing = [p.name for p in paths if not p.is_file()]
+def clip_name(path: str | Path) -> str:
+    """A clip file's name in the split: ``NAME`` of ``NAME.bvh`` or ``NAME.bvh.xz``."""
+    return Path(path).name.removesuffix(".xz").removesuffix(".bvh")
+
+
+def clip_paths(names: tuple[str, ...], folders: tuple[Path, ...], what: str) -> list[Path]:
+    """Each name's ``NAME.bvh`` or ``NAME.bvh.xz`` in the first of ``folders`` that has one."""
+    paths, missing = [], []
+    for name in names:
+        candidates = [f / f"{name}{ext}" for f in folders for ext in (".bvh", ".bvh.xz")]
+        found = next((c for c in candidates if c.is_file()), None)
+        if found is None:
+            missing.append(name)
+        else:
+            paths.append(found)
     if missing:
-        raise MissingDataError(f"{folder}: {', '.join(missing)} not found ({what})")
+        searched = ", ".join(str(f) for f in folders)
+        raise MissingDataError(f"{', '.join(missing)} not found in {searched} ({what})")
     return paths
 
 

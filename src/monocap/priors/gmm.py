@@ -22,7 +22,7 @@ import torch
 
 from monocap.errors import FormatError, MissingDataError
 from monocap.layout import flip_indices
-from monocap.mocap.split import TRAIN_DIR
+from monocap.mocap.split import TRAIN_DIRS, clip_name
 from monocap.paths import packaged
 
 
@@ -161,9 +161,9 @@ def choose_ridge(clips: list[np.ndarray], k: int, seed: int = 0, ridges=RIDGES) 
 
 
 def train_pose_prior(
-    k: int = 8, seed: int = 0, stride: int = 1, ridge: float | None = None, clips_dir: Path = TRAIN_DIR
+    k: int = 8, seed: int = 0, stride: int = 1, ridge: float | None = None, clips_dirs: tuple[Path, ...] = TRAIN_DIRS
 ):
-    """Retarget the split's *train* clips (in ``clips_dir``, a clone's development data) to Anny, add each
+    """Retarget the split's *train* clips (found in ``clips_dirs``, development data) to Anny, add each
     pose's mirror image, and fit the mixture, with the covariance ridge chosen by :func:`choose_ridge` unless
     given. Returns a :class:`GMMPrior`, the number of poses and the held-out scores per ridge ({} when the ridge
     was given)."""
@@ -173,12 +173,12 @@ def train_pose_prior(
     from monocap.mocap.split import load_split
 
     split = load_split()
-    paths = split.train_paths(clips_dir)  # before the body model: a missing clip fails at once
+    paths = split.train_paths(clips_dirs)  # before the body model: a missing clip fails at once
     body = load_body_model("anny")
     names = tuple(body.joint_names[1:])
     clips = []
     for path in paths:
-        motion = retarget_bvh(read_bvh(path), body, np.full(body.shape_dim, 0.5), fps=30.0, name=path.stem)
+        motion = retarget_bvh(read_bvh(path), body, np.full(body.shape_dim, 0.5), fps=30.0, name=clip_name(path))
         pose = motion.pose[::stride, 1:]
         clips.append(np.concatenate([pose, mirror_body_pose(pose, names)]).reshape(2 * len(pose), -1))
     scores = {}

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from monocap.mocap.split import load_split
+from monocap.mocap.split import clip_name, load_split
 from monocap.synth.sequence import NOISE_VERSION, SequenceSpec, noisy_detections
 
 SUITES = ("smoke", "static", "moving", "occlusion", "distant")
@@ -212,7 +212,7 @@ def render_suite(
 def score_clip_notes(info: dict) -> dict[str, str]:
     """The split's notes on the score clips a suite's sequences (``info``: its ``suite.json``) use, by clip."""
     notes = load_split().notes
-    used = {Path(seq["spec"]["motion"][4:].rsplit("@", 1)[0]).stem for seq in info["sequences"].values()
+    used = {clip_name(seq["spec"]["motion"][4:].rsplit("@", 1)[0]) for seq in info["sequences"].values()
             if seq["spec"]["motion"].startswith("bvh:")}  # fmt: skip
     return {clip: notes[clip] for clip in sorted(used) if clip in notes}
 
