@@ -10,7 +10,8 @@ What is packaged (``monocap/data/``, declared as package data in ``pyproject.tom
 - ``mocap/split.json`` and ``mocap/score/*.bvh``: the written train/score split and the score clips the
   built-in synthetic suites use (:mod:`monocap.mocap.split`).
 
-The train clips are development data: they stay in a clone (``data/mocap/train/``) and out of the wheel.
+The train clips are development data, out of the wheel: a clone's ``data/mocap/train/`` and the clips beside
+the clone in ``../shared`` (:data:`monocap.mocap.split.TRAIN_DIRS`).
 """
 
 import os

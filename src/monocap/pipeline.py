@@ -101,8 +101,9 @@ class StageResult:
 
 @dataclass(frozen=True)
 class RunResult:
-    """stages: {stage: :class:`StageResult`} in the order they ran (``detect``, ``fit``, then the exports);
-    notes: exports left out for a reason other than ``skip``, and why."""
+    """stages: {stage: :class:`StageResult`} in the order they ran (``detect``, ``camera``, ``fit``, then the
+    exports); notes: lines for the user: the camera check's decision (and a warning when the camera moves),
+    exports left out for a reason other than ``skip``."""
 
     stages: dict[str, StageResult]
     notes: tuple[str, ...] = ()
@@ -144,14 +145,17 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         return det.save(out / "detections")
 
     stage("detect", detect)
+    camera_decision = "static (not checked: --camera static)"
     if config.camera == "auto":
         from monocap.camera.motion import detect_camera_motion
 
         def check() -> Path:
+            nonlocal camera_decision
             result = detect_camera_motion(v, det)
             path = out / "camera_check.json"
             path.write_text(json.dumps(result.as_dict(), indent=2) + "\n")
-            notes.append(f"camera: {result.describe()}")
+            camera_decision = result.describe()
+            notes.append(f"camera: {camera_decision}")
             if not result.static:
                 notes.append(
                     "warning: the camera moves, and monocap fits static cameras only so far (moving-camera "
@@ -208,7 +212,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
             "person detected": f"{int((det.keypoints[..., 2] > 0).any(axis=1).sum())} of {det.num_frames} frames",
             "fit": ("per-frame" if config.fit.per_frame else "temporal") + f", body model {motion.body_model}",
             "focal length (px)": f"{motion.K[0, 0]:.1f}",
-            "camera": next((n.split(": ", 1)[1] for n in notes if n.startswith("camera: ")), "static (not checked)"),
+            "camera": camera_decision,
             "outputs": ", ".join(r.path.name for r in written.values()),
         }
         timings = {name: r.seconds for name, r in written.items()}

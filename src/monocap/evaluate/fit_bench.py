@@ -118,6 +118,7 @@ def benchmark_fitting(
         names = list(gt["joint_names"])
         gt_joints = gt["joints_cam"][:, [names.index(f"{n}_joint") for n in body.joint_names]]
         exact = Detections.load(seq / "detections_gt").keypoints
+        K = camera_intrinsics(gt, intrinsics)
         for source in sources:
             det = _detections(seq, source)
             keypoints = det.keypoints
@@ -125,7 +126,6 @@ def benchmark_fitting(
                 shares.setdefault(source, []).append(fast_error_share(keypoints, exact, SLOW_WINDOW))
             for temporal in (False, True):
                 config = FitConfig(temporal=temporal, stage_iterations=iterations, lift_limbs=lift)
-                K = camera_intrinsics(gt, intrinsics)
                 r = fit_sequence(keypoints, K, body, prior, config, det.keypoints3d if depth_cue else None)
                 with torch.no_grad():
                     out = body(

@@ -594,7 +594,8 @@ def fit_sequence(
         )
         p[:ov], tr[:ov] = crossfade(pose[begin : begin + ov], transl[begin : begin + ov], p[:ov], tr[:ov])
         pose[begin:end], shape[begin:end], transl[begin:end] = p, s, tr
-        shape_free = model.free_from_shape(s[:1])
+        if begin == 0:
+            shape_free = model.free_from_shape(s[:1])  # the clip's shape, kept by the later windows
         bar.update(end - max(begin, bar.n))
         if end == t:
             break

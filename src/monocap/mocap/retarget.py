@@ -10,11 +10,13 @@ ankles, shoulders, elbows, spine and head must be found.
 Reference pose: the BVH's rest skeleton (all rotations zero) when it is a standing pose (CMU's, MotionBuilder's:
 legs down, below the hips); otherwise (Character Creator's rig, whose zero pose follows the bones' own axes,
 its calves pointing up) the clip's own frame nearest to standing straight (``standing_frame``: the least knee
-and elbow bend). Every rotation below is relative to the reference pose; in it the body model's rest limbs
-are turned onto the BVH's with the least rotation, so a straight standing leg carries no twist.
+and elbow bend and trunk lean). Every rotation below is relative to the reference pose; in it the body
+model's rest limbs are turned onto the BVH's with the least rotation, so a straight standing leg carries no
+twist.
 
 Axes: the reference pose tells its up (hips to head), left (right hip to left hip) and forward directions,
-giving the rotation into the canonical frame (+Y up, +Z facing, +X left).
+giving the rotation into the canonical frame (+Y up, +Z facing, +X left); from a standing frame, whose trunk
+leans, up is the file axis nearest the clip's median spine direction (``vertical_axis``) instead.
 
 Rest-pose alignment: for a fitting joint ``j`` driven by BVH joint ``k``, ``G_j = W_k Q_j``, where ``W_k`` is
 ``k``'s world rotation relative to the BVH rest pose (canonical axes) and ``Q_j`` rotates the body model's rest

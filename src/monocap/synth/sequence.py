@@ -252,11 +252,9 @@ def render_sequence(spec: SequenceSpec, body: AnnyBody, out_dir: Path, progress=
         write_npz(tmp / "background.npz", {"depth_mm": bg_depth}, 1)
     Camera(K, w2c[:, :3, :3], w2c[:, :3, 3], size, static).save(tmp / "camera")
     frame_indices = np.arange(t)
-    gt_det = keypoints2d.copy()
-    Detections(gt_det.astype(np.float32), LAYOUT_COCO23, size, spec.fps, frame_indices, masks=visible).save(
-        tmp / "detections_gt"
-    )
-    noisy_detections(Detections.load(tmp / "detections_gt"), spec.seed).save(tmp / "detections_noisy")
+    exact = Detections(keypoints2d.astype(np.float32), LAYOUT_COCO23, size, spec.fps, frame_indices, masks=visible)
+    exact.save(tmp / "detections_gt")
+    noisy_detections(exact, spec.seed).save(tmp / "detections_noisy")
     summary = {
         "spec": asdict(spec),
         "fov_deg": fov,
