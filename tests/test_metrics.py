@@ -375,7 +375,7 @@ def test_slow_error_keeps_a_constant_error_and_averages_alternating_noise_away()
 
 def test_fit_bench_oracle_sources_split_mediapipe_from_the_truth(tmp_path):
     from monocap.detect.mediapipe_pose import DETECTOR_VERSION
-    from monocap.evaluate.fit_bench import _detections
+    from monocap.evaluate.fit_bench import suite_detections
     from monocap.layout import COCO23_NAMES
     from monocap.types import Detections
 
@@ -392,9 +392,9 @@ def test_fit_bench_oracle_sources_split_mediapipe_from_the_truth(tmp_path):
     Detections(keypoints=exact, **common).save(tmp_path / "detections_gt")
     Detections(keypoints=detected, keypoints3d=cue, **common).save(tmp_path / "detections_mediapipe")
     (tmp_path / "detections_mediapipe.version").write_text(DETECTOR_VERSION)
-    with_cue = _detections(tmp_path, "gt_cue")
+    with_cue = suite_detections(tmp_path, "gt_cue")
     assert np.array_equal(with_cue.keypoints, exact) and np.array_equal(with_cue.keypoints3d, cue)
-    slow = _detections(tmp_path, "mediapipe_slow")
+    slow = suite_detections(tmp_path, "mediapipe_slow")
     assert np.array_equal(slow.keypoints[..., 2], detected[..., 2]) and np.array_equal(slow.keypoints3d, cue)
     err_raw = np.abs(detected[..., :2] - exact[..., :2] - [2.0, 1.0]).mean()
     err_slow = np.abs(slow.keypoints[..., :2] - exact[..., :2] - [2.0, 1.0]).mean()

@@ -589,11 +589,12 @@ def run(
     body_model: BodyName = "anny",
     model_path: Path | None = None,
     prior: Path | None = None,
-    camera: Literal["auto", "static"] = "auto",
+    camera: Literal["auto", "static", "moving"] = "auto",
 ) -> None:
     """Detect, fit and export: VIDEO (a file, image folder or one image) -> OUT/ detections, motion, camera
-    (records), overlay.mp4 (the fit drawn over the video), trajectory.png (world path from the side and
-    above), motion.bvh, motion.glb and report.html (plots, time per stage; metrics with --gt).
+    (records; camera_tum.txt), overlay.mp4 (the fit drawn over the video), trajectory.png (world path from the
+    side and above, with a moving camera's), motion.bvh, motion.glb (with the camera) and report.html (plots,
+    time per stage; metrics with --gt).
 
     Args:
         video: Video file, folder of images, or one image.
@@ -612,7 +613,9 @@ def run(
         model_path: SMPL or SMPL-X model file or folder (required for smpl, smplx).
         prior: Pose prior: SMPLify's gmm_08.pkl (required for smpl, smplx) or a monocap .npz.
         camera: auto: check whether the camera stands still (the background, the person masked out), record
-            the decision and warn when it moves (only static cameras are fitted so far); static: skip the check.
+            the decision (camera_check.json) and track a moving camera (camera_track.json) so that the person's
+            motion and the camera's path share one world frame; static: skip the check, fit a still camera;
+            moving: skip the check, track the camera.
     """
     from monocap.pipeline import BodyChoice, FitOptions, RunConfig, run_video
 
@@ -627,6 +630,63 @@ def run(
         camera=camera,
     )
     _print_stages(run_video(video, out, config))
+
+
+def track_camera(
+    video: Pos[Path],
+    out: Path = Path("out/track"),
+    intrinsics: tuple[float, float, float, float] | None = None,
+    fov: float | None = None,
+    detections: Path | None = None,
+    fps: float | None = None,
+) -> None:
+    """Track a moving camera alone: VIDEO -> OUT/ camera.npz/.json and camera_tum.txt (a pose per frame, world =
+    the first frame's camera, translations in the tracker's unit: `monocap run` gives them metres from the
+    person), camera_track.json (its figures), and the detections it masked the person with.
+
+    Args:
+        video: Video file, folder of images, or one image.
+        out: Output folder.
+        intrinsics: FX FY CX CY in pixels (held; without it the focal length is estimated).
+        fov: Horizontal field of view in degrees (held), when --intrinsics is not given.
+        detections: A Detections record of the same frames (skips detection).
+        fps: Image folders: their frame rate (default 30). Video files: a target rate.
+    """
+    from monocap.pipeline import FitOptions, track_video
+
+    t0 = time.perf_counter()
+    track = track_video(video, out, FitOptions(intrinsics=intrinsics, fov=fov), detections, fps)
+    print(f"{track.describe()}; {time.perf_counter() - t0:.1f} s")
+    print(f"wrote {out / 'camera.npz'}, {out / 'camera_tum.txt'} and {out / 'camera_track.json'}")
+
+
+def bench_camera(
+    suite: Suite = "moving",
+    seed: int = 0,
+    synth_dir: Path = Path("out/synth"),
+    source: Literal["noisy", "gt", "mediapipe"] = "noisy",
+    intrinsics: Literal["guessed", "true"] = "guessed",
+    no_colmap: bool = False,
+    out: Path = Path("out/bench_camera"),
+) -> None:
+    """Score camera tracking on a synthetic suite (rendered first if missing): monocap's tracker (ATE with a
+    similarity and with its own metric scale from the person, RPE, focal length error, frames registered,
+    time) beside COLMAP's (pycolmap, default settings); writes OUT/report.md and OUT/report.json.
+
+    Args:
+        suite: Synthetic suite.
+        seed: Suite seed.
+        synth_dir: Where suites are (or get) rendered.
+        source: The detections that mask the person (and that the fit, which gives the metric scale, uses).
+        intrinsics: guessed (the default focal length, refined by the tracker: the main figure) or true (held).
+        no_colmap: Skip COLMAP.
+        out: Report folder.
+    """
+    from monocap.evaluate.camera_bench import benchmark_camera, write_camera_report
+
+    report = benchmark_camera(suite, seed, synth_dir, source, intrinsics, not no_colmap)
+    print(write_camera_report(report, out).read_text())
+    print(f"wrote {out / 'report.json'}")
 
 
 def _print_stages(result) -> None:
@@ -693,6 +753,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "detect": detect,
     "fit": fit,
     "run": run,
+    "track-camera": track_camera,
     "import-keypoints": import_keypoints,
     "export-openpose": export_openpose,
     "train-prior": train_prior,
@@ -700,6 +761,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "export": export,
     "bench": {
         "suite": bench_suite,
+        "camera": bench_camera,
         "body": bench_body,
         "raster": bench_raster,
         "detect": bench_detect,

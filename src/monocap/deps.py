@@ -6,6 +6,8 @@ installs each. Features import them through :func:`require`, so a missing one en
   for the bundled Pose model), so it is installed without them; monocap itself declares the ones it does need
   (absl-py, attrs, flatbuffers, protobuf, sentencepiece, matplotlib).
 - smplx (the user's SMPL and SMPL-X models): the ``[smpl]`` extra.
+- pycolmap (the reference camera tracker that ``monocap bench camera`` runs beside monocap's): the ``[colmap]``
+  extra.
 """
 
 import importlib
@@ -30,6 +32,9 @@ MEDIAPIPE = OptionalPackage(
     "mediapipe", "the 2D detector (MediaPipe Pose)", f"pip install --no-deps {MEDIAPIPE_REQUIREMENT}"
 )
 SMPLX = OptionalPackage("smplx", "the SMPL and SMPL-X body models", "pip install 'monocap[smpl]'")
+PYCOLMAP = OptionalPackage(
+    "pycolmap", "the COLMAP reference tracker of `monocap bench camera`", "pip install 'monocap[colmap]'"
+)
 
 
 def require(package: OptionalPackage) -> ModuleType:

@@ -18,6 +18,8 @@ from monocap.errors import MonocapError
 
 #: The exports `monocap run --skip` can leave out.
 OUTPUTS = ("overlay", "trajectory", "bvh", "glb", "report")
+#: `monocap run --camera`: decide, or force a still or a moving camera.
+CAMERAS = ("auto", "static", "moving")
 
 
 @dataclass(frozen=True)
@@ -68,8 +70,10 @@ class RunConfig:
     skip: exports not to write (a subset of :data:`OUTPUTS`).
     gt: a synthetic sequence folder to score the motion against (``metrics.json``, and in the report).
     camera: ``auto`` checks whether the camera stands still (:mod:`monocap.camera.motion`), records the decision
-    (``camera_check.json``, the report) and warns when it moves (only static cameras are fitted so far, so a
-    moving camera's motion ends up in the person's world trajectory); ``static`` skips the check.
+    (``camera_check.json``, the report), and tracks a camera that moves (:mod:`monocap.camera.track`,
+    ``camera_track.json``) so that the fit is in one world frame with it; ``static`` skips the check and fits
+    a still camera, ``moving`` skips it and tracks. A camera that cannot be tracked (too little background)
+    is fitted as still, with a warning in the notes, the report and ``camera_track.json``.
     """
 
     fit: FitOptions = field(default_factory=FitOptions)
@@ -87,8 +91,8 @@ class RunConfig:
             raise MonocapError(f"unknown outputs to skip: {sorted(unknown)}; choose from {', '.join(OUTPUTS)}")
         if self.overlay not in ("mesh", "skeleton"):
             raise MonocapError(f"overlay must be 'mesh' or 'skeleton', got {self.overlay!r}")
-        if self.camera not in ("auto", "static"):
-            raise MonocapError(f"camera must be 'auto' or 'static', got {self.camera!r}")
+        if self.camera not in CAMERAS:
+            raise MonocapError(f"camera must be one of {', '.join(CAMERAS)}, got {self.camera!r}")
 
 
 @dataclass(frozen=True)
@@ -109,13 +113,67 @@ class RunResult:
     notes: tuple[str, ...] = ()
 
 
-def fit_detections_with(detections, options: FitOptions, model, prior):
-    """The fit stage: (Motion, Camera) of ``detections`` with ``options``' intrinsics and mode."""
+def fit_detections_with(detections, options: FitOptions, model, prior, track=None):
+    """The fit stage: (Motion, Camera) of ``detections`` with ``options``' intrinsics and mode, in the world of
+    a moving camera's ``track`` (:class:`monocap.camera.track.CameraTrack`) when one is given."""
     from monocap.fit.pipeline import fit_detections, intrinsics_for
     from monocap.fit.temporal import FitConfig
 
     K = intrinsics_for(detections.image_size, options.fov, options.intrinsics)
-    return fit_detections(detections, K, model, prior, FitConfig(temporal=not options.per_frame), options.save_vertices)
+    config = FitConfig(temporal=not options.per_frame)
+    return fit_detections(detections, K, model, prior, config, options.save_vertices, track)
+
+
+def track_camera_with(video, detections, options: FitOptions):
+    """The camera-tracking stage: :func:`monocap.camera.track.track_camera` from ``options``' intrinsics, the
+    focal length refined unless the user gave it (``intrinsics`` or ``fov``)."""
+    from monocap.camera.track import track_camera
+    from monocap.fit.pipeline import intrinsics_for
+
+    K = intrinsics_for(detections.image_size, options.fov, options.intrinsics)
+    given = options.intrinsics is not None or options.fov is not None
+    return track_camera(video, detections, K, refine_focal=not given)
+
+
+def write_camera(camera, video, out: Path) -> Path:
+    """``camera.npz/.json`` and ``camera_tum.txt`` (TUM format, the video's timestamps) into ``out``."""
+    from monocap.export.tum import write_tum
+
+    path = camera.save(out / "camera")
+    write_tum(camera, video.timestamps, out / "camera_tum.txt")
+    return path
+
+
+def track_video(video: Path, out: Path, options: FitOptions | None = None, detections: Path | None = None, fps=None):
+    """``monocap track-camera``: the camera-tracking stage alone. Detects the person (to mask them out) unless
+    ``detections`` (a saved Detections record of the same frames) is given, tracks the camera and writes
+    ``camera.npz/.json`` and ``camera_tum.txt`` (world = the first frame's camera, translations in the
+    tracker's unit: no person fit fixes the metric scale here) and ``camera_track.json``. Returns the
+    :class:`monocap.camera.track.CameraTrack`."""
+    from monocap.types import Camera, Detections
+    from monocap.video import open_video
+
+    options = options or FitOptions()
+    v = open_video(video, fps=fps)
+    if detections is not None:
+        det = Detections.load(detections)
+        if det.num_frames != v.num_frames:
+            raise MonocapError(f"{detections}: {det.num_frames} frames, the video's selection {v.num_frames}")
+    else:
+        from monocap.detect.mediapipe_pose import detect_video, require_mediapipe
+
+        require_mediapipe()
+        det = detect_video(v)
+        det.save(out / "detections")
+    track = track_camera_with(v, det, options)
+    v.save(out / "video")
+    record = Camera(track.K, track.rotation, track.translation, v.image_size, False)
+    (out / "camera_track.json").write_text(
+        json.dumps({**track.as_dict(), "unit": "tracker (median depth of the first keyframe's points = 1)"}, indent=2)
+        + "\n"
+    )
+    write_camera(record, v, out)
+    return track
 
 
 def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunResult:
@@ -145,32 +203,55 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         return det.save(out / "detections")
 
     stage("detect", detect)
-    camera_decision = "static (not checked: --camera static)"
+    camera_decision = {"static": "static (not checked: --camera static)", "moving": "moving (--camera moving)"}.get(
+        config.camera, ""
+    )
+    moving = config.camera == "moving"
     if config.camera == "auto":
         from monocap.camera.motion import detect_camera_motion
 
         def check() -> Path:
-            nonlocal camera_decision
+            nonlocal camera_decision, moving
             result = detect_camera_motion(v, det)
             path = out / "camera_check.json"
             path.write_text(json.dumps(result.as_dict(), indent=2) + "\n")
             camera_decision = result.describe()
+            moving = not result.static
             notes.append(f"camera: {camera_decision}")
-            if not result.static:
-                notes.append(
-                    "warning: the camera moves, and monocap fits static cameras only so far (moving-camera "
-                    "tracking is not built yet): this fit treats the camera as still, so its motion ends up in the "
-                    "person's world trajectory"
-                )
             return path
 
         stage("camera", check)
+    track = None
+    if moving:
+        from monocap.camera.track import TrackingError
+
+        def follow() -> Path:
+            nonlocal track, camera_decision
+            path = out / "camera_track.json"
+            try:
+                track = track_camera_with(v, det, config.fit)
+            except TrackingError as err:
+                path.write_text(json.dumps({"failed": str(err)}, indent=2) + "\n")
+                camera_decision += f"; tracking failed: {err}"
+                notes.append(
+                    f"warning: the camera moves but could not be tracked ({err}): fitted as a still camera, so "
+                    "the camera's motion is in the person's world trajectory"
+                )
+                return path
+            path.write_text(json.dumps({**track.as_dict(), "unit": "metres (scale from the person)"}, indent=2))
+            camera_decision += f"; {track.describe()}"
+            notes.append(f"camera track: {track.describe()}")
+            return path
+
+        stage("track", follow)
     motion = camera = None
 
     def fit() -> Path:
         nonlocal motion, camera
-        motion, camera = fit_detections_with(det, config.fit, model, prior)
-        camera.save(out / "camera")
+        motion, camera = fit_detections_with(det, config.fit, model, prior, track)
+        write_camera(camera, v, out)
+        if track is not None and camera.num_frames:
+            _add_camera_scale(out / "camera_track.json", camera, track)
         return motion.save(out / "motion")
 
     stage("fit", fit)
@@ -184,7 +265,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
     elif "glb" not in skip:
         from monocap.export.gltf import export_glb
 
-        stage("glb", lambda: export_glb(motion, model, out / "motion.glb"))
+        stage("glb", lambda: export_glb(motion, model, out / "motion.glb", camera))
     if "overlay" not in skip:
         from monocap.export.overlay import write_overlay
 
@@ -197,7 +278,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
     if "trajectory" not in skip:
         from monocap.export.overlay import plot_trajectory
 
-        stage("trajectory", lambda: plot_trajectory(motion, out / "trajectory.png"))
+        stage("trajectory", lambda: plot_trajectory(motion, out / "trajectory.png", camera=camera))
     metrics = None
     if config.gt is not None:
         from monocap.evaluate.motion_eval import evaluate_motion
@@ -216,5 +297,19 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
             "outputs": ", ".join(r.path.name for r in written.values()),
         }
         timings = {name: r.seconds for name, r in written.items()}
-        stage("report", lambda: write_report(out / "report.html", motion, det, timings, summary, metrics))
+        stage(
+            "report",
+            lambda: write_report(out / "report.html", motion, det, timings, summary, metrics, camera, track),
+        )
     return RunResult(written, tuple(notes))
+
+
+def _add_camera_scale(path: Path, camera, track) -> None:
+    """Record in ``camera_track.json`` the metric path the fit gave the tracked camera (its length in metres)."""
+    import numpy as np
+
+    record = json.loads(path.read_text())
+    centres = np.einsum("tji,tj->ti", camera.rotation, -camera.translation)
+    record["path_length_m"] = round(float(np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()), 4)
+    record["extent_m"] = round(float(np.linalg.norm(centres - centres[0], axis=1).max()), 4)
+    path.write_text(json.dumps(record, indent=2) + "\n")

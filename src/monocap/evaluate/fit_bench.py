@@ -33,14 +33,16 @@ EXACT_2D_SOURCES = ("gt", "gt_cue")
 SLOW_WINDOW = 9
 
 
-def _detections(seq: Path, source: str) -> Detections:
+def suite_detections(seq: Path, source: str) -> Detections:
     """The sequence's ``gt`` / ``noisy`` detections, MediaPipe's (detected on first use, then kept with the
     detector's version beside them, and detected again when that version changes), or one of the diagnostic
     sources (module docstring)."""
     if source == "gt_cue":
-        return replace(Detections.load(seq / "detections_gt"), keypoints3d=_detections(seq, "mediapipe").keypoints3d)
+        return replace(
+            Detections.load(seq / "detections_gt"), keypoints3d=suite_detections(seq, "mediapipe").keypoints3d
+        )
     if source == "mediapipe_slow":
-        detected, exact = _detections(seq, "mediapipe"), Detections.load(seq / "detections_gt").keypoints
+        detected, exact = suite_detections(seq, "mediapipe"), Detections.load(seq / "detections_gt").keypoints
         slow, ok = slow_error(detected.keypoints, exact, SLOW_WINDOW)
         keypoints = detected.keypoints.copy()
         keypoints[..., :2] = np.where(ok[..., None], exact[..., :2] + slow, keypoints[..., :2])
@@ -120,7 +122,7 @@ def benchmark_fitting(
         exact = Detections.load(seq / "detections_gt").keypoints
         K = camera_intrinsics(gt, intrinsics)
         for source in sources:
-            det = _detections(seq, source)
+            det = suite_detections(seq, source)
             keypoints = det.keypoints
             if source not in EXACT_2D_SOURCES:
                 shares.setdefault(source, []).append(fast_error_share(keypoints, exact, SLOW_WINDOW))
@@ -173,7 +175,7 @@ def benchmark_fit_speed(frames: int, synth_dir: Path, seed: int = 0) -> dict:
     seq = synth_dir / "static" / spec.name
     if not (seq / "gt.npz").is_file():
         render_suite("static", seed, synth_dir, specs=[spec])
-    det = _detections(seq, "mediapipe")
+    det = suite_detections(seq, "mediapipe")
     gt = np.load(seq / "gt.npz")
     reps = int(np.ceil(frames / det.num_frames))
 

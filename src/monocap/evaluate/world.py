@@ -20,6 +20,10 @@ Conventions: world frame +Y up, ground plane y = 0 unless given; positions (T, J
   scale) to the ground truth's, the mean per-frame error over the ground-truth path length, in %;
 - ``ate_m``: camera positions after Umeyama alignment, with or without scale: RMSE (as ODHSR reports) and mean
   (evo's ``mean``, as TRAM reports).
+- ``rpe``: evo's relative pose error over ``delta`` frames (``evo_rpe --delta 1 --delta_unit f``): per pair the
+  error ``(Q_i^-1 Q_i+d)^-1 (P_i^-1 P_i+d)`` of camera-to-world poses, the prediction's positions first put in
+  the ground truth's frame (and scale) by the Umeyama alignment; the RMSE of its translation (m) and of its
+  rotation angle (degrees).
 """
 
 import numpy as np
@@ -130,3 +134,41 @@ def ate_m(pred_positions: np.ndarray, gt_positions: np.ndarray, with_scale: bool
     s, r, t = umeyama(pred_positions, gt_positions, with_scale)
     err = np.linalg.norm(_apply(s, r, t, pred_positions) - gt_positions, axis=-1)
     return {"rmse": float(np.sqrt((err**2).mean())), "mean": float(err.mean())}
+
+
+def camera_centres(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) world-to-camera rotations, (T, 3) translations -> (T, 3) camera centres ``-R^T t``."""
+    return np.einsum("tji,tj->ti", rotation, -translation)
+
+
+def rpe(
+    pred_rotation: np.ndarray,
+    pred_translation: np.ndarray,
+    gt_rotation: np.ndarray,
+    gt_translation: np.ndarray,
+    with_scale: bool,
+    delta: int = 1,
+) -> dict[str, float]:
+    """evo's relative pose error (module docstring) of world-to-camera poses (T, 3, 3) and (T, 3): {"trans_m",
+    "rot_deg"}, RMSE over the frame pairs ``delta`` apart."""
+    from scipy.spatial.transform import Rotation
+
+    pc, gc = camera_centres(pred_rotation, pred_translation), camera_centres(gt_rotation, gt_translation)
+    s, r, _ = umeyama(pc, gc, with_scale)
+    p_rot = np.einsum("ij,tkj->tik", r, pred_rotation)  # camera-to-world rotations in the gt's frame: r R^T
+    g_rot = np.transpose(gt_rotation, (0, 2, 1))
+    pc = s * pc @ r.T
+    n = len(pc) - delta
+    if n <= 0:
+        return {"trans_m": float("nan"), "rot_deg": float("nan")}
+    # relative motions: rotation A_i^T A_i+d, translation A_i^T (c_i+d - c_i)
+    p_rel_r = np.einsum("tji,tjk->tik", p_rot[:-delta], p_rot[delta:])
+    g_rel_r = np.einsum("tji,tjk->tik", g_rot[:-delta], g_rot[delta:])
+    p_rel_t = np.einsum("tji,tj->ti", p_rot[:-delta], pc[delta:] - pc[:-delta])
+    g_rel_t = np.einsum("tji,tj->ti", g_rot[:-delta], gc[delta:] - gc[:-delta])
+    err_t = np.einsum("tji,tj->ti", g_rel_r, p_rel_t - g_rel_t)  # the translation of (G^-1 P)
+    err_r = Rotation.from_matrix(np.einsum("tji,tjk->tik", g_rel_r, p_rel_r)).magnitude()
+    return {
+        "trans_m": float(np.sqrt((np.linalg.norm(err_t, axis=1) ** 2).mean())),
+        "rot_deg": float(np.degrees(np.sqrt((err_r**2).mean()))),
+    }

@@ -6,6 +6,12 @@ body model's skinning rig (the fitting joints under their names, plus helper nod
 e.g. Anny's toes), inverse bind matrices, four joint influences per vertex (the largest four, renormalised:
 glTF viewers such as three.js read only one set), and one animation with a rotation channel per node and a
 translation channel on the root (linear interpolation, the motion's frame times in seconds).
+
+With the camera (``camera``), a node ``camera`` holds a glTF perspective camera (vertical field of view and
+aspect ratio from K and the image size), placed and animated as the shot was filmed: glTF cameras look down
+their -Z with +Y up, so the node's rotation is the camera-to-world rotation of the OpenCV camera (x right,
+y down, z forward) turned half a turn about its x axis; a static camera gets one pose, a moving one a
+translation and a rotation channel.
 """
 
 import json
@@ -17,8 +23,9 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from monocap.body.base import BodyModel
+from monocap.errors import ShapeError
 from monocap.export.bvh import check_motion_model
-from monocap.types import Motion
+from monocap.types import Camera, Motion
 
 _FLOAT, _USHORT, _UINT = 5126, 5123, 5125
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
@@ -59,8 +66,8 @@ def top_influences(weights: np.ndarray, k: int = _INFLUENCES) -> tuple[np.ndarra
     return idx.astype(np.uint16), w.astype(np.float32)
 
 
-def motion_to_glb(motion: Motion, model: BodyModel) -> bytes:
-    """The GLB file's bytes."""
+def motion_to_glb(motion: Motion, model: BodyModel, camera: Camera | None = None) -> bytes:
+    """The GLB file's bytes (with a camera node when ``camera`` is given: the module docstring)."""
     from monocap.synth.render import vertex_normals
 
     check_motion_model(motion, model)
@@ -104,10 +111,29 @@ def motion_to_glb(motion: Motion, model: BodyModel) -> bytes:
             entry["children"] = kids
         nodes.append(entry)
     nodes.append({"name": "body", "mesh": 0, "skin": 0})
+    roots = [0, n]
+    cameras = []
+    if camera is not None:
+        if camera.num_frames != t:
+            raise ShapeError(f"camera has {camera.num_frames} frames, the motion {t}")
+        width, height = camera.image_size
+        yfov = 2 * np.arctan(height / 2 / camera.K[1, 1])
+        cameras.append({"type": "perspective", "perspective": {"yfov": float(yfov), "aspectRatio": width / height,
+                                                                "znear": 0.05, "zfar": 1000.0}})  # fmt: skip
+        cam_position, cam_quat = _gltf_camera_poses(camera)
+        entry = {"name": "camera", "camera": 0, "translation": [float(v) for v in cam_position[0]],
+                 "rotation": [float(v) for v in cam_quat[0]]}  # fmt: skip
+        nodes.append(entry)
+        roots.append(len(nodes) - 1)
+        if not camera.static:
+            samplers.append({"input": times, "output": b.add(cam_position.astype(np.float32), "VEC3", _FLOAT)})
+            channels.append({"sampler": len(samplers) - 1, "target": {"node": len(nodes) - 1, "path": "translation"}})
+            samplers.append({"input": times, "output": b.add(cam_quat.astype(np.float32), "VEC4", _FLOAT)})
+            channels.append({"sampler": len(samplers) - 1, "target": {"node": len(nodes) - 1, "path": "rotation"}})
     doc = {
         "asset": {"version": "2.0", "generator": "monocap"},
         "scene": 0,
-        "scenes": [{"nodes": [0, n]}],
+        "scenes": [{"nodes": roots}],
         "nodes": nodes,
         "meshes": [
             {
@@ -127,6 +153,7 @@ def motion_to_glb(motion: Motion, model: BodyModel) -> bytes:
             }
         ],
         "skins": [{"joints": list(range(n)), "inverseBindMatrices": ibm_acc, "skeleton": 0}],
+        **({"cameras": cameras} if cameras else {}),
         "animations": [{"name": "motion", "samplers": samplers, "channels": channels}],
         "accessors": b.accessors,
         "bufferViews": b.views,
@@ -143,11 +170,23 @@ def motion_to_glb(motion: Motion, model: BodyModel) -> bytes:
     ])  # fmt: skip
 
 
-def export_glb(motion: Motion, model: BodyModel, path: Path) -> Path:
-    """Write ``motion`` as a GLB file to ``path`` (atomically); returns the path."""
+def _gltf_camera_poses(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 3) positions and (T, 4) x, y, z, w quaternions of a glTF camera node for each frame's OpenCV pose."""
+    cam_to_world = np.transpose(camera.rotation, (0, 2, 1))
+    position = np.einsum("tij,tj->ti", cam_to_world, -camera.translation)
+    flip = np.diag([1.0, -1.0, -1.0])  # glTF camera axes (x right, y up, looking down -z) in OpenCV's
+    quat = Rotation.from_matrix(cam_to_world @ flip).as_quat()
+    for i in range(1, len(quat)):  # the same hemisphere as the previous frame: interpolation takes the short way
+        if quat[i] @ quat[i - 1] < 0:
+            quat[i] = -quat[i]
+    return position, quat
+
+
+def export_glb(motion: Motion, model: BodyModel, path: Path, camera: Camera | None = None) -> Path:
+    """Write ``motion`` (and ``camera``) as a GLB file to ``path`` (atomically); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(motion_to_glb(motion, model))
+    tmp.write_bytes(motion_to_glb(motion, model, camera))
     tmp.replace(path)
     return path

@@ -14,7 +14,7 @@ import numpy as np
 from monocap.body.base import BodyModel, posed_vertices
 from monocap.geometry import project_points
 from monocap.layout import COCO23_NAMES
-from monocap.types import Detections, Motion, Video
+from monocap.types import Camera, Detections, Motion, Video
 
 LIMBS = (
     ("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"), ("left_shoulder", "left_hip"),
@@ -147,9 +147,10 @@ def write_overlay(video: Video, motion: Motion, camera, out: Path, model: BodyMo
     return write_video(out, frames(), video.fps)
 
 
-def plot_trajectory(motion: Motion, out: Path, every_seconds: float = 1.0) -> Path:
-    """Write ``out`` (PNG): the world trajectory from the side and from above."""
-    fig = trajectory_figure(motion, every_seconds)
+def plot_trajectory(motion: Motion, out: Path, every_seconds: float = 1.0, camera: Camera | None = None) -> Path:
+    """Write ``out`` (PNG): the world trajectory from the side and from above (and a moving ``camera``'s path,
+    in the same world frame, beside it)."""
+    fig = trajectory_figure(motion, every_seconds, camera)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     import matplotlib.pyplot as plt
@@ -158,8 +159,9 @@ def plot_trajectory(motion: Motion, out: Path, every_seconds: float = 1.0) -> Pa
     return out
 
 
-def trajectory_figure(motion: Motion, every_seconds: float = 1.0):
-    """A matplotlib figure: side view (x, y) and top view (x, z) of the pelvis path with stick figures."""
+def trajectory_figure(motion: Motion, every_seconds: float = 1.0, camera: Camera | None = None):
+    """A matplotlib figure: side view (x, y) and top view (x, z) of the pelvis path with stick figures, and the
+    path of a ``camera`` that moves (its centre per frame, its viewing direction every ``every_seconds``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -177,6 +179,12 @@ def trajectory_figure(motion: Motion, every_seconds: float = 1.0):
             shade = plt.cm.viridis(t / max(1, motion.num_frames - 1))
             for a, b in limbs:
                 ax.plot([j[a, h], j[b, h]], [j[a, v], j[b, v]], color=shade, lw=1)
+        if camera is not None and not camera.static:
+            centres = np.einsum("tji,tj->ti", camera.rotation, -camera.translation)
+            ax.plot(centres[:, h], centres[:, v], color="tab:red", lw=1.5, label="camera path")
+            ahead = centres + 0.4 * camera.rotation[:, 2]  # the optical axis (the camera's +z row of R)
+            for t in range(0, camera.num_frames, step):
+                ax.plot([centres[t, h], ahead[t, h]], [centres[t, v], ahead[t, v]], color="tab:red", lw=0.8)
         ax.set_title(title)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)" if v == 1 else "z (m)")

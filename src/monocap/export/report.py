@@ -41,14 +41,30 @@ def _svg(fig) -> str:
     return text[text.index("<svg") :]
 
 
-def _figures(motion: Motion, detections: Detections, timings: dict[str, float]) -> list[tuple[str, str]]:
+def _figures(
+    motion: Motion, detections: Detections, timings: dict[str, float], camera=None, track=None
+) -> list[tuple[str, str]]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out = [("World trajectory", _svg(trajectory_figure(motion)))]
+    moving = camera is not None and not camera.static
+    title = "World trajectory: the person and the camera" if moving else "World trajectory"
+    out = [(title, _svg(trajectory_figure(motion, camera=camera)))]
     t = detections.frame_indices / detections.fps if detections.fps else np.arange(detections.num_frames)
+    if track is not None:
+        fig, ax = plt.subplots(figsize=(11, 3.4))
+        ax.plot(t[: track.num_frames], track.tracked, lw=1, color="tab:blue", label="background points seen")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("points")
+        ax.grid(alpha=0.3)
+        right = ax.twinx()
+        right.plot(t[: track.num_frames], track.reprojection_px, lw=1, color="tab:red", label="reprojection (px)")
+        right.set_ylabel("median reprojection error (px)")
+        fig.legend(loc="upper right", fontsize=8)
+        fig.tight_layout()
+        out.append((f"Camera tracking: {track.describe()}", _svg(fig)))
     fig, ax = plt.subplots(figsize=(11, 4.2))
     im = ax.imshow(detections.keypoints[..., 2].T, aspect="auto", cmap="magma", vmin=0, vmax=1, interpolation="nearest",
                    extent=(t[0], t[-1] if len(t) > 1 else t[0] + 1, len(COCO23_NAMES) - 0.5, -0.5))  # fmt: skip
@@ -81,8 +97,11 @@ def _figures(motion: Motion, detections: Detections, timings: dict[str, float]) 
 
 
 def write_report(out: Path, motion: Motion, detections: Detections, timings: dict[str, float],
-                 summary: dict[str, str], metrics: dict[str, float] | None = None) -> Path:  # fmt: skip
-    """Write the report to ``out`` (atomically)."""
+                 summary: dict[str, str], metrics: dict[str, float] | None = None, camera=None,
+                 track=None) -> Path:  # fmt: skip
+    """Write the report to ``out`` (atomically). ``camera``: the fit's Camera record (a moving one's path is
+    drawn beside the person's); ``track``: the camera tracking (:class:`monocap.camera.track.CameraTrack`), a
+    figure of its points and errors per frame."""
     rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>" for k, v in summary.items())
     parts = [
         "<!DOCTYPE html>",
@@ -93,7 +112,7 @@ def write_report(out: Path, motion: Motion, detections: Detections, timings: dic
         "<h1>monocap report</h1>",
         f"<table>{rows}</table>",
     ]
-    for title, svg in _figures(motion, detections, timings):
+    for title, svg in _figures(motion, detections, timings, camera, track):
         parts.append(f'<figure class="plot"><h2>{html.escape(title)}</h2>{svg}</figure>')
     if metrics:
         mrows = "".join(f"<tr><th>{html.escape(k)}</th><td>{v:.4g}</td></tr>" for k, v in metrics.items())

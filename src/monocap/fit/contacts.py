@@ -1,4 +1,4 @@
-"""Foot contacts from 2D keypoints seen by a static camera.
+"""Foot contacts from 2D keypoints seen by a static camera (or a tracked moving one).
 
 A planted foot does not move in the image. Per frame and foot (left, right), the foot's keypoints (ankle,
 big toe, small toe, heel) are displaced over ``window`` frames before and after; a foot is in contact when
@@ -31,6 +31,7 @@ def foot_contacts_2d(
     min_confidence: float = 0.3,
     smooth: int = 2,
     close_gaps: int = 3,
+    camera: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """(T, 23, 3) ``coco23`` keypoints (pixels + confidence) -> (T, 2) bool contacts of the left and right foot.
 
@@ -38,7 +39,12 @@ def foot_contacts_2d(
     ``window``: frames on each side; ``threshold``: displacement over ``window`` frames, as a fraction of
     the person's height in pixels; ``smooth``: the keypoints are first averaged over +-``smooth`` frames
     (confident ones only), against detector jitter; ``close_gaps``: non-contact runs of at most this many
-    frames between two contacts are filled."""
+    frames between two contacts are filled.
+
+    ``camera``: for a moving camera, (K (3, 3), R (T, 3, 3), t (T, 3), depth (T,)): its world-to-camera poses
+    and the person's depth in each frame (metres, the pelvis's is close enough); a keypoint of frame a is then
+    carried into frame b as the static point at that depth would move, so that only the foot's own motion in
+    the world counts."""
     if keypoints.ndim != 3 or keypoints.shape[1:] != (len(COCO23_NAMES), 3):
         raise ShapeError(f"keypoints must be (T, {len(COCO23_NAMES)}, 3), got {keypoints.shape}")
     t = len(keypoints)
@@ -64,10 +70,21 @@ def foot_contacts_2d(
                 if both.sum() < 2:
                     halves.append(np.inf)
                 else:
-                    halves.append(float(np.median(np.linalg.norm(xy[b, both] - xy[a, both], axis=-1))))
+                    start = xy[a, both] if camera is None else _carry(xy[a, both], a, b, camera)
+                    halves.append(float(np.median(np.linalg.norm(xy[b, both] - start, axis=-1))))
             out[i, side] = ok[i].sum() >= 2 and max(halves) < limit
         out[:, side] = _close(out[:, side], close_gaps)
     return out
+
+
+def _carry(xy: np.ndarray, a: int, b: int, camera) -> np.ndarray:
+    """(P, 2) pixels of frame a -> where a static point at the person's depth there is seen in frame b."""
+    K, rot, transl, depth = camera
+    ray = np.concatenate([xy, np.ones((len(xy), 1))], axis=1) @ np.linalg.inv(K).T
+    world = (ray * max(float(depth[a]), 1e-3) - transl[a]) @ rot[a]  # R_a^T (x_a - t_a)
+    cam = world @ rot[b].T + transl[b]
+    z = np.maximum(cam[:, 2:], 1e-6)
+    return cam[:, :2] / z * K[[0, 1], [0, 1]] + K[:2, 2]
 
 
 def _smoothed(xy: np.ndarray, ok: np.ndarray, radius: int) -> np.ndarray:

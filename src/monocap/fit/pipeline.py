@@ -51,12 +51,25 @@ def fit_detections(
     prior: GMMPrior,
     config: FitConfig | None = None,
     save_vertices: bool = False,
+    track=None,
 ) -> tuple[Motion, Camera]:
     """Fit and express the result in the camera frame and in a world frame whose ground plane is fitted to
-    the feet (see ``monocap.fit.ground``). The camera is static at the returned pose."""
+    the feet (see ``monocap.fit.ground``). Without ``track`` the camera is static at the returned pose.
+
+    ``track``: a moving camera's :class:`monocap.camera.track.CameraTrack` (its intrinsics replace ``K``): the
+    fit is in its world frame, the scale of its path fitted with the motion (metres from the body's size),
+    and the returned camera has a pose per frame (``static`` False) in the same gravity-aligned world frame
+    as the motion."""
     if detections.layout != "coco23":
         raise MonocapError(f"fitting needs coco23 detections, got {detections.layout}")
-    result = fit_sequence(detections.keypoints, K, model, prior, config, detections.keypoints3d)
+    if track is not None:
+        if track.num_frames != detections.num_frames:
+            raise MonocapError(
+                f"the camera track has {track.num_frames} frames, the detections {detections.num_frames}"
+            )
+        K = track.K
+    cameras = None if track is None else (track.rotation, track.translation)
+    result = fit_sequence(detections.keypoints, K, model, prior, config, detections.keypoints3d, cameras)
     with torch.no_grad():
         out = model(
             torch.as_tensor(result.pose, dtype=model.dtype),
@@ -64,22 +77,34 @@ def fit_detections(
             torch.as_tensor(result.translation, dtype=model.dtype),
             with_vertices=save_vertices,
         )
-    kp_cam = out.keypoints.double().numpy()
-    joints_cam = np.concatenate([kp_cam, out.joints.double().numpy()], axis=1)
+    # the fit's frame: the camera's (static) or the tracked cameras' world (moving; camera 0's axes)
+    kp_fit = out.keypoints.double().numpy()
+    joints_fit = np.concatenate([kp_fit, out.joints.double().numpy()], axis=1)
+    t_frames = detections.num_frames
+    if track is None:
+        cam_rot, cam_t = np.repeat(np.eye(3)[None], t_frames, 0), np.zeros((t_frames, 3))
+    else:
+        cam_rot, cam_t = track.rotation, result.camera_scale * track.translation
+    joints_cam = np.einsum("tij,tnj->tni", cam_rot, joints_fit) + cam_t[:, None]
     names = tuple(COCO23_NAMES) + tuple(f"{n}_joint" for n in model.joint_names)
-    feet = kp_cam[:, 15:23]
-    lowest = feet[np.arange(len(feet)), feet[..., 1].argmax(axis=1)]  # image-down is roughly down
+    feet = kp_fit[:, 15:23]
+    lowest = feet[np.arange(len(feet)), feet[..., 1].argmax(axis=1)]  # (camera 0's) image-down is roughly down
     joints = out.joints.double().numpy()
     spine = joints[:, model.joint_names.index("neck")] - joints[:, 0]
     up_hint = (spine / np.linalg.norm(spine, axis=1, keepdims=True)).mean(axis=0)
     normal, offset = fit_ground_plane(lowest, up_hint / np.linalg.norm(up_hint))
-    cam_from_world = world_from_ground(normal, offset, result.translation[0])
-    rot, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
-    joints_world = (joints_cam - t) @ rot  # x_w = R^T (x_c - t)
+    fit_from_world = world_from_ground(normal, offset, result.translation[0])
+    rot, t = fit_from_world[:3, :3], fit_from_world[:3, 3]
+    joints_world = (joints_fit - t) @ rot  # x_w = R^T (x_fit - t)
     from scipy.spatial.transform import Rotation
 
     pose_world = result.pose.copy()
     pose_world[:, 0] = (Rotation.from_matrix(rot.T) * Rotation.from_rotvec(result.pose[:, 0])).as_rotvec()
+    vertices_cam = None
+    if save_vertices:
+        vertices_cam = (np.einsum("tij,tvj->tvi", cam_rot, out.vertices.double().numpy()) + cam_t[:, None]).astype(
+            np.float32
+        )
     motion = Motion(
         body_model=model.name,
         fps=detections.fps,
@@ -91,10 +116,10 @@ def fit_detections(
         joints_world=joints_world,
         joints_cam=joints_cam,
         K=K,
-        vertices_cam=out.vertices.numpy().astype(np.float32) if save_vertices else None,
+        vertices_cam=vertices_cam,
         faces=model.faces if save_vertices else None,
         observed=observed_frames(detections.keypoints),
     )
-    t_frames = detections.num_frames
-    camera = Camera(K, np.repeat(rot[None], t_frames, 0), np.repeat(t[None], t_frames, 0), detections.image_size, True)
+    # world -> fit frame -> each camera: R_c (R x + t) + t_c
+    camera = Camera(K, cam_rot @ rot, np.einsum("tij,j->ti", cam_rot, t) + cam_t, detections.image_size, track is None)
     return motion, camera

@@ -60,6 +60,7 @@ from monocap.fit.energy import (
 )
 from monocap.fit.ground import fit_ground_plane
 from monocap.fit.limbs import hinges, limb_bones
+from monocap.fit.scale import scale_from_still_points
 from monocap.geometry import slerp_rotvecs
 from monocap.layout import COCO23_NAMES, SOLE_NAMES
 from monocap.priors.gmm import GMMPrior
@@ -149,8 +150,10 @@ class FitConfig:
 
 @dataclass(frozen=True)
 class FitResult:
-    """pose (T, J, 3): ``pose[:, 0]`` in the camera frame; shape (T, S); translation (T, 3) camera frame;
-    seconds; losses: the final energy per stage of the last window; terms: its final energy term by term."""
+    """pose (T, J, 3): ``pose[:, 0]`` in the fit's frame (the camera's for a static camera, the tracked
+    cameras' world for a moving one); shape (T, S); translation (T, 3) the pelvis in that frame (metres);
+    seconds; losses: the final energy per stage of the last window; terms: its final energy term by term;
+    camera_scale: with a moving camera, the metres per unit of its tracked path."""
 
     pose: np.ndarray
     shape: np.ndarray
@@ -158,6 +161,7 @@ class FitResult:
     seconds: float
     losses: list = field(default_factory=list)
     terms: dict = field(default_factory=dict)
+    camera_scale: float | None = None
 
 
 def _evidence_index(joint_names):
@@ -378,9 +382,22 @@ def _fit_window(
     lift_frames=None,
     cue=None,
     fit_shape: bool = True,
+    cameras=None,
+    log_scale: float = 0.0,
+    fit_scale: bool = False,
+    stages: int = 4,
 ):
     """One window's staged fit. ``fit_shape`` False holds the shape at ``init_shape`` (a long clip's later
-    windows keep the shape the first one fitted)."""
+    windows keep the shape the first one fitted).
+
+    Static camera (``cameras`` None): the fit is in the camera frame. Moving camera: ``cameras`` = (R (t, 3, 3),
+    tr (t, 3)) world-to-camera poses of a tracked camera with translations in the tracker's unit; the
+    orientation ``init_orient`` is in the world frame, ``init_transl`` is the pelvis in each frame's camera
+    (so that the camera path's scale ``exp(log_scale)``, metres per tracker unit, does not move the body in
+    the image), and the temporal and contact terms act in the world frame, where the pelvis is
+    ``R^T (transl - scale tr)``. With ``fit_scale`` (temporal mode) the scale is found again after each of the
+    first three stages from the feet that the fit plants (:mod:`monocap.fit.scale`): they must keep still in
+    the world while the camera moves."""
     dtype = model.dtype
     t = observed.shape[0]
     kp_obs = torch.as_tensor(observed, dtype=dtype)
@@ -412,6 +429,11 @@ def _fit_window(
         cue_w = depth_cue_weights(kp_obs[..., 2], cue_t, bones)  # (T, B)
     with torch.no_grad():
         neutral = body_size(model(model.zero_pose(1), model.neutral_shape(1)).joints, model.joint_parents)
+    moving = cameras is not None
+    if moving:
+        cam_r = torch.as_tensor(cameras[0], dtype=dtype)
+        cam_t = torch.as_tensor(cameras[1], dtype=dtype)
+    scale_log = torch.tensor(float(log_scale), dtype=dtype)
 
     def unit(joints):
         """Metres -> units of the body's size, as a factor: a smaller body moves less in metres, and measuring
@@ -419,10 +441,18 @@ def _fit_window(
         return neutral / body_size(joints, model.joint_parents)
 
     def forward():
+        """(pose, body output in the fit's frame, keypoints in each frame's camera, pelvis path in the fit's
+        frame)."""
         pose = torch.cat([orient[:, None], body], dim=1)
         shape = model.shape_from_free(shape_free)
-        out = model(pose, shape, transl)
-        return pose, out
+        if not moving:
+            out = model(pose, shape, transl)
+            return pose, out, out.keypoints, transl
+        scale = scale_log.exp()
+        root = torch.einsum("tji,tj->ti", cam_r, transl - scale * cam_t)
+        out = model(pose, shape, root)
+        kp_cam = torch.einsum("tij,tkj->tki", cam_r, out.keypoints) + scale * cam_t[:, None]
+        return pose, out, kp_cam, root
 
     losses, final_terms = [], {}
 
@@ -431,20 +461,20 @@ def _fit_window(
             if torch.is_grad_enabled():
                 for p in params:
                     p.grad = None
-            pose, out = forward()
+            pose, out, kp_cam, root = forward()
             obs = kp_obs if stage is not None else torch.cat([kp_obs[..., :2], kp_obs[..., 2:] * torso[:, None]], -1)
-            terms = {"reprojection": reprojection(out.keypoints, obs, k, config.sigma).sum() / n_obs * 1000.0}
+            terms = {"reprojection": reprojection(kp_cam, obs, k, config.sigma).sum() / n_obs * 1000.0}
             if stage is not None:
                 terms["pose_prior"] = config.pose_prior[stage] * prior.energy(body.reshape(t, -1)).mean()
                 terms["shape_prior"] = config.shape_prior[stage] * shape_free.square().sum() / shape_free.shape[0]
                 terms["joint_limits"] = config.joint_limits * joint_limits(pose, names, limits).mean()
                 if cued:
-                    depth = bone_depth(out.keypoints, cue_t, bones, cue_w, config.depth_cue_sigma)
+                    depth = bone_depth(kp_cam, cue_t, bones, cue_w, config.depth_cue_sigma)
                     terms["depth_cue"] = config.depth_cue * depth.mean()
                 if config.temporal:
                     u = unit(out.joints)
                     rel = (out.joints - out.joints[:, :1]) * u
-                    transl_u = transl * u
+                    transl_u = root * u
                     ramp = config.temporal_ramp[stage]
                     terms["acceleration"] = ramp * config.acceleration * acceleration(rel).sum() / t
                     terms["friction"] = ramp * velocity_friction(rel, friction_w).sum() / t
@@ -477,23 +507,48 @@ def _fit_window(
             final_terms.update(closure(report=True))
             losses.append(sum(final_terms.values()))
 
+    def rescale() -> None:
+        """The camera path's scale from the planted feet of the fit so far (:mod:`monocap.fit.scale`), the
+        ground plane started again in the world it gives."""
+        nonlocal plane
+        with torch.no_grad():
+            kp_cam = forward()[2]
+        feet = kp_cam[:, sole].double().numpy()
+        a = np.einsum("tji,tpj->tpi", cameras[0], feet)
+        b = np.einsum("tji,tj->ti", cameras[0], cameras[1])
+        w = (kp_obs[:, sole, 2] > config.confidence_threshold).double().numpy()
+        if planted is not None:
+            w = w * planted.double().numpy()
+        found = scale_from_still_points(a, b, w[1:] * w[:-1])
+        if found is not None:
+            scale_log.fill_(float(np.log(found)))
+        if plane:
+            with torch.no_grad():
+                out_now = forward()[1]
+            plane = _initial_plane(out_now.keypoints[:, sole] * unit(out_now.joints), planted)
+
     run(None, [orient, transl], config.init_iterations)
     if lift_frames is not None and lift_frames.any():
         with torch.no_grad():
+            orient_cam = orient.numpy()
+            if moving:
+                orient_cam = rotvec_in_camera(cameras[0], orient_cam)
             lifted = lift.lift_limbs(
-                observed, K, model, prior, orient.numpy(), transl.numpy(), body.numpy(),
+                observed, K, model, prior, orient_cam, transl.numpy(), body.numpy(),
                 model.shape_from_free(shape_free.detach()[0]).numpy(), temporal=config.temporal,
                 cue=cue, cue_weight=config.lift_depth_cue, cue_sigma=config.depth_cue_sigma,
             )  # fmt: skip
             body[lift_frames] = torch.as_tensor(lifted[lift_frames], dtype=dtype)
-    for stage in range(4):
+    for stage in range(stages):
         if stage == 1 and planted is not None and config.ground > 0:
             with torch.no_grad():
                 out_now = forward()[1]
             plane = _initial_plane(out_now.keypoints[:, sole] * unit(out_now.joints), planted)
         run(stage, [orient, transl, body, *([shape_free] if fit_shape else []), *plane], config.stage_iterations)
+        if moving and fit_scale and config.temporal and stage < 3:
+            rescale()
     with torch.no_grad():
-        pose, _ = forward()
+        pose = forward()[0]
         shape = model.shape_from_free(shape_free.detach()).expand(t, -1)
     return (
         pose.numpy().astype(np.float64),
@@ -501,7 +556,16 @@ def _fit_window(
         transl.detach().numpy().astype(np.float64),
         losses,
         dict(final_terms),
+        float(scale_log.detach()),
     )
+
+
+def rotvec_in_camera(rotation: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
+    """(T, 3) world orientations (rotation vectors) -> the same orientations seen by cameras with
+    world-to-camera rotations (T, 3, 3): ``R_t @ rotvec_to_matrix(rotvec_t)``, as rotation vectors."""
+    from scipy.spatial.transform import Rotation
+
+    return (Rotation.from_matrix(rotation) * Rotation.from_rotvec(rotvec)).as_rotvec()
 
 
 def _initial_plane(feet: torch.Tensor, planted: torch.Tensor) -> list[torch.Tensor]:
@@ -531,21 +595,48 @@ def fit_sequence(
     prior: GMMPrior,
     config: FitConfig | None = None,
     keypoints3d: np.ndarray | None = None,
+    cameras: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> FitResult:
     """Fit ``model`` to (T, 23, 3) ``coco23`` keypoints (pixels + confidence) seen by a camera with intrinsics K;
-    ``keypoints3d``: (T, 23, 3) the detector's 3D keypoints, NaN where none (a depth cue, ``FitConfig``)."""
+    ``keypoints3d``: (T, 23, 3) the detector's 3D keypoints, NaN where none (a depth cue, ``FitConfig``).
+
+    ``cameras``: a moving camera's tracked world-to-camera poses, (R (T, 3, 3), t (T, 3)) with ``t`` up to
+    scale: the fit is then in their world frame, and the scale of their path is fitted with the motion
+    (temporal mode; the per-frame mode keeps its start): :mod:`monocap.fit.scale`, from the feet of the
+    initialization, then of each stage's fit."""
     config = config or FitConfig()
     start = time.perf_counter()
     t = len(keypoints)
     if keypoints3d is not None:
         check_shape("keypoints3d", keypoints3d, (t, len(COCO23_NAMES), 3))
+    if cameras is not None:
+        check_shape("camera rotations", cameras[0], (t, 3, 3))
+        check_shape("camera translations", cameras[1], (t, 3))
     if config.sigma is None:
         config = replace(config, sigma=config.sigma_torso * torso_length(keypoints))
     orient0, transl0, body0 = torso_init(keypoints, K, model, temporal=config.temporal)
-    contacts = foot_contacts_2d(keypoints) if config.temporal else None
+    log_scale = 0.0
+    if cameras is not None:
+        log_scale = float(np.log(_initial_scale(cameras, K, transl0, keypoints)))
+        orient0 = rotvec_in_camera(np.transpose(cameras[0], (0, 2, 1)), orient0)  # camera -> world
+    contacts = None
+    if config.temporal and cameras is not None:
+        # a first look at the scale from a quick fit's feet, before the contacts that depend on it
+        w = min(t, config.window)
+        quick = _fit_window(
+            model, prior, keypoints[:w], K, orient0[:w], transl0[:w], body0[:w], np.zeros((1, model.shape_dim)),
+            replace(config, stage_iterations=max(5, config.stage_iterations // 3)),
+            lift_frames=np.ones(w, bool) if config.lift_limbs else None,
+            cue=None if keypoints3d is None else keypoints3d[:w],
+            cameras=(cameras[0][:w], cameras[1][:w]), log_scale=log_scale, fit_scale=True, stages=2,
+        )  # fmt: skip
+        log_scale = quick[5]
+    if config.temporal:
+        moved = None if cameras is None else (K, cameras[0], np.exp(log_scale) * cameras[1], transl0[:, 2])
+        contacts = foot_contacts_2d(keypoints, camera=moved)
     nj = model.num_joints
     if not config.temporal:
-        pose, shape, transl, losses, terms = _fit_window(
+        pose, shape, transl, losses, terms, log_scale = _fit_window(
             model,
             prior,
             keypoints,
@@ -557,8 +648,10 @@ def fit_sequence(
             config,
             lift_frames=np.ones(t, bool) if config.lift_limbs else None,
             cue=keypoints3d,
+            cameras=cameras,
+            log_scale=log_scale,
         )
-        return FitResult(pose, shape, transl, time.perf_counter() - start, losses, terms)
+        return _result(pose, shape, transl, start, losses, terms, cameras, log_scale)
     pose = np.zeros((t, nj, 3))
     shape = np.zeros((t, model.shape_dim))
     transl = np.zeros((t, 3))
@@ -577,7 +670,7 @@ def fit_sequence(
             init_orient[:ov], init_transl[:ov] = pose[begin : begin + ov, 0], transl[begin : begin + ov]
             init_body[:ov] = pose[begin : begin + ov, 1:]
             init_body[ov:] = pose[begin + ov - 1, 1:]
-        p, s, tr, losses, terms = _fit_window(
+        p, s, tr, losses, terms, log_scale = _fit_window(
             model,
             prior,
             keypoints[begin:end],
@@ -591,6 +684,9 @@ def fit_sequence(
             np.arange(n) >= ov if config.lift_limbs else None,  # the overlap keeps the warm start
             None if keypoints3d is None else keypoints3d[begin:end],
             fit_shape=begin == 0,  # one shape for the clip: the first window fits it, the others keep it
+            cameras=None if cameras is None else (cameras[0][begin:end], cameras[1][begin:end]),
+            log_scale=log_scale,
+            fit_scale=begin == 0,  # and one scale for the camera's path
         )
         p[:ov], tr[:ov] = crossfade(pose[begin : begin + ov], transl[begin : begin + ov], p[:ov], tr[:ov])
         pose[begin:end], shape[begin:end], transl[begin:end] = p, s, tr
@@ -601,4 +697,28 @@ def fit_sequence(
             break
         begin += step
     bar.close()
-    return FitResult(pose, shape, transl, time.perf_counter() - start, losses, terms)
+    return _result(pose, shape, transl, start, losses, terms, cameras, log_scale)
+
+
+def _result(pose, shape, transl, start, losses, terms, cameras, log_scale) -> FitResult:
+    """The FitResult, the pelvis moved from each frame's camera into the world for a moving camera."""
+    seconds = time.perf_counter() - start
+    if cameras is None:
+        return FitResult(pose, shape, transl, seconds, losses, terms)
+    scale = float(np.exp(log_scale))
+    world = np.einsum("tji,tj->ti", cameras[0], transl - scale * cameras[1])
+    return FitResult(pose, shape, world, seconds, losses, terms, scale)
+
+
+def _initial_scale(cameras, K, transl_cam, keypoints) -> float:
+    """A tracked camera path's scale (:mod:`monocap.fit.scale`) from the detected feet (ankles, toes, heels)
+    back-projected to the initialization's pelvis depth in each frame; 1 when the path does not move."""
+    rot, tr = cameras
+    feet = keypoints[:, 15:23]
+    rays = np.concatenate([feet[..., :2], np.ones(feet.shape[:2] + (1,))], axis=-1) @ np.linalg.inv(K).T
+    points = rays * transl_cam[:, 2, None, None]
+    seen = feet[..., 2] > 0.3
+    a = np.einsum("tji,tpj->tpi", rot, points)
+    b = np.einsum("tji,tj->ti", rot, tr)
+    s = scale_from_still_points(a, b, (seen[1:] & seen[:-1]).astype(float))
+    return 1.0 if s is None else s

@@ -1,0 +1,607 @@
+"""Camera tracking for a moving camera: corner tracks on the background, incremental bundle adjustment over
+keyframes with the focal length refined, then every frame's pose.
+
+Conventions: OpenCV camera; poses are world-to-camera, ``x_cam = R @ x_world + t``; the world frame is the
+first frame's camera; translations are in the tracker's own unit (the median depth of the first keyframe's
+points is 1) until the person fixes the metric scale (the moving-camera fit, :mod:`monocap.fit.pipeline`).
+
+1. **Tracks** (:func:`track_features`): frames downscaled to at most ``width`` pixels, grey; corners away from the
+   person (their mask and keypoint box, dilated: the person moves and would bias the camera) tracked frame to
+   frame with pyramidal Lucas-Kanade, checked forward and backward and against a RANSAC fundamental matrix,
+   and topped up with new corners where the tracks thin out.
+2. **Keyframes** every ``keyframe_gap`` frames (and the last). Each point is anchored in the first keyframe
+   that sees it, as the pixel there (its bearing ``b = K^-1 [u v 1]``) and an inverse depth ``rho``; keyframe
+   ``j`` sees it at ``K (R_j R_a^T b + rho (t_j - R_j R_a^T t_a))`` (homogeneous), which stays finite for a
+   point at infinity (``rho = 0``), so a camera that only rotates is tracked as well as one that moves.
+3. **Incremental bundle adjustment**: each new keyframe starts at the constant-velocity prediction, its pose
+   is solved against the points already known, new points start at the median inverse depth, and the last
+   ``window`` keyframes and their points are adjusted together (robust soft-L1 loss, scale ``robust_px``).
+   A global adjustment over every keyframe then refines the focal length too (shared fx = fy, principal point
+   at the centre; a weak prior holds it at the initial guess where the motion cannot tell: a camera that
+   barely rotates or moves). Weak priors on the inverse depths fix the scale's gauge.
+4. **Every frame**: the poses between keyframes are solved against the fixed points, started from the
+   keyframes' interpolation.
+
+A camera whose path stays under ``rotation_only_share`` of the scene's median depth is reported as rotating
+only, its translation set to zero (a tripod's pan: the path is then rotation, and no scale is needed).
+Raises :class:`TrackingError` when the background cannot be tracked (too few corners: a blank wall, strong
+blur, the person filling the frame); the message names the frame.
+"""
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.sparse import coo_matrix
+from scipy.spatial.transform import Rotation
+
+from monocap.camera.motion import _person_mask
+from monocap.errors import MonocapError
+from monocap.types import Detections, Video
+
+
+class TrackingError(MonocapError):
+    """The camera cannot be tracked on this video (too little background texture, the tracks lost)."""
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """width: frames downscaled to at most this width (pixels) for tracking; corners: corners kept per frame;
+    min_distance: least spacing between corners (pixels at ``width``); margin: person mask dilation (pixels at
+    ``width``); keyframe_gap: frames between keyframes; window: keyframes adjusted together as each is added;
+    min_tracks: background tracks a frame needs to be tracked; robust_px: scale of the robust loss (pixels);
+    refine_focal: refine the focal length in the global adjustment; focal_prior: weight of ``log(f / f0)``
+    (a residual in pixels: 3 means a 10% change costs as much as 0.3 px on one point); depth_prior: weight of
+    each point's inverse depth against its start value (the scale gauge); rotation_only_share: a camera path
+    under this share of the median scene depth counts as rotation only."""
+
+    width: int = 640
+    corners: int = 400
+    min_distance: int = 10
+    margin: int = 12
+    keyframe_gap: int = 3
+    window: int = 8
+    min_tracks: int = 20
+    robust_px: float = 1.0
+    refine_focal: bool = True
+    focal_prior: float = 3.0
+    depth_prior: float = 0.05
+    rotation_only_share: float = 0.005
+    local_iterations: int = 15
+    global_iterations: int = 60
+
+
+@dataclass(frozen=True)
+class Tracks:
+    """Corner tracks: observation m is track ``track[m]`` seen in frame ``frame[m]`` at ``uv[m]`` (full-size
+    pixels). num_frames: frames tracked; corners: (T,) background tracks alive in each frame."""
+
+    frame: np.ndarray
+    track: np.ndarray
+    uv: np.ndarray
+    num_frames: int
+    corners: np.ndarray
+
+
+@dataclass(frozen=True)
+class CameraTrack:
+    """A tracked camera. rotation (T, 3, 3), translation (T, 3): world-to-camera, world = the first frame's
+    camera, translation in the tracker's unit (median depth of the first keyframe's points = 1);
+    K (3, 3): the intrinsics used (focal refined when ``focal_estimated``); focal_initial: the focal length it
+    started from; keyframes (K,) frame indices; registered (T,) bool: frames with a pose from enough tracks;
+    tracked (T,) int: background points seen per frame; reprojection_px (T,) median reprojection error per
+    frame (NaN where not registered); rotation_only: the path counted as rotation only (translation zero);
+    path_share: the camera path's extent over the median scene depth; points (P, 3): the finite points, world
+    frame (for plots); seconds: the time it took."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    K: np.ndarray
+    focal_initial: float
+    focal_estimated: bool
+    keyframes: np.ndarray
+    registered: np.ndarray
+    tracked: np.ndarray
+    reprojection_px: np.ndarray
+    rotation_only: bool
+    path_share: float
+    points: np.ndarray
+    seconds: float
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.rotation)
+
+    def as_dict(self) -> dict:
+        """The tracking's figures as JSON-ready values (``camera_track.json``)."""
+        finite = self.reprojection_px[np.isfinite(self.reprojection_px)]
+        return {
+            "frames": self.num_frames,
+            "registered": int(self.registered.sum()),
+            "keyframes": [int(k) for k in self.keyframes],
+            "focal_px": round(float(self.K[0, 0]), 3),
+            "focal_initial_px": round(self.focal_initial, 3),
+            "focal_estimated": self.focal_estimated,
+            "rotation_only": self.rotation_only,
+            "path_share_of_depth": round(self.path_share, 5),
+            "median_reprojection_px": round(float(np.median(finite)), 4) if len(finite) else None,
+            "median_tracked_points": int(np.median(self.tracked)),
+            "points": len(self.points),
+            "seconds": round(self.seconds, 3),
+        }
+
+    def describe(self) -> str:
+        """One line: what was tracked."""
+        kind = "rotation only" if self.rotation_only else f"path {100 * self.path_share:.1f}% of the scene depth"
+        focal = f"focal {self.K[0, 0]:.1f} px" + (
+            f" (estimated, from {self.focal_initial:.1f})" if self.focal_estimated else " (given)"
+        )
+        return (
+            f"tracked {int(self.registered.sum())} of {self.num_frames} frames ({kind}, {focal}, "
+            f"{len(self.keyframes)} keyframes, median {int(np.median(self.tracked))} background points a frame)"
+        )
+
+
+def track_features(video: Video, detections: Detections | None, config: TrackConfig) -> Tracks:
+    """Background corner tracks over ``video`` (see the module docstring); ``detections`` mask the person."""
+    import cv2
+
+    from monocap.video import iter_frames
+
+    scale = min(1.0, config.width / video.width)
+    size = (max(1, round(video.width * scale)), max(1, round(video.height * scale)))
+    w, h = size
+    lk = {"winSize": (21, 21), "maxLevel": 3, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
+    prev = None
+    pts = np.zeros((0, 2), np.float32)
+    ids = np.zeros(0, np.int64)
+    next_id = 0
+    frames, tracks, uvs, alive = [], [], [], []
+    for t, frame in enumerate(iter_frames(video)):
+        grey = cv2.cvtColor(cv2.resize(frame, size, interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
+        allowed = _person_mask(detections, t, (h, w), scale, config.margin)
+        if prev is not None and len(pts):
+            fwd, ok, _ = cv2.calcOpticalFlowPyrLK(prev, grey, pts[:, None], None, **lk)
+            back, ok_back, _ = cv2.calcOpticalFlowPyrLK(grey, prev, fwd, None, **lk)
+            fwd, back = fwd[:, 0], back[:, 0]
+            inside = (fwd[:, 0] >= 0) & (fwd[:, 0] <= w - 1) & (fwd[:, 1] >= 0) & (fwd[:, 1] <= h - 1)
+            good = (ok[:, 0] == 1) & (ok_back[:, 0] == 1) & inside & (np.linalg.norm(back - pts, axis=1) < 0.5)
+            xi = np.clip(np.round(fwd[:, 0]).astype(int), 0, w - 1)
+            yi = np.clip(np.round(fwd[:, 1]).astype(int), 0, h - 1)
+            good &= allowed[yi, xi] > 0
+            if good.sum() >= 15:
+                _, inliers = cv2.findFundamentalMat(pts[good], fwd[good], cv2.FM_RANSAC, 1.5, 0.999)
+                if inliers is not None:
+                    idx = np.flatnonzero(good)
+                    good[idx[inliers[:, 0] == 0]] = False
+            pts, ids = fwd[good].astype(np.float32), ids[good]
+        if len(pts) < config.corners:
+            mask = allowed.copy()
+            for x, y in pts:
+                cv2.circle(mask, (int(x), int(y)), config.min_distance, 0, -1)
+            new = cv2.goodFeaturesToTrack(grey, config.corners - len(pts), 0.01, config.min_distance, mask=mask)
+            if new is not None:
+                new = new[:, 0].astype(np.float32)
+                pts = np.concatenate([pts, new])
+                ids = np.concatenate([ids, np.arange(next_id, next_id + len(new))])
+                next_id += len(new)
+        frames.append(np.full(len(pts), t))
+        tracks.append(ids.copy())
+        uvs.append(pts / scale)
+        alive.append(len(pts))
+        prev = grey
+    if not frames:
+        raise TrackingError("the video has no frames to track")
+    return Tracks(
+        frame=np.concatenate(frames),
+        track=np.concatenate(tracks),
+        uv=np.concatenate(uvs).astype(np.float64),
+        num_frames=len(frames),
+        corners=np.array(alive),
+    )
+
+
+# --- bundle adjustment --------------------------------------------------------------------------------------
+
+
+def _rotations(rotvecs: np.ndarray) -> np.ndarray:
+    """(N, 3) rotation vectors -> (N, 3, 3) matrices."""
+    return Rotation.from_rotvec(rotvecs.reshape(-1, 3)).as_matrix().reshape(-1, 3, 3)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(M, 3) vectors -> (M, 3, 3) cross-product matrices ``[v]x``."""
+    out = np.zeros((len(v), 3, 3))
+    out[:, 0, 1], out[:, 0, 2], out[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return out
+
+
+def _left_jacobian(rotvec: np.ndarray) -> np.ndarray:
+    """(M, 3) rotation vectors w -> (M, 3, 3) SO(3) left Jacobians: ``exp(w + d) = exp([J d]x) exp(w)`` to first
+    order."""
+    theta = np.linalg.norm(rotvec, axis=1)[:, None, None]
+    k = _skew(rotvec)
+    small = theta < 1e-5
+    th = np.where(small, 1.0, theta)
+    a = np.where(small, 0.5 - theta**2 / 24, (1 - np.cos(th)) / th**2)
+    b = np.where(small, 1 / 6 - theta**2 / 120, (th - np.sin(th)) / th**3)
+    return np.eye(3) + a * k + b * (k @ k)
+
+
+def project_anchored(
+    w_a: np.ndarray,
+    t_a: np.ndarray,
+    w_j: np.ndarray,
+    t_j: np.ndarray,
+    rho: np.ndarray,
+    focal: np.ndarray,
+    anchor_uv: np.ndarray,
+    centre: np.ndarray,
+    jacobian: bool = False,
+):
+    """(M, 2) pixels where camera j sees M inverse-depth points (module docstring), and with ``jacobian`` also
+    their (M, 2, 14) derivatives by (w_a, t_a, w_j, t_j, rho, log focal).
+
+    w_a, t_a / w_j, t_j: (M, 3) world-to-camera rotation vectors and translations of each point's anchor camera /
+    of the observing camera; rho: (M,) inverse depths in the anchor camera; focal: (M,) or scalar focal length;
+    anchor_uv: (M, 2) the anchor pixel; centre: (2,) principal point."""
+    n = len(rho)
+    focal = np.broadcast_to(np.asarray(focal, dtype=np.float64), (n,))[:, None]
+    b = np.concatenate([(anchor_uv - centre) / focal, np.ones((n, 1))], axis=1)
+    r_a, r_j = _rotations(w_a), _rotations(w_j)
+    v = b - rho[:, None] * t_a
+    q = np.einsum("mji,mj->mi", r_a, v)  # R_a^T (b - rho t_a)
+    rq = np.einsum("mij,mj->mi", r_j, q)
+    p = rq + rho[:, None] * t_j
+    z = np.maximum(p[:, 2:], 1e-6)
+    uv = focal * p[:, :2] / z + centre
+    if not jacobian:
+        return uv
+    # d uv / d p
+    d_pi = np.zeros((n, 2, 3))
+    d_pi[:, 0, 0] = d_pi[:, 1, 1] = focal[:, 0] / z[:, 0]
+    d_pi[:, :, 2] = -focal * p[:, :2] / z**2
+    r_ja = r_j @ np.transpose(r_a, (0, 2, 1))
+    d_p = np.zeros((n, 3, 14))
+    d_p[:, :, 0:3] = r_ja @ _skew(v) @ _left_jacobian(w_a)
+    d_p[:, :, 3:6] = -rho[:, None, None] * r_ja
+    d_p[:, :, 6:9] = -_skew(rq) @ _left_jacobian(w_j)
+    d_p[:, :, 9:12] = rho[:, None, None] * np.eye(3)
+    d_p[:, :, 12] = t_j - np.einsum("mij,mj->mi", r_ja, t_a)
+    d_p[:, :, 13] = -np.einsum("mij,mj->mi", r_ja, np.concatenate([b[:, :2], np.zeros((n, 1))], axis=1))
+    jac = d_pi @ d_p
+    jac[:, :, 13] += uv - centre  # the focal's own factor in f * p / z
+    return uv, jac
+
+
+@dataclass
+class _Map:
+    """The state of the adjustment: keyframe poses (K, 3) rotation vectors and translations, per point its
+    anchor keyframe, anchor pixel and inverse depth, the focal length; observations (keyframe, point, uv)."""
+
+    rotvec: np.ndarray
+    transl: np.ndarray
+    anchor: np.ndarray
+    anchor_uv: np.ndarray
+    rho: np.ndarray
+    rho_prior: np.ndarray
+    focal: float
+    focal0: float
+    centre: np.ndarray
+    obs_kf: np.ndarray
+    obs_point: np.ndarray
+    obs_uv: np.ndarray
+
+
+def _adjust(
+    m: _Map,
+    free_kf: np.ndarray,
+    free_points: np.ndarray,
+    use_obs: np.ndarray,
+    config: TrackConfig,
+    free_focal: bool,
+    iterations: int,
+) -> None:
+    """Adjust the keyframes ``free_kf``, the points ``free_points`` (index arrays) and, if ``free_focal``, the
+    focal length, over the observations ``use_obs`` (bool mask), in place."""
+    nk, npts = len(free_kf), len(free_points)
+    kf_col = np.full(len(m.rotvec), -1)
+    kf_col[free_kf] = np.arange(nk)
+    pt_col = np.full(len(m.rho), -1)
+    pt_col[free_points] = np.arange(npts)
+    obs = np.flatnonzero(use_obs)
+    okf, opt, ouv = m.obs_kf[obs], m.obs_point[obs], m.obs_uv[obs]
+    akf = m.anchor[opt]
+    n_obs = len(obs)
+    n_par = 6 * nk + npts + int(free_focal)
+    prior_pts = free_points
+
+    def unpack(x):
+        rotvec, transl, rho = m.rotvec.copy(), m.transl.copy(), m.rho.copy()
+        rotvec[free_kf] = x[: 3 * nk].reshape(-1, 3)
+        transl[free_kf] = x[3 * nk : 6 * nk].reshape(-1, 3)
+        rho[free_points] = x[6 * nk : 6 * nk + npts]
+        focal = float(np.exp(x[-1])) * m.focal0 if free_focal else m.focal
+        return rotvec, transl, rho, focal
+
+    def block_args(rotvec, transl, rho, focal):
+        return [rotvec[akf], transl[akf], rotvec[okf], transl[okf], rho[opt], np.full(n_obs, focal)]
+
+    def residual(x):
+        rotvec, transl, rho, focal = unpack(x)
+        proj = project_anchored(*block_args(rotvec, transl, rho, focal), m.anchor_uv[opt], m.centre)
+        parts = [(proj - ouv).ravel(), config.depth_prior * (rho[prior_pts] - m.rho_prior[prior_pts])]
+        if free_focal:
+            parts.append([config.focal_prior * np.log(focal / m.focal0)])
+        return np.concatenate([np.asarray(p, dtype=np.float64) for p in parts])
+
+    def jacobian(x):
+        rotvec, transl, rho, focal = unpack(x)
+        _, blocks = project_anchored(
+            *block_args(rotvec, transl, rho, focal), m.anchor_uv[opt], m.centre, jacobian=True
+        )  # (n_obs, 2, 14)
+        # the parameter column of each of the 14 block columns (-1: held fixed)
+        col = np.full((n_obs, 14), -1)
+        for offset, kf in ((0, akf), (6, okf)):
+            free = kf_col[kf] >= 0
+            for d in range(3):
+                col[free, offset + d] = 3 * kf_col[kf[free]] + d
+                col[free, offset + 3 + d] = 3 * nk + 3 * kf_col[kf[free]] + d
+        free = pt_col[opt] >= 0
+        col[free, 12] = 6 * nk + pt_col[opt[free]]
+        if free_focal:
+            col[:, 13] = n_par - 1
+        use = np.broadcast_to(col[:, None, :] >= 0, blocks.shape)
+        rows = np.broadcast_to(2 * np.arange(n_obs)[:, None, None] + np.arange(2)[None, :, None], blocks.shape)
+        cols = np.broadcast_to(col[:, None, :], blocks.shape)
+        r0 = 2 * n_obs
+        rows = [rows[use], r0 + np.arange(len(prior_pts))]
+        cols = [cols[use], 6 * nk + pt_col[prior_pts]]
+        vals = [blocks[use], np.full(len(prior_pts), config.depth_prior)]
+        if free_focal:
+            rows.append(np.array([r0 + len(prior_pts)]))
+            cols.append(np.array([n_par - 1]))
+            vals.append(np.array([config.focal_prior]))
+        n_res = 2 * n_obs + len(prior_pts) + int(free_focal)
+        return coo_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n_res, n_par)
+        ).tocsr()
+
+    if n_par == 0 or n_obs == 0:
+        return
+    x0 = np.concatenate(
+        [
+            m.rotvec[free_kf].ravel(),
+            m.transl[free_kf].ravel(),
+            m.rho[free_points],
+            [np.log(m.focal / m.focal0)] if free_focal else [],
+        ]
+    )
+    sol = least_squares(
+        residual,
+        x0,
+        jac=jacobian,
+        method="trf",
+        loss="soft_l1",
+        f_scale=config.robust_px,
+        tr_solver="lsmr",
+        x_scale="jac",
+        max_nfev=iterations,
+        ftol=1e-6,
+        xtol=1e-9,
+    )
+    rotvec, transl, rho, focal = unpack(sol.x)
+    m.rotvec[:], m.transl[:], m.rho[:] = rotvec, transl, rho
+    m.focal = focal
+
+
+def _inverse_depth_in(m: _Map, kf: int, points: np.ndarray) -> np.ndarray:
+    """(N,) inverse depth of ``points`` (indices) in keyframe ``kf``'s camera."""
+    a = m.anchor[points]
+    n = len(points)
+    b = np.concatenate([(m.anchor_uv[points] - m.centre) / m.focal, np.ones((n, 1))], axis=1)
+    r_ja = _rotations(np.repeat(m.rotvec[kf : kf + 1], n, 0)) @ np.transpose(_rotations(m.rotvec[a]), (0, 2, 1))
+    p = np.einsum("mij,mj->mi", r_ja, b) + m.rho[points, None] * (
+        m.transl[kf] - np.einsum("mij,mj->mi", r_ja, m.transl[a])
+    )
+    return m.rho[points] / np.maximum(p[:, 2], 1e-9)
+
+
+def _world_points(m: _Map, points: np.ndarray) -> np.ndarray:
+    """(N, 3) world positions of ``points`` (indices) with inverse depth above zero."""
+    a = m.anchor[points]
+    b = np.concatenate([(m.anchor_uv[points] - m.centre) / m.focal, np.ones((len(points), 1))], axis=1)
+    cam = b / m.rho[points, None]
+    r_a = _rotations(m.rotvec[a])
+    return np.einsum("mji,mj->mi", r_a, cam - m.transl[a])
+
+
+def _compose_velocity(w1, t1, w0, t0):
+    """Constant-velocity prediction of the next world-to-camera pose from the last two (w0, t0 then w1, t1)."""
+    r0, r1 = _rotations(w0[None])[0], _rotations(w1[None])[0]
+    r_rel = r1 @ r0.T
+    t_rel = t1 - r_rel @ t0
+    r2 = r_rel @ r1
+    return Rotation.from_matrix(r2).as_rotvec(), r_rel @ t1 + t_rel
+
+
+def track_camera(
+    video: Video,
+    detections: Detections | None,
+    K: np.ndarray,
+    config: TrackConfig | None = None,
+    refine_focal: bool | None = None,
+    tracks: Tracks | None = None,
+) -> CameraTrack:
+    """Track the camera over ``video`` (module docstring), starting from intrinsics ``K`` (3, 3) (its focal
+    length refined unless ``refine_focal`` is False, e.g. when the user gave it)."""
+    config = config or TrackConfig()
+    refine = config.refine_focal if refine_focal is None else refine_focal
+    start = time.perf_counter()
+    if detections is not None and detections.num_frames != video.num_frames:
+        raise MonocapError(f"detections have {detections.num_frames} frames, the video {video.num_frames}")
+    if video.num_frames < 2:
+        raise TrackingError("camera tracking needs at least 2 frames")
+    tracks = tracks or track_features(video, detections, config)
+    t_frames = tracks.num_frames
+    low = np.flatnonzero(tracks.corners < config.min_tracks)
+    if len(low):
+        raise TrackingError(
+            f"too few background corners to track the camera from frame {int(low[0])} on "
+            f"({int(tracks.corners[low[0]])} < {config.min_tracks}: a blank or blurred background, or the person "
+            "fills the frame)"
+        )
+    keyframes = np.unique(np.concatenate([np.arange(0, t_frames, config.keyframe_gap), [t_frames - 1]]))
+    kf_of_frame = np.full(t_frames, -1)
+    kf_of_frame[keyframes] = np.arange(len(keyframes))
+    in_kf = kf_of_frame[tracks.frame] >= 0
+    obs_kf = kf_of_frame[tracks.frame[in_kf]]
+    obs_track = tracks.track[in_kf]
+    obs_uv = tracks.uv[in_kf]
+    # points: tracks seen in at least two keyframes, anchored in the first
+    uniq, first_idx, counts = np.unique(obs_track, return_index=True, return_counts=True)
+    order = np.argsort(obs_track, kind="stable")
+    first_of = order[np.searchsorted(obs_track[order], uniq)]
+    del first_idx
+    keep = counts >= 2
+    point_of_track = {int(tr): i for i, tr in enumerate(uniq[keep])}
+    anchors = first_of[keep]
+    pidx = np.array([point_of_track.get(int(tr), -1) for tr in obs_track])
+    is_anchor = np.zeros(len(obs_track), bool)
+    is_anchor[anchors] = True
+    use = (pidx >= 0) & ~is_anchor
+    focal0 = float(K[0, 0])
+    centre = np.array([K[0, 2], K[1, 2]], dtype=np.float64)
+    n_points = int(keep.sum())
+    m = _Map(
+        rotvec=np.zeros((len(keyframes), 3)),
+        transl=np.zeros((len(keyframes), 3)),
+        anchor=obs_kf[anchors],
+        anchor_uv=obs_uv[anchors],
+        rho=np.ones(n_points),
+        rho_prior=np.ones(n_points),
+        focal=focal0,
+        focal0=focal0,
+        centre=centre,
+        obs_kf=obs_kf[use],
+        obs_point=pidx[use],
+        obs_uv=obs_uv[use],
+    )
+    for k in range(1, len(keyframes)):
+        if k >= 2:
+            m.rotvec[k], m.transl[k] = _compose_velocity(
+                m.rotvec[k - 1], m.transl[k - 1], m.rotvec[k - 2], m.transl[k - 2]
+            )
+        else:
+            m.rotvec[k], m.transl[k] = m.rotvec[k - 1], m.transl[k - 1]
+        known = np.flatnonzero(m.anchor < k - 1)
+        fresh = np.flatnonzero(m.anchor == k - 1)
+        if len(known) and k >= 2:
+            seen = np.unique(m.obs_point[m.obs_kf == k - 1])
+            ref = np.intersect1d(seen, known)
+            if len(ref):
+                rho0 = float(np.median(_inverse_depth_in(m, k - 1, ref)))
+                m.rho[fresh] = m.rho_prior[fresh] = max(rho0, 1e-3)
+        # this keyframe alone against the points already placed, then the window together
+        obs_now = (m.obs_kf == k) & (m.anchor[m.obs_point] < k - 1) if k >= 2 else (m.obs_kf == k)
+        if k >= 2 and obs_now.sum() >= 6:
+            _adjust(m, np.array([k]), np.array([], int), obs_now, config, False, config.local_iterations)
+        lo = max(1, k - config.window + 1)
+        free_points = np.flatnonzero((m.anchor >= lo - 1) & (m.anchor <= k - 1))
+        obs = (m.obs_kf <= k) & ((m.obs_kf >= lo) | np.isin(m.obs_point, free_points))
+        obs &= m.anchor[m.obs_point] <= k - 1
+        _adjust(m, np.arange(lo, k + 1), free_points, obs, config, False, config.local_iterations)
+    all_kf = np.arange(1, len(keyframes))
+    every = np.ones(len(m.obs_kf), bool)
+    _adjust(m, all_kf, np.arange(n_points), every, config, refine, config.global_iterations)
+    # the tracker's unit: the median depth of the first keyframe's points is 1
+    first = np.flatnonzero(m.anchor == 0)
+    if len(first):
+        unit = 1.0 / float(np.median(_inverse_depth_in(m, 0, first)))
+        m.transl /= unit
+        m.rho *= unit
+    # every frame: solve the frames between keyframes against the fixed points
+    rot_kf = _rotations(m.rotvec)
+    rotation = np.zeros((t_frames, 3, 3))
+    translation = np.zeros((t_frames, 3))
+    for i, f in enumerate(keyframes):
+        rotation[f], translation[f] = rot_kf[i], m.transl[i]
+    points_world = _world_points(m, np.arange(n_points))
+    positive = m.rho > 1e-3
+    tracked = np.zeros(t_frames, int)
+    reproj = np.full(t_frames, np.nan)
+    registered = np.zeros(t_frames, bool)
+    track_to_point = np.full(int(tracks.track.max()) + 1, -1)
+    track_to_point[uniq[keep]] = np.arange(n_points)
+    for f in range(t_frames):
+        sel = tracks.frame == f
+        pts = track_to_point[tracks.track[sel]]
+        ok = pts >= 0
+        pts, uv = pts[ok], tracks.uv[sel][ok]
+        tracked[f] = len(pts)
+        if kf_of_frame[f] < 0:
+            i = np.searchsorted(keyframes, f)
+            a, b = keyframes[i - 1], keyframes[i]
+            wgt = (f - a) / (b - a)
+            from monocap.geometry import slerp_rotvecs
+
+            w0 = slerp_rotvecs(m.rotvec[i - 1], m.rotvec[i], wgt)
+            t0 = (1 - wgt) * m.transl[i - 1] + wgt * m.transl[i]
+            w, t = _solve_pose(w0, t0, m, pts, uv, config)
+            rotation[f], translation[f] = _rotations(w[None])[0], t
+        if len(pts) >= config.min_tracks:
+            err = _pose_residuals(Rotation.from_matrix(rotation[f]).as_rotvec(), translation[f], m, pts, uv)
+            reproj[f] = float(np.median(err))
+            registered[f] = reproj[f] < 5 * config.robust_px
+    centres = np.einsum("tji,tj->ti", rotation, -translation)
+    depth = 1.0  # the unit
+    path_share = float(np.linalg.norm(centres - centres[0], axis=1).max()) / depth
+    rotation_only = path_share < config.rotation_only_share
+    if rotation_only:
+        translation[:] = 0.0
+    K_out = np.array(K, dtype=np.float64).copy()
+    K_out[0, 0] = K_out[1, 1] = m.focal
+    return CameraTrack(
+        rotation=rotation,
+        translation=translation,
+        K=K_out,
+        focal_initial=focal0,
+        focal_estimated=bool(refine),
+        keyframes=keyframes,
+        registered=registered,
+        tracked=tracked,
+        reprojection_px=reproj,
+        rotation_only=bool(rotation_only),
+        path_share=path_share,
+        points=points_world[positive],
+        seconds=time.perf_counter() - start,
+    )
+
+
+def _pose_residuals(w, t, m: _Map, pts, uv) -> np.ndarray:
+    """(N,) reprojection errors (pixels) of ``pts`` (point indices) seen at ``uv`` by the pose (w, t)."""
+    n = len(pts)
+    proj = project_anchored(
+        m.rotvec[m.anchor[pts]], m.transl[m.anchor[pts]], np.repeat(w[None], n, 0), np.repeat(t[None], n, 0),
+        m.rho[pts], m.focal, m.anchor_uv[pts], m.centre,
+    )  # fmt: skip
+    return np.linalg.norm(proj - uv, axis=1)
+
+
+def _solve_pose(w0, t0, m: _Map, pts, uv, config: TrackConfig):
+    """One frame's world-to-camera pose (rotation vector, translation) against fixed points, from (w0, t0)."""
+    if len(pts) < 6:
+        return w0, t0
+    n = len(pts)
+
+    def residual(x):
+        proj = project_anchored(
+            m.rotvec[m.anchor[pts]], m.transl[m.anchor[pts]], np.repeat(x[None, :3], n, 0),
+            np.repeat(x[None, 3:], n, 0), m.rho[pts], m.focal, m.anchor_uv[pts], m.centre,
+        )  # fmt: skip
+        return (proj - uv).ravel()
+
+    sol = least_squares(residual, np.concatenate([w0, t0]), loss="soft_l1", f_scale=config.robust_px, max_nfev=20)
+    return sol.x[:3], sol.x[3:]

@@ -1,0 +1,254 @@
+"""Moving cameras (issue 20): the tracker's projection and its derivatives, the metric scale from still feet,
+camera recovery on a small synthetic moving clip, the fit in the tracked world, TUM and glTF outputs, bad input."""
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from monocap.camera.track import TrackingError, project_anchored, track_camera
+from monocap.evaluate.world import ate_m, camera_centres, rpe
+from monocap.fit.pipeline import intrinsics_for
+from monocap.fit.scale import scale_from_still_points
+from monocap.types import Camera, Detections, Video
+
+ROOT = Path(__file__).resolve().parents[1]
+VALIDATOR = ROOT / ".tools" / "node_modules" / "gltf-validator"
+
+
+def test_projection_jacobian_matches_central_differences():
+    rng = np.random.default_rng(0)
+    n = 40
+    args = [0.3 * rng.standard_normal((n, 3)) for _ in range(4)] + [rng.uniform(0.1, 1, n), np.full(n, 500.0)]
+    anchor_uv, centre = rng.uniform(0, 640, (n, 2)), np.array([320.0, 240.0])
+    uv, jac = project_anchored(*args, anchor_uv, centre, jacobian=True)
+    np.testing.assert_allclose(uv, project_anchored(*args, anchor_uv, centre))
+    numeric = np.zeros_like(jac)
+    col, eps = 0, 1e-6
+    for part, dims in ((0, 3), (1, 3), (2, 3), (3, 3), (4, 1), (5, 1)):
+        for d in range(dims):
+            plus, minus = [a.copy() for a in args], [a.copy() for a in args]
+            if part == 5:  # the log focal length
+                plus[5], minus[5] = args[5] * np.exp(eps), args[5] * np.exp(-eps)
+            elif dims == 1:
+                plus[part], minus[part] = args[part] + eps, args[part] - eps
+            else:
+                plus[part][:, d] += eps
+                minus[part][:, d] -= eps
+            diff = project_anchored(*plus, anchor_uv, centre) - project_anchored(*minus, anchor_uv, centre)
+            numeric[:, :, col] = diff / (2 * eps)
+            col += 1
+    # only points in front of both cameras (behind, the depth is clamped and the derivative is not defined)
+    from monocap.camera.track import _rotations
+
+    b = np.c_[(anchor_uv - centre) / 500.0, np.ones(n)]
+    q = np.einsum("mji,mj->mi", _rotations(args[0]), b - args[4][:, None] * args[1])
+    depth = np.einsum("mij,mj->mi", _rotations(args[2]), q)[:, 2] + args[4] * args[3][:, 2]
+    front = depth > 0.3
+    assert front.sum() > 20
+    np.testing.assert_allclose(jac[front], numeric[front], rtol=1e-5, atol=1e-4)
+
+
+def test_scale_from_still_points_known_answer():
+    rng = np.random.default_rng(1)
+    t = 60
+    b = np.cumsum(rng.normal(0, 0.01, (t, 3)), axis=0)  # the tracked path, unit-less
+    true_s = 3.7
+    planted = np.tile(rng.normal(0, 1, (1, 2, 3)), (t, 1, 1))  # two still points in the world
+    swing = planted[:, :1] + np.linspace(0, 6, t)[:, None, None] * np.array([1.0, 0, 0])  # one that swings at 3 m/s
+    world = np.concatenate([planted, swing], axis=1)
+    a = world + true_s * b[:, None]  # a = world + s b
+    found = scale_from_still_points(a, b)
+    assert found == pytest.approx(true_s, rel=1e-4)
+    assert scale_from_still_points(a, np.zeros_like(b)) is None  # a path that does not move: no scale
+
+
+@pytest.fixture(scope="module")
+def orbit_clip(tmp_path_factory, anny_body):
+    """A 40-frame 320x240 synthetic clip with an orbiting camera (rendered once per module)."""
+    from monocap.synth.sequence import SequenceSpec, render_sequence
+
+    out = tmp_path_factory.mktemp("orbit")
+    spec = SequenceSpec("orbit", "procedural:walk", "orbit", 40, 320, 240, seed=3)
+    render_sequence(spec, anny_body, out)
+    return out / "orbit"
+
+
+def test_tracker_recovers_a_moving_camera(orbit_clip):
+    from monocap.video import open_video
+
+    video = open_video(orbit_clip / "frames.mp4")
+    det = Detections.load(orbit_clip / "detections_noisy")
+    true = Camera.load(orbit_clip / "camera")
+    guess = intrinsics_for(video.image_size)
+    track = track_camera(video, det, guess)
+    assert track.registered.all() and not track.rotation_only
+    pc, gc = camera_centres(track.rotation, track.translation), camera_centres(true.rotation, true.translation)
+    length = np.linalg.norm(np.diff(gc, axis=0), axis=1).sum()
+    ate = ate_m(pc, gc, with_scale=True)["rmse"]
+    rel = rpe(track.rotation, track.translation, true.rotation, true.translation, with_scale=True)
+    focal_error = track.K[0, 0] / true.K[0, 0] - 1
+    guess_error = guess[0, 0] / true.K[0, 0] - 1
+    print(f"orbit clip: path {length:.2f} m, ATE {ate * 100:.2f} cm ({100 * ate / length:.2f}%), RPE "
+          f"{rel['rot_deg']:.3f} deg, focal {100 * focal_error:+.1f}% (guess {100 * guess_error:+.1f}%)")  # fmt: skip
+    assert ate / length < 0.02
+    assert rel["rot_deg"] < 0.2
+    assert abs(focal_error) < 0.5 * abs(guess_error)  # measured -7% to -8% against the guess's +21%
+
+
+def test_fit_in_the_tracked_world_beats_the_static_assumption(orbit_clip, anny_body):
+    from monocap.evaluate.motion_eval import evaluate_motion
+    from monocap.fit.pipeline import fit_detections
+    from monocap.fit.temporal import FitConfig
+    from monocap.priors.gmm import GMMPrior, default_prior_path
+    from monocap.video import open_video
+
+    video = open_video(orbit_clip / "frames.mp4")
+    det = Detections.load(orbit_clip / "detections_gt")
+    true = Camera.load(orbit_clip / "camera")
+    prior = GMMPrior.load(default_prior_path("anny"))
+    track = track_camera(video, det, true.K, refine_focal=False)
+    config = FitConfig(progress=False)
+    moving, camera = fit_detections(det, true.K, anny_body, prior, config, track=track)
+    still, _ = fit_detections(det, true.K, anny_body, prior, config)
+    assert not camera.static and camera.num_frames == 40
+    ours, theirs = evaluate_motion(moving, orbit_clip), evaluate_motion(still, orbit_clip)
+    metric = ate_m(camera_centres(camera.rotation, camera.translation),
+                   camera_centres(true.rotation, true.translation), with_scale=False)["rmse"]  # fmt: skip
+    print(f"W-MPJPE100 {ours['w_mpjpe100_mm']:.0f} mm (static assumption {theirs['w_mpjpe100_mm']:.0f}), "
+          f"WA {ours['wa_mpjpe100_mm']:.0f} ({theirs['wa_mpjpe100_mm']:.0f}), camera ATE with the person's "
+          f"scale {metric * 100:.1f} cm")  # fmt: skip
+    # measured: WA 76-78 mm against 111, RTE 2.6% against 4.9% (on 40 frames W-MPJPE100, aligned on the first
+    # two frames only, is worse: 392-402 against 270; on the 150-frame moving suite it is better on every clip)
+    assert ours["wa_mpjpe100_mm"] < 0.8 * theirs["wa_mpjpe100_mm"]
+    assert ours["rte_percent"] < 0.7 * theirs["rte_percent"]
+    assert metric < 0.15
+    # the camera-frame joints are the world joints seen through each frame's camera
+    seen = np.einsum("tij,tnj->tni", camera.rotation, moving.joints_world) + camera.translation[:, None]
+    np.testing.assert_allclose(seen, moving.joints_cam, atol=1e-6)
+
+
+def test_tum_file_read_back_by_evo(tmp_path):
+    from evo.tools import file_interface
+
+    from monocap.export.tum import read_tum, write_tum
+    from monocap.synth.cameras import look_at
+
+    eyes = np.c_[np.linspace(0, 2, 10), np.full(10, 1.5), np.linspace(-4, -3, 10)]
+    w2c = np.stack([look_at(e, np.array([0.0, 1.0, 0.0])) for e in eyes])
+    cam = Camera(np.diag([500.0, 500.0, 1.0]) + np.array([[0, 0, 160], [0, 0, 120], [0, 0, 0]]),
+                 w2c[:, :3, :3], w2c[:, :3, 3], (320, 240), False)  # fmt: skip
+    stamps = np.arange(10) / 30
+    path = write_tum(cam, stamps, tmp_path / "camera_tum.txt")
+    traj = file_interface.read_tum_trajectory_file(str(path))
+    np.testing.assert_allclose(traj.timestamps, stamps, atol=1e-9)
+    np.testing.assert_allclose(traj.positions_xyz, eyes, atol=1e-7)  # camera-to-world: the centres
+    # evo's quaternions are w x y z, of camera-to-world
+    from scipy.spatial.transform import Rotation
+
+    wxyz = traj.orientations_quat_wxyz
+    c2w = Rotation.from_quat(np.c_[wxyz[:, 1:], wxyz[:, :1]]).as_matrix()
+    np.testing.assert_allclose(c2w, np.transpose(w2c[:, :3, :3], (0, 2, 1)), atol=1e-7)
+    stamps_read, rot, tr = read_tum(path)
+    np.testing.assert_allclose(stamps_read, stamps, atol=1e-9)
+    np.testing.assert_allclose(rot, w2c[:, :3, :3], atol=1e-7)
+    np.testing.assert_allclose(tr, w2c[:, :3, 3], atol=1e-7)
+
+
+def test_glb_camera_node_passes_the_validator_and_sees_the_camera(anny_body, tmp_path):
+    import pygltflib
+    import torch
+
+    from monocap.export.gltf import export_glb
+    from monocap.synth.cameras import look_at
+    from monocap.types import Motion
+
+    t = 5
+    pose = np.zeros((t, 22, 3))
+    shape = np.full((t, 6), 0.5)
+    tr = np.c_[np.zeros(t), np.full(t, 0.9), np.zeros(t)]
+    with torch.no_grad():
+        out = anny_body(torch.as_tensor(pose, dtype=torch.float32), torch.as_tensor(shape[:1], dtype=torch.float32),
+                        torch.as_tensor(tr, dtype=torch.float32))  # fmt: skip
+    names = tuple(f"{n}_joint" for n in anny_body.joint_names)
+    motion = Motion("anny", 30.0, np.arange(t), pose, shape, tr, names, out.joints.double().numpy())
+    eyes = np.c_[np.linspace(-1, 1, t), np.full(t, 1.6), np.full(t, -4.0)]
+    w2c = np.stack([look_at(e, np.array([0.0, 1.0, 0.0])) for e in eyes])
+    K = np.array([[400.0, 0, 160], [0, 400.0, 120], [0, 0, 1]])
+    camera = Camera(K, w2c[:, :3, :3], w2c[:, :3, 3], (320, 240), False)
+    path = export_glb(motion, anny_body, tmp_path / "motion.glb", camera)
+    gltf = pygltflib.GLTF2().load(str(path))
+    node = next(i for i, n in enumerate(gltf.nodes) if n.name == "camera")
+    assert gltf.cameras[0].perspective.yfov == pytest.approx(2 * np.arctan(120 / 400))
+    blob = gltf.binary_blob()
+
+    def accessor(i):
+        acc = gltf.accessors[i]
+        view = gltf.bufferViews[acc.bufferView]
+        width = {"VEC3": 3, "VEC4": 4, "SCALAR": 1}[acc.type]
+        start = view.byteOffset + (acc.byteOffset or 0)
+        return np.frombuffer(blob[start : start + 4 * width * acc.count], np.float32).reshape(acc.count, width)
+
+    channels = {c.target.path: c for c in gltf.animations[0].channels if c.target.node == node}
+    positions = accessor(gltf.animations[0].samplers[channels["translation"].sampler].output)
+    quats = accessor(gltf.animations[0].samplers[channels["rotation"].sampler].output)
+    np.testing.assert_allclose(positions, eyes, atol=1e-5)
+    from scipy.spatial.transform import Rotation
+
+    looking = Rotation.from_quat(quats).apply([0.0, 0.0, -1.0])  # a glTF camera looks down its -Z
+    target = np.array([0.0, 1.0, 0.0]) - eyes
+    np.testing.assert_allclose(looking, target / np.linalg.norm(target, axis=1, keepdims=True), atol=1e-5)
+    node_js = shutil.which("node")
+    assert node_js and VALIDATOR.is_dir(), "run `make tools` (npm install of gltf-validator into .tools/)"
+    script = (
+        "const v = require(process.argv[1]); const fs = require('fs');"
+        "v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])))"
+        ".then(r => console.log(JSON.stringify(r.issues))).catch(e => { console.error(e); process.exit(2); });"
+    )
+    res = subprocess.run(
+        [node_js, "-e", script, str(VALIDATOR), str(path)], capture_output=True, text=True, timeout=120
+    )
+    issues = json.loads(res.stdout)
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"][:5]
+
+
+def _blank_video(tmp_path: Path, frames: int) -> Video:
+    from monocap.video import open_video
+
+    folder = tmp_path / "blank"
+    folder.mkdir()
+    import cv2
+
+    for i in range(frames):
+        cv2.imwrite(str(folder / f"{i:03d}.png"), np.full((120, 160, 3), 128, np.uint8))
+    return open_video(folder)
+
+
+def test_untrackable_videos_give_clear_errors(tmp_path):
+    video = _blank_video(tmp_path, 6)
+    K = intrinsics_for(video.image_size)
+    with pytest.raises(TrackingError, match="too few background corners.*frame 0"):
+        track_camera(video, None, K)
+    from monocap.video import open_video
+
+    one = open_video(sorted((tmp_path / "blank").glob("*.png"))[0])
+    with pytest.raises(TrackingError, match="at least 2 frames"):
+        track_camera(one, None, K)
+
+
+def test_track_camera_command_writes_its_outputs(orbit_clip, tmp_path):
+    from monocap.cli import main
+
+    out = tmp_path / "track"
+    det = orbit_clip / "detections_noisy.npz"
+    assert main(["track-camera", str(orbit_clip / "frames.mp4"), "--out", str(out), "--detections", str(det)]) == 0
+    cam = Camera.load(out / "camera")
+    assert not cam.static and cam.num_frames == 40
+    record = json.loads((out / "camera_track.json").read_text())
+    assert record["registered"] == 40 and record["focal_estimated"]
+    assert len((out / "camera_tum.txt").read_text().splitlines()) == 41  # a header and a pose per frame
+    blank = _blank_video(tmp_path, 4)
+    assert main(["track-camera", str(blank.source), "--out", str(tmp_path / "b"), "--detections", str(det)]) == 1
