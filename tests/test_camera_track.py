@@ -252,3 +252,24 @@ def test_track_camera_command_writes_its_outputs(orbit_clip, tmp_path):
     assert len((out / "camera_tum.txt").read_text().splitlines()) == 41  # a header and a pose per frame
     blank = _blank_video(tmp_path, 4)
     assert main(["track-camera", str(blank.source), "--out", str(tmp_path / "b"), "--detections", str(det)]) == 1
+
+
+def test_run_with_a_moving_camera_writes_the_camera_everywhere(orbit_clip, tmp_path):
+    import pygltflib
+
+    from monocap.cli import main
+
+    out = tmp_path / "run"
+    args = ["run", str(orbit_clip / "frames.mp4"), "--out", str(out), "--camera", "moving", "--skip", "overlay"]
+    assert main([*args, "--gt", str(orbit_clip)]) == 0
+    camera = Camera.load(out / "camera")
+    assert not camera.static
+    record = json.loads((out / "camera_track.json").read_text())
+    assert record["registered"] == 40 and record["path_length_m"] > 0.5
+    assert len((out / "camera_tum.txt").read_text().splitlines()) == 41
+    gltf = pygltflib.GLTF2().load(str(out / "motion.glb"))
+    assert gltf.cameras and any(n.name == "camera" for n in gltf.nodes)
+    html = (out / "report.html").read_text()
+    assert "Camera tracking: tracked 40 of 40 frames" in html and "the person and the camera" in html
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["wa_mpjpe100_mm"] < 250

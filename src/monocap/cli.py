@@ -417,6 +417,7 @@ def bench_suite(
     stages: tuple[Literal["detect", "fit"], ...] = ("detect", "fit"),
     source: Literal["noisy", "gt"] = "noisy",
     intrinsics: Literal["guessed", "true"] = "guessed",
+    camera: Literal["auto", "static", "moving"] = "auto",
     out: Path = Path("out/bench"),
 ) -> None:
     """Run the pipeline on a synthetic suite (rendered first if missing) and score it: 2D figures for the
@@ -429,13 +430,15 @@ def bench_suite(
         synth_dir: Where suites are (or get) rendered.
         stages: detect (MediaPipe on the rendered frames) and/or fit.
         source: Without the detect stage, which of the suite's detections the fit uses.
-        intrinsics: guessed (the default focal length a user's run takes without --intrinsics: the main
-            figure) or true (the suite's camera).
+        intrinsics: guessed (the default focal length a user's run takes without --intrinsics, refined where
+            the camera is tracked: the main figure) or true (the suite's camera).
+        camera: As `monocap run --camera`: auto (check each clip, track a moving camera), static (assume
+            a still camera: the baseline), moving (track every clip).
         out: Report folder.
     """
     from monocap.evaluate.pipeline_bench import benchmark_pipeline
 
-    report = benchmark_pipeline(suite, seed, synth_dir, tuple(stages), source, out, intrinsics)
+    report = benchmark_pipeline(suite, seed, synth_dir, tuple(stages), source, out, intrinsics, camera)
     print((out / "report.md").read_text())
     print(f"wrote {out / 'report.json'} ({len(report['sequences'])} sequences)")
 
@@ -667,6 +670,7 @@ def bench_camera(
     source: Literal["noisy", "gt", "mediapipe"] = "noisy",
     intrinsics: Literal["guessed", "true"] = "guessed",
     no_colmap: bool = False,
+    colmap_stride: int = 3,
     out: Path = Path("out/bench_camera"),
 ) -> None:
     """Score camera tracking on a synthetic suite (rendered first if missing): monocap's tracker (ATE with a
@@ -680,11 +684,12 @@ def bench_camera(
         source: The detections that mask the person (and that the fit, which gives the metric scale, uses).
         intrinsics: guessed (the default focal length, refined by the tracker: the main figure) or true (held).
         no_colmap: Skip COLMAP.
+        colmap_stride: COLMAP gets every COLMAP_STRIDE-th frame (on every frame it takes over 15 minutes a clip).
         out: Report folder.
     """
     from monocap.evaluate.camera_bench import benchmark_camera, write_camera_report
 
-    report = benchmark_camera(suite, seed, synth_dir, source, intrinsics, not no_colmap)
+    report = benchmark_camera(suite, seed, synth_dir, source, intrinsics, not no_colmap, colmap_stride)
     print(write_camera_report(report, out).read_text())
     print(f"wrote {out / 'report.json'}")
 

@@ -31,16 +31,25 @@ class ColmapTrack:
     seconds: float
 
 
-def colmap_track(video: Video, detections: Detections | None, margin: int = 12) -> ColmapTrack:
-    """Run pycolmap on ``video``'s frames (the person masked out with ``detections``, dilated by ``margin``
-    pixels) and return its camera poses."""
+def colmap_track(video: Video, detections: Detections | None, margin: int = 12, stride: int = 1) -> ColmapTrack:
+    """Run pycolmap on ``video``'s frames (every ``stride``-th; the person masked out with ``detections``,
+    dilated by ``margin`` pixels) and return its camera poses (frames not given to it: not registered)."""
+    pycolmap = require(PYCOLMAP)
+    start = time.perf_counter()
+    quiet = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = 2  # errors only: COLMAP logs every image otherwise
+    try:
+        return _run(pycolmap, video, detections, margin, stride, start)
+    finally:
+        pycolmap.logging.minloglevel = quiet
+
+
+def _run(pycolmap, video: Video, detections, margin: int, stride: int, start: float) -> ColmapTrack:
     import cv2
 
     from monocap.camera.motion import _person_mask
     from monocap.video import iter_frames
 
-    pycolmap = require(PYCOLMAP)
-    start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="monocap-colmap-") as tmp:
         root = Path(tmp)
         images, masks = root / "images", root / "masks"
@@ -49,10 +58,12 @@ def colmap_track(video: Video, detections: Detections | None, margin: int = 12) 
         names = []
         for t, frame in enumerate(iter_frames(video)):
             name = f"{t:06d}.png"
+            names.append(name)
+            if t % stride:
+                continue
             cv2.imwrite(str(images / name), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
             allowed = _person_mask(detections, t, frame.shape[:2], 1.0, margin)
             cv2.imwrite(str(masks / f"{name}.png"), allowed)
-            names.append(name)
         database = root / "database.db"
         reader = pycolmap.ImageReaderOptions()
         reader.mask_path = str(masks)

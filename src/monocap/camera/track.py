@@ -38,6 +38,7 @@ from scipy.spatial.transform import Rotation
 
 from monocap.camera.motion import _person_mask
 from monocap.errors import MonocapError
+from monocap.geometry import slerp_rotvecs
 from monocap.types import Detections, Video
 
 
@@ -93,7 +94,8 @@ class CameraTrack:
     tracked (T,) int: background points seen per frame; reprojection_px (T,) median reprojection error per
     frame (NaN where not registered); rotation_only: the path counted as rotation only (translation zero);
     path_share: the camera path's extent over the median scene depth; points (P, 3): the finite points, world
-    frame (for plots); seconds: the time it took."""
+    frame (for plots); seconds: the time it took; cost: the global adjustment's final robust cost per
+    observation (half the squared pixels, soft-L1)."""
 
     rotation: np.ndarray
     translation: np.ndarray
@@ -108,6 +110,7 @@ class CameraTrack:
     path_share: float
     points: np.ndarray
     seconds: float
+    cost: float = float("nan")
 
     @property
     def num_frames(self) -> int:
@@ -305,7 +308,8 @@ def _adjust(
     iterations: int,
 ) -> None:
     """Adjust the keyframes ``free_kf``, the points ``free_points`` (index arrays) and, if ``free_focal``, the
-    focal length, over the observations ``use_obs`` (bool mask), in place."""
+    focal length, over the observations ``use_obs`` (bool mask), in place; returns the final robust cost per
+    observation."""
     nk, npts = len(free_kf), len(free_points)
     kf_col = np.full(len(m.rotvec), -1)
     kf_col[free_kf] = np.arange(nk)
@@ -370,7 +374,7 @@ def _adjust(
         ).tocsr()
 
     if n_par == 0 or n_obs == 0:
-        return
+        return float("nan")
     x0 = np.concatenate(
         [
             m.rotvec[free_kf].ravel(),
@@ -395,6 +399,7 @@ def _adjust(
     rotvec, transl, rho, focal = unpack(sol.x)
     m.rotvec[:], m.transl[:], m.rho[:] = rotvec, transl, rho
     m.focal = focal
+    return float(sol.cost) / n_obs
 
 
 def _inverse_depth_in(m: _Map, kf: int, points: np.ndarray) -> np.ndarray:
@@ -461,14 +466,14 @@ def track_camera(
     obs_track = tracks.track[in_kf]
     obs_uv = tracks.uv[in_kf]
     # points: tracks seen in at least two keyframes, anchored in the first
-    uniq, first_idx, counts = np.unique(obs_track, return_index=True, return_counts=True)
+    uniq, counts = np.unique(obs_track, return_counts=True)
     order = np.argsort(obs_track, kind="stable")
-    first_of = order[np.searchsorted(obs_track[order], uniq)]
-    del first_idx
+    first_of = order[np.searchsorted(obs_track[order], uniq)]  # each track's first keyframe observation
     keep = counts >= 2
-    point_of_track = {int(tr): i for i, tr in enumerate(uniq[keep])}
+    track_to_point = np.full(int(tracks.track.max()) + 1, -1)
+    track_to_point[uniq[keep]] = np.arange(int(keep.sum()))
     anchors = first_of[keep]
-    pidx = np.array([point_of_track.get(int(tr), -1) for tr in obs_track])
+    pidx = track_to_point[obs_track]
     is_anchor = np.zeros(len(obs_track), bool)
     is_anchor[anchors] = True
     use = (pidx >= 0) & ~is_anchor
@@ -515,7 +520,7 @@ def track_camera(
         _adjust(m, np.arange(lo, k + 1), free_points, obs, config, False, config.local_iterations)
     all_kf = np.arange(1, len(keyframes))
     every = np.ones(len(m.obs_kf), bool)
-    _adjust(m, all_kf, np.arange(n_points), every, config, refine, config.global_iterations)
+    cost = _adjust(m, all_kf, np.arange(n_points), every, config, refine, config.global_iterations)
     # the tracker's unit: the median depth of the first keyframe's points is 1
     first = np.flatnonzero(m.anchor == 0)
     if len(first):
@@ -533,10 +538,9 @@ def track_camera(
     tracked = np.zeros(t_frames, int)
     reproj = np.full(t_frames, np.nan)
     registered = np.zeros(t_frames, bool)
-    track_to_point = np.full(int(tracks.track.max()) + 1, -1)
-    track_to_point[uniq[keep]] = np.arange(n_points)
+    bounds = np.searchsorted(tracks.frame, np.arange(t_frames + 1))  # observations are in frame order
     for f in range(t_frames):
-        sel = tracks.frame == f
+        sel = slice(bounds[f], bounds[f + 1])
         pts = track_to_point[tracks.track[sel]]
         ok = pts >= 0
         pts, uv = pts[ok], tracks.uv[sel][ok]
@@ -545,8 +549,6 @@ def track_camera(
             i = np.searchsorted(keyframes, f)
             a, b = keyframes[i - 1], keyframes[i]
             wgt = (f - a) / (b - a)
-            from monocap.geometry import slerp_rotvecs
-
             w0 = slerp_rotvecs(m.rotvec[i - 1], m.rotvec[i], wgt)
             t0 = (1 - wgt) * m.transl[i - 1] + wgt * m.transl[i]
             w, t = _solve_pose(w0, t0, m, pts, uv, config)
@@ -577,6 +579,7 @@ def track_camera(
         path_share=path_share,
         points=points_world[positive],
         seconds=time.perf_counter() - start,
+        cost=cost,
     )
 
 

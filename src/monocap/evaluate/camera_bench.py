@@ -10,9 +10,11 @@ simulated detector's, ``gt``: exact, or ``mediapipe``), with the focal length a 
   scale (``ate_metric``), in metres and as a share of the true path's length; the relative pose error
   (delta 1 frame, :func:`monocap.evaluate.world.rpe`); the focal length's error; frames registered; seconds
   (tracking, fit).
-- COLMAP (pycolmap, default settings, :mod:`monocap.camera.colmap`; ``colmap=False`` skips it): the same
-  similarity-aligned figures over the frames it registered, its focal length's error, frames registered and
-  seconds. It has no metric scale.
+- COLMAP (pycolmap, default settings, :mod:`monocap.camera.colmap`; ``colmap=False`` skips it) on every
+  ``colmap_stride``-th frame (default 3, the tracker's own keyframe spacing: on all 150 frames of a clip its
+  incremental mapping ran for over 15 minutes here): the same similarity-aligned figures over the frames it
+  registered, its focal length's error, frames registered (of those given) and seconds. It has no metric
+  scale.
 
 The path length is the sum of the true camera's frame-to-frame displacements (a shaking hand's jitter counts).
 """
@@ -39,7 +41,7 @@ def camera_errors(
         ate = ate_m(pc, gc, with_scale)
         out[f"ate_{name}_rmse_m"] = ate["rmse"]
         out[f"ate_{name}_mean_m"] = ate["mean"]
-        out[f"ate_{name}_percent"] = 100 * ate["rmse"] / length if length > 0 else float("nan")
+        out[f"ate_{name}_percent"] = 100 * ate["rmse"] / length if length > 0.01 else float("nan")  # a still path: no %
         r = rpe(rotation, translation, gt_rotation, gt_translation, with_scale)
         out[f"rpe_{name}_trans_m"] = r["trans_m"]
         out[f"rpe_{name}_rot_deg"] = r["rot_deg"]
@@ -47,7 +49,13 @@ def camera_errors(
 
 
 def benchmark_camera(
-    suite: str, seed: int, synth_dir: Path, source: str = "noisy", intrinsics: str = "guessed", colmap: bool = True
+    suite: str,
+    seed: int,
+    synth_dir: Path,
+    source: str = "noisy",
+    intrinsics: str = "guessed",
+    colmap: bool = True,
+    colmap_stride: int = 3,
 ) -> dict:
     """The report (module docstring): per sequence and the means."""
     from monocap.body import load_body_model
@@ -94,7 +102,7 @@ def benchmark_camera(
         if colmap:
             from monocap.camera.colmap import colmap_track
 
-            ref = colmap_track(video, det)
+            ref = colmap_track(video, det, stride=colmap_stride)
             ok = ref.registered
             row["colmap_registered"] = int(ok.sum())
             row["colmap_seconds"] = ref.seconds
@@ -112,6 +120,7 @@ def benchmark_camera(
         "seed": seed,
         "source": source,
         "intrinsics": intrinsics,
+        "colmap_stride": colmap_stride if colmap else None,
         "failed": failed,
         "mean": mean,
         "sequences": rows,

@@ -1,9 +1,10 @@
 """``monocap bench --suite``: run the pipeline on a synthetic suite and score every stage that ran.
 
 Stages: ``detect`` (MediaPipe on ``frames.mp4``; without it the fit uses the suite's ``detections_noisy``
-or, with ``--source gt``, ``detections_gt``) and ``fit`` (temporal fitting, the mesh kept for PVE and the mask
-metrics), with the intrinsics a user's run would take (``guessed``: the default focal length, the main figure)
-or the suite's true ones (``true``).
+or, with ``--source gt``, ``detections_gt``) and ``fit`` (the camera check, a moving camera tracked, then
+temporal fitting, the mesh kept for PVE and the mask metrics), with the intrinsics a user's run would take
+(``guessed``: the default focal length, refined where the camera is tracked: the main figure) or the suite's
+true ones (``true``).
 Writes ``report.json`` and ``report.md`` with per-sequence figures, means and the time of every stage.
 
 Failures count: a sequence in which the detector found nobody has no motion to score, so the means of the fit's
@@ -30,8 +31,10 @@ KEYS = (
     "pck150",
     "auc",
     "accel_error_ms2",
+    "w_mpjpe100_mm",
     "wa_mpjpe100_mm",
     "rte_percent",
+    "jitter_10ms3",
     "skating_ratio",
     "foot_sliding_mm",
     "pve_mm",
@@ -41,10 +44,22 @@ KEYS = (
 
 
 def benchmark_pipeline(
-    suite: str, seed: int, synth_dir: Path, stages: tuple[str, ...], source: str, out: Path, intrinsics: str = "guessed"
+    suite: str,
+    seed: int,
+    synth_dir: Path,
+    stages: tuple[str, ...],
+    source: str,
+    out: Path,
+    intrinsics: str = "guessed",
+    camera: str = "auto",
 ) -> dict:
-    """``intrinsics``: ``guessed`` (monocap's default focal length, what a user gets) or ``true``."""
+    """``intrinsics``: ``guessed`` (monocap's default focal length, what a user gets: refined by the camera
+    tracker when the camera moves) or ``true`` (held). ``camera``: as ``monocap run --camera``: ``auto`` checks
+    each sequence (:mod:`monocap.camera.motion`) and tracks a moving camera (:mod:`monocap.camera.track`),
+    ``static`` assumes a still camera (the baseline on the moving suite), ``moving`` tracks every one."""
     from monocap.body import load_body_model
+    from monocap.camera.motion import detect_camera_motion
+    from monocap.camera.track import TrackingError, track_camera
     from monocap.detect.mediapipe_pose import DetectionError, detect_video
     from monocap.fit.pipeline import fit_detections
     from monocap.priors.gmm import GMMPrior, default_prior_path
@@ -82,9 +97,23 @@ def benchmark_pipeline(
         else:
             det = Detections.load(seq / f"detections_{source}")
         if "fit" in stages and det is not None:
+            K = camera_intrinsics(gt, intrinsics)
+            track = None
+            if camera != "static":
+                video = open_video(seq / "frames.mp4")
+                t0 = time.perf_counter()
+                moving = camera == "moving" or not detect_camera_motion(video, det).static
+                row["camera_moving"] = float(moving)
+                if moving:
+                    try:
+                        track = track_camera(video, det, K, refine_focal=intrinsics == "guessed")
+                    except TrackingError as err:
+                        failed[name] = f"camera tracking (fitted as a still camera): {err}"
+                row["camera_seconds"] = time.perf_counter() - t0
             t0 = time.perf_counter()
-            motion, _ = fit_detections(det, camera_intrinsics(gt, intrinsics), model, prior, save_vertices=True)
+            motion, _ = fit_detections(det, K, model, prior, save_vertices=True, track=track)
             row["fit_seconds"] = time.perf_counter() - t0
+            row["focal_error_percent"] = 100 * (motion.K[0, 0] / gt["K"][0, 0] - 1)
             t0 = time.perf_counter()
             metrics = evaluate_motion(motion, seq, model)
             row["eval_seconds"] = time.perf_counter() - t0
@@ -98,6 +127,7 @@ def benchmark_pipeline(
         "stages": list(stages),
         "input": "mediapipe" if "detect" in stages else source,
         "intrinsics": intrinsics,
+        "camera": camera,
         "focal_error_percent": focal_errors(folder, info, intrinsics),
         "failed": failed,
         "score_clip_notes": score_clip_notes(info),
@@ -106,9 +136,10 @@ def benchmark_pipeline(
     }
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    shown = [k for k in (*KEYS, "detect_seconds", "fit_seconds", "eval_seconds") if k in keys]
+    extra = ("focal_error_percent", "camera_moving", "detect_seconds", "camera_seconds", "fit_seconds", "eval_seconds")
+    shown = [k for k in (*KEYS, *extra) if k in keys]
     lines = [f"# monocap bench: suite {suite} (seed {seed}), stages {', '.join(stages)}, input {report['input']}, "
-             f"{intrinsics} intrinsics", "",
+             f"{intrinsics} intrinsics, camera {camera}", "",
              "| sequence | " + " | ".join(shown) + " |", "|---" * (len(shown) + 1) + "|"]  # fmt: skip
     done = len(rows) - len(failed)
     for name, r in [*rows.items(), (f"**mean** ({done} of {len(rows)} scored)", mean)]:
