@@ -142,7 +142,7 @@ def test_the_run_is_a_library_call(smoke, tmp_path):
     with pytest.raises(MonocapError, match="unknown outputs to skip"):
         RunConfig(skip=frozenset({"overlays"}))
     with pytest.raises(MonocapError, match="camera must be"):
-        RunConfig(camera="moving")
+        RunConfig(camera="walking")
     with pytest.raises(MonocapError, match="file not found|does not exist|no such"):
         run_video(tmp_path / "missing.mp4", tmp_path / "never")
     assert not (tmp_path / "never").exists()
