@@ -55,7 +55,8 @@ class TrackConfig:
     refine_focal: refine the focal length in the global adjustment; focal_prior: weight of ``log(f / f0)``
     (a residual in pixels: 3 means a 10% change costs as much as 0.3 px on one point); depth_prior: weight of
     each point's inverse depth against its start value (the scale gauge); rotation_only_share: a camera path
-    under this share of the median scene depth counts as rotation only."""
+    under this share of the median scene depth counts as rotation only; local_iterations / global_iterations:
+    the most residual evaluations of each windowed adjustment / of the final one."""
 
     width: int = 640
     corners: int = 400

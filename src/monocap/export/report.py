@@ -1,7 +1,8 @@
 """``report.html``: one self-contained page (inline SVG plots, no external files or scripts) about a run.
 
-Sections: the run's summary (video, frames, fit mode, outputs), the world trajectory (side and top), the
-detector's confidence per keypoint over time, the reprojection error of the fitted body over time (pixels,
+Sections: the run's summary (video, frames, fit mode, the camera decision, outputs), the world trajectory
+(side and top, with a moving camera's path), a moving camera's tracking (points and reprojection error per
+frame), the detector's confidence per keypoint over time, the reprojection error of the fitted body over time (pixels,
 against detections with confidence > 0.3), the time of every stage, and metrics when ground truth is given.
 """
 
