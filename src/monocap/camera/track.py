@@ -72,6 +72,8 @@ class TrackConfig:
     rotation_only_share: float = 0.005
     local_iterations: int = 15
     global_iterations: int = 60
+    segment: int = 600
+    overlap: int = 30
 
 
 @dataclass(frozen=True)
@@ -147,8 +149,9 @@ class CameraTrack:
         )
 
 
-def track_features(video: Video, detections: Detections | None, config: TrackConfig) -> Tracks:
-    """Background corner tracks over ``video`` (see the module docstring); ``detections`` mask the person."""
+def iter_corner_tracks(video: Video, detections: Detections | None, config: TrackConfig):
+    """Background corner tracks over ``video`` (module docstring), frame by frame: yields (track ids (N,) int64,
+    pixels (N, 2) float64 full size) of the corners alive in each frame; ``detections`` mask the person."""
     import cv2
 
     from monocap.video import iter_frames
@@ -161,7 +164,6 @@ def track_features(video: Video, detections: Detections | None, config: TrackCon
     pts = np.zeros((0, 2), np.float32)
     ids = np.zeros(0, np.int64)
     next_id = 0
-    frames, tracks, uvs, alive = [], [], [], []
     for t, frame in enumerate(iter_frames(video)):
         grey = cv2.cvtColor(cv2.resize(frame, size, interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
         allowed = _person_mask(detections, t, (h, w), scale, config.margin)
@@ -190,20 +192,26 @@ def track_features(video: Video, detections: Detections | None, config: TrackCon
                 pts = np.concatenate([pts, new])
                 ids = np.concatenate([ids, np.arange(next_id, next_id + len(new))])
                 next_id += len(new)
-        frames.append(np.full(len(pts), t))
-        tracks.append(ids.copy())
-        uvs.append(pts / scale)
-        alive.append(len(pts))
+        yield ids.copy(), (pts / scale).astype(np.float64)
         prev = grey
+
+
+def tracks_from_frames(frames: list[tuple[np.ndarray, np.ndarray]]) -> Tracks:
+    """The :class:`Tracks` of a list of per-frame (track ids, pixels), frames numbered from 0."""
     if not frames:
         raise TrackingError("the video has no frames to track")
     return Tracks(
-        frame=np.concatenate(frames),
-        track=np.concatenate(tracks),
-        uv=np.concatenate(uvs).astype(np.float64),
+        frame=np.concatenate([np.full(len(ids), t) for t, (ids, _) in enumerate(frames)]),
+        track=np.concatenate([ids for ids, _ in frames]),
+        uv=np.concatenate([uv for _, uv in frames]).reshape(-1, 2),
         num_frames=len(frames),
-        corners=np.array(alive),
+        corners=np.array([len(ids) for ids, _ in frames]),
     )
+
+
+def track_features(video: Video, detections: Detections | None, config: TrackConfig) -> Tracks:
+    """Background corner tracks over the whole of ``video`` (:func:`iter_corner_tracks`), as :class:`Tracks`."""
+    return tracks_from_frames(list(iter_corner_tracks(video, detections, config)))
 
 
 # --- bundle adjustment --------------------------------------------------------------------------------------
@@ -403,16 +411,19 @@ def _adjust(
     return float(sol.cost) / n_obs
 
 
-def _inverse_depth_in(m: _Map, kf: int, points: np.ndarray) -> np.ndarray:
-    """(N,) inverse depth of ``points`` (indices) in keyframe ``kf``'s camera."""
+def _inverse_depth_at(m: _Map, w: np.ndarray, t: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N,) inverse depth of ``points`` (indices) in the camera of world-to-camera pose (w (3,), t (3,))."""
     a = m.anchor[points]
     n = len(points)
     b = np.concatenate([(m.anchor_uv[points] - m.centre) / m.focal, np.ones((n, 1))], axis=1)
-    r_ja = _rotations(np.repeat(m.rotvec[kf : kf + 1], n, 0)) @ np.transpose(_rotations(m.rotvec[a]), (0, 2, 1))
-    p = np.einsum("mij,mj->mi", r_ja, b) + m.rho[points, None] * (
-        m.transl[kf] - np.einsum("mij,mj->mi", r_ja, m.transl[a])
-    )
+    r_ja = _rotations(np.repeat(w[None], n, 0)) @ np.transpose(_rotations(m.rotvec[a]), (0, 2, 1))
+    p = np.einsum("mij,mj->mi", r_ja, b) + m.rho[points, None] * (t - np.einsum("mij,mj->mi", r_ja, m.transl[a]))
     return m.rho[points] / np.maximum(p[:, 2], 1e-9)
+
+
+def _inverse_depth_in(m: _Map, kf: int, points: np.ndarray) -> np.ndarray:
+    """(N,) inverse depth of ``points`` (indices) in keyframe ``kf``'s camera."""
+    return _inverse_depth_at(m, m.rotvec[kf], m.transl[kf], points)
 
 
 def _world_points(m: _Map, points: np.ndarray) -> np.ndarray:
@@ -442,7 +453,13 @@ def track_camera(
     tracks: Tracks | None = None,
 ) -> CameraTrack:
     """Track the camera over ``video`` (module docstring), starting from intrinsics ``K`` (3, 3) (its focal
-    length refined unless ``refine_focal`` is False, e.g. when the user gave it)."""
+    length refined unless ``refine_focal`` is False, e.g. when the user gave it). ``tracks``: corner tracks
+    already made (:func:`track_features`) for the whole clip, solved as one segment.
+
+    A clip longer than ``config.segment`` frames is tracked in segments of that many frames, each sharing
+    ``config.overlap`` frames with the one before, as the frames stream in (memory bounded by a segment):
+    the focal length is refined on the first segment and held after it, and each segment is chained onto the
+    one before at the first frame they share, its scale from the depths of the points both see there."""
     config = config or TrackConfig()
     refine = config.refine_focal if refine_focal is None else refine_focal
     start = time.perf_counter()
@@ -450,12 +467,150 @@ def track_camera(
         raise MonocapError(f"detections have {detections.num_frames} frames, the video {video.num_frames}")
     if video.num_frames < 2:
         raise TrackingError("camera tracking needs at least 2 frames")
-    tracks = tracks or track_features(video, detections, config)
+    if not 2 * config.keyframe_gap <= config.overlap <= config.segment // 2:
+        raise MonocapError(f"overlap {config.overlap} must lie in [2 x keyframe_gap, segment / 2]")
+    focal0 = float(K[0, 0])
+    if tracks is not None or video.num_frames <= config.segment:
+        tracks = tracks or track_features(video, detections, config)
+        chain = _Chain(tracks.num_frames, config)
+        chain.add(0, _solve_segment(tracks, K, focal0, refine, config, 0))
+        return chain.result(K, focal0, refine, start)
+    chain = _Chain(video.num_frames, config)
+    buffer: list = []
+    first = 0
+    last = video.num_frames - 1
+    for t, observed in enumerate(iter_corner_tracks(video, detections, config)):
+        buffer.append(observed)
+        if t == last or len(buffer) == config.segment:
+            if t < last and last - t < config.overlap:  # too little left for a segment: the last one grows
+                continue
+            k = np.array(K, dtype=np.float64)
+            if chain.prev is not None:
+                k[0, 0] = k[1, 1] = chain.focal
+            seg = _solve_segment(tracks_from_frames(buffer), k, focal0, refine and chain.prev is None, config, first)
+            chain.add(first, seg)
+            first = t + 1 - config.overlap
+            buffer = buffer[-config.overlap :]
+    return chain.result(K, focal0, refine, start)
+
+
+@dataclass
+class _Segment:
+    """One segment's solution, in its own world (its first frame's camera) and unit: per-frame poses (n, 3, 3)
+    and (n, 3), the focal length, the keyframes (local frame indices), per-frame registered / tracked /
+    reprojection error, the global adjustment's cost, the map, the track-to-point index and, per frame, the
+    track ids seen there that are points."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    focal: float
+    keyframes: np.ndarray
+    registered: np.ndarray
+    tracked: np.ndarray
+    reproj: np.ndarray
+    cost: float
+    m: "_Map"
+    track_to_point: np.ndarray
+    frame_tracks: list
+
+    def inverse_depth(self, frame: int, track_ids: np.ndarray) -> np.ndarray:
+        """(N,) inverse depth of the tracks ``track_ids`` (points of this segment) in local frame ``frame``'s
+        camera; NaN for points at infinity or behind it."""
+        points = self.track_to_point[track_ids]
+        w = Rotation.from_matrix(self.rotation[frame]).as_rotvec()
+        inv = _inverse_depth_at(self.m, w, self.translation[frame], points)
+        return np.where((self.m.rho[points] > 1e-3) & (inv > 0), inv, np.nan)
+
+    def points_seen(self, frame: int) -> np.ndarray:
+        """The track ids seen in local ``frame`` that are points of this segment."""
+        return self.frame_tracks[frame]
+
+
+class _Chain:
+    """The segments (:class:`_Segment`) chained, as they come, into one track in the first one's world and unit
+    (see :func:`track_camera`); only the last segment is kept, so memory stays bounded by one segment."""
+
+    def __init__(self, total: int, config: TrackConfig, max_points: int = 3000) -> None:
+        self.config = config
+        self.rotation, self.translation = np.zeros((total, 3, 3)), np.zeros((total, 3))
+        self.registered, self.tracked = np.zeros(total, bool), np.zeros(total, int)
+        self.reproj = np.full(total, np.nan)
+        self.keyframes: list[np.ndarray] = []
+        self.points: list[np.ndarray] = []
+        self.costs: list[float] = []
+        self.scale = 1.0
+        self.prev: tuple[int, _Segment] | None = None
+        self.focal = float("nan")
+        self.max_points = max_points
+
+    def add(self, first: int, seg: _Segment) -> None:
+        """Chain ``seg``, whose local frame 0 is the clip's frame ``first``."""
+        config = self.config
+        if self.prev is None:
+            r0, t0 = np.eye(3), np.zeros(3)
+            self.focal = seg.focal
+        else:
+            p_first, p_seg = self.prev
+            r0, t0 = self.rotation[first], self.translation[first]
+            ids = np.intersect1d(p_seg.points_seen(first - p_first), seg.points_seen(0))
+            d_prev = 1 / p_seg.inverse_depth(first - p_first, ids)
+            d_new = 1 / seg.inverse_depth(0, ids)
+            ok = np.isfinite(d_prev) & np.isfinite(d_new)
+            if ok.sum() >= 5:
+                self.scale *= float(np.median(d_prev[ok] / d_new[ok]))
+            elif np.linalg.norm(seg.translation, axis=1).max() > config.rotation_only_share:
+                raise TrackingError(
+                    f"the camera's tracks break at frame {first}: too few points seen on both sides to chain on"
+                )  # (a camera that only turns needs no scale)
+        n = len(seg.rotation)
+        own = slice(0 if self.prev is None else config.overlap, n)  # the overlap keeps the previous poses
+        frames = np.arange(first, first + n)[own]
+        self.rotation[frames] = (seg.rotation @ r0)[own]
+        self.translation[frames] = (np.einsum("tij,j->ti", seg.rotation, t0) + self.scale * seg.translation)[own]
+        self.registered[frames], self.tracked[frames] = seg.registered[own], seg.tracked[own]
+        self.reproj[frames] = seg.reproj[own]
+        self.keyframes.append(first + seg.keyframes[seg.keyframes >= own.start])
+        finite = np.flatnonzero(seg.m.rho > 1e-3)[: self.max_points]
+        self.points.append((self.scale * _world_points(seg.m, finite) - t0) @ r0)  # R0^T (s x - t0)
+        self.costs.append(seg.cost)
+        self.prev = (first, seg)
+
+    def result(self, K: np.ndarray, focal0: float, refine: bool, start: float) -> CameraTrack:
+        """The chained :class:`CameraTrack`."""
+        rotation, translation = self.rotation, self.translation
+        centres = np.einsum("tji,tj->ti", rotation, -translation)
+        path_share = float(np.linalg.norm(centres - centres[0], axis=1).max())  # the unit is the scene depth
+        rotation_only = path_share < self.config.rotation_only_share
+        if rotation_only:
+            translation[:] = 0.0
+        K_out = np.array(K, dtype=np.float64).copy()
+        K_out[0, 0] = K_out[1, 1] = self.focal
+        return CameraTrack(
+            rotation=rotation,
+            translation=translation,
+            K=K_out,
+            focal_initial=focal0,
+            focal_estimated=bool(refine),
+            keyframes=np.concatenate(self.keyframes),
+            registered=self.registered,
+            tracked=self.tracked,
+            reprojection_px=self.reproj,
+            rotation_only=bool(rotation_only),
+            path_share=path_share,
+            points=np.concatenate(self.points),
+            seconds=time.perf_counter() - start,
+            cost=float(np.mean(self.costs)),
+        )
+
+
+def _solve_segment(tracks: Tracks, K: np.ndarray, focal0: float, refine: bool, config: TrackConfig, offset: int):
+    """One segment's :class:`_Segment` from its corner tracks (frames numbered from 0; ``offset``: its first
+    frame in the clip, for messages), starting from ``K``; ``focal0`` anchors the focal length's prior."""
     t_frames = tracks.num_frames
     low = np.flatnonzero(tracks.corners < config.min_tracks)
     if len(low):
         raise TrackingError(
-            f"too few background corners to track the camera from frame {int(low[0])} on "
+            f"too few background corners to track the camera from frame {offset + int(low[0])} on "
             f"({int(tracks.corners[low[0]])} < {config.min_tracks}: a blank or blurred background, or the person "
             "fills the frame)"
         )
@@ -478,7 +633,6 @@ def track_camera(
     is_anchor = np.zeros(len(obs_track), bool)
     is_anchor[anchors] = True
     use = (pidx >= 0) & ~is_anchor
-    focal0 = float(K[0, 0])
     centre = np.array([K[0, 2], K[1, 2]], dtype=np.float64)
     n_points = int(keep.sum())
     m = _Map(
@@ -488,7 +642,7 @@ def track_camera(
         anchor_uv=obs_uv[anchors],
         rho=np.ones(n_points),
         rho_prior=np.ones(n_points),
-        focal=focal0,
+        focal=float(K[0, 0]),
         focal0=focal0,
         centre=centre,
         obs_kf=obs_kf[use],
@@ -534,8 +688,6 @@ def track_camera(
     translation = np.zeros((t_frames, 3))
     for i, f in enumerate(keyframes):
         rotation[f], translation[f] = rot_kf[i], m.transl[i]
-    points_world = _world_points(m, np.arange(n_points))
-    positive = m.rho > 1e-3
     tracked = np.zeros(t_frames, int)
     reproj = np.full(t_frames, np.nan)
     registered = np.zeros(t_frames, bool)
@@ -558,29 +710,10 @@ def track_camera(
             err = _pose_residuals(Rotation.from_matrix(rotation[f]).as_rotvec(), translation[f], m, pts, uv)
             reproj[f] = float(np.median(err))
             registered[f] = reproj[f] < 5 * config.robust_px
-    centres = np.einsum("tji,tj->ti", rotation, -translation)
-    depth = 1.0  # the unit
-    path_share = float(np.linalg.norm(centres - centres[0], axis=1).max()) / depth
-    rotation_only = path_share < config.rotation_only_share
-    if rotation_only:
-        translation[:] = 0.0
-    K_out = np.array(K, dtype=np.float64).copy()
-    K_out[0, 0] = K_out[1, 1] = m.focal
-    return CameraTrack(
-        rotation=rotation,
-        translation=translation,
-        K=K_out,
-        focal_initial=focal0,
-        focal_estimated=bool(refine),
-        keyframes=keyframes,
-        registered=registered,
-        tracked=tracked,
-        reprojection_px=reproj,
-        rotation_only=bool(rotation_only),
-        path_share=path_share,
-        points=points_world[positive],
-        seconds=time.perf_counter() - start,
-        cost=cost,
+    seen = [tracks.track[bounds[f] : bounds[f + 1]] for f in range(t_frames)]
+    seen = [ids[track_to_point[ids] >= 0] for ids in seen]
+    return _Segment(
+        rotation, translation, m.focal, keyframes, registered, tracked, reproj, cost, m, track_to_point, seen
     )
 
 
