@@ -98,6 +98,9 @@ def test_tracker_recovers_a_moving_camera(orbit_clip):
     assert rel["rot_deg"] < 0.2
     # measured -12.6% to +1.4% over five renders (this 40-frame 320x240 clip is short for it) against +21%
     assert abs(focal_error) < 0.15 < abs(guess_error)
+    assert track.focal_constrained and 0 < track.focal_sigma < 0.02  # the orbit turns: the motion fixes it
+    held = track_camera(video, det, true.K, refine_focal=False, tracks=None)
+    assert held.K[0, 0] == true.K[0, 0] and np.isnan(held.focal_sigma) and held.focal_constrained
 
 
 def test_fit_in_the_tracked_world_beats_the_static_assumption(orbit_clip, anny_body):

@@ -241,6 +241,12 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
             path.write_text(json.dumps({**track.as_dict(), "unit": "metres (scale from the person)"}, indent=2))
             camera_decision += f"; {track.describe()}"
             notes.append(f"camera track: {track.describe()}")
+            if not track.focal_constrained:
+                notes.append(
+                    f"warning: the camera's motion barely fixes the focal length (+-{100 * track.focal_sigma:.1f}%; "
+                    "it slides without turning, or hardly moves): the scene's depth and the world's scale follow "
+                    "it; give --intrinsics or --fov if you know them"
+                )
             return path
 
         stage("track", follow)

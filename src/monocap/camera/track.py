@@ -41,6 +41,11 @@ from monocap.errors import MonocapError
 from monocap.geometry import slerp_rotvecs
 from monocap.types import Detections, Video
 
+#: A focal length estimate whose standard deviation (of log f, from the data alone) exceeds this is flagged:
+#: on the moving suite the four clips whose focal length was found had 0.09-0.26%, the two it was not 3.3% and
+#: 7.3% (a camera that turns 0 degrees; one that slides sideways, where focal length and depth trade off).
+FOCAL_LOOSE = 0.02
+
 
 class TrackingError(MonocapError):
     """The camera cannot be tracked on this video (too little background texture, the tracks lost)."""
@@ -98,7 +103,9 @@ class CameraTrack:
     frame (NaN where not registered); rotation_only: the path counted as rotation only (translation zero);
     path_share: the camera path's extent over the median scene depth; points (P, 3): the finite points, world
     frame (for plots); seconds: the time it took; cost: the global adjustment's final robust cost per
-    observation (half the squared pixels, soft-L1)."""
+    observation (half the squared pixels, soft-L1); focal_sigma: how well the camera's motion fixes the
+    focal length, the standard deviation of log f from the data alone (NaN when it was given): over
+    ``FOCAL_LOOSE`` the estimate is flagged (``focal_constrained``)."""
 
     rotation: np.ndarray
     translation: np.ndarray
@@ -114,10 +121,16 @@ class CameraTrack:
     points: np.ndarray
     seconds: float
     cost: float = float("nan")
+    focal_sigma: float = float("nan")
 
     @property
     def num_frames(self) -> int:
         return len(self.rotation)
+
+    @property
+    def focal_constrained(self) -> bool:
+        """Whether the estimated focal length is fixed by the camera's motion (always True when it was given)."""
+        return not self.focal_estimated or bool(self.focal_sigma < FOCAL_LOOSE)
 
     def as_dict(self) -> dict:
         """The tracking's figures as JSON-ready values (``camera_track.json``)."""
@@ -129,6 +142,8 @@ class CameraTrack:
             "focal_px": round(float(self.K[0, 0]), 3),
             "focal_initial_px": round(self.focal_initial, 3),
             "focal_estimated": self.focal_estimated,
+            "focal_sigma_percent": round(100 * self.focal_sigma, 3) if np.isfinite(self.focal_sigma) else None,
+            "focal_constrained": self.focal_constrained,
             "rotation_only": self.rotation_only,
             "path_share_of_depth": round(self.path_share, 5),
             "median_reprojection_px": round(float(np.median(finite)), 4) if len(finite) else None,
@@ -141,7 +156,9 @@ class CameraTrack:
         """One line: what was tracked."""
         kind = "rotation only" if self.rotation_only else f"path {100 * self.path_share:.1f}% of the scene depth"
         focal = f"focal {self.K[0, 0]:.1f} px" + (
-            f" (estimated, from {self.focal_initial:.1f})" if self.focal_estimated else " (given)"
+            f" (estimated +-{100 * self.focal_sigma:.1f}%, from {self.focal_initial:.1f})"
+            if self.focal_estimated
+            else " (given)"
         )
         return (
             f"tracked {int(self.registered.sum())} of {self.num_frames} frames ({kind}, {focal}, "
@@ -305,6 +322,7 @@ class _Map:
     obs_kf: np.ndarray
     obs_point: np.ndarray
     obs_uv: np.ndarray
+    focal_sigma: float = float("nan")
 
 
 def _adjust(
@@ -408,7 +426,26 @@ def _adjust(
     rotvec, transl, rho, focal = unpack(sol.x)
     m.rotvec[:], m.transl[:], m.rho[:] = rotvec, transl, rho
     m.focal = focal
+    if free_focal:
+        m.focal_sigma = _log_focal_sigma(sol, n_par)
     return float(sol.cost) / n_obs
+
+
+def _log_focal_sigma(sol, n_par: int) -> float:
+    """How well the data fix the focal length: the standard deviation of log f (the last parameter) at a
+    least-squares solution, from the Gauss-Newton covariance ``(J^T J)^-1`` of the data and the depth priors
+    (the robust loss's modified Jacobian without the focal length's own prior, its last row) scaled by the
+    residuals' variance ``2 cost / (m - n)``."""
+    from scipy.sparse import identity
+    from scipy.sparse.linalg import spsolve
+
+    jac = sol.jac[:-1]
+    m_res = jac.shape[0]
+    normal = (jac.T @ jac).tocsc() + 1e-9 * identity(n_par, format="csc")
+    unit = np.zeros(n_par)
+    unit[-1] = 1.0
+    variance = float(spsolve(normal, unit)[-1]) * 2 * float(sol.cost) / max(m_res - n_par, 1)
+    return float(np.sqrt(max(variance, 0.0)))
 
 
 def _inverse_depth_at(m: _Map, w: np.ndarray, t: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -540,7 +577,7 @@ class _Chain:
         self.costs: list[float] = []
         self.scale = 1.0
         self.prev: tuple[int, _Segment] | None = None
-        self.focal = float("nan")
+        self.focal = self.focal_sigma = float("nan")
         self.max_points = max_points
 
     def add(self, first: int, seg: _Segment) -> None:
@@ -548,7 +585,7 @@ class _Chain:
         config = self.config
         if self.prev is None:
             r0, t0 = np.eye(3), np.zeros(3)
-            self.focal = seg.focal
+            self.focal, self.focal_sigma = seg.focal, seg.m.focal_sigma
         else:
             p_first, p_seg = self.prev
             r0, t0 = self.rotation[first], self.translation[first]
@@ -600,6 +637,7 @@ class _Chain:
             points=np.concatenate(self.points),
             seconds=time.perf_counter() - start,
             cost=float(np.mean(self.costs)),
+            focal_sigma=self.focal_sigma if refine else float("nan"),
         )
 
 

@@ -96,6 +96,7 @@ def benchmark_camera(
         row.update({f"monocap_{k}": v for k, v in ours.items() if k != "path_m"})
         row["path_m"] = ours["path_m"]
         row["monocap_focal_error_percent"] = 100 * (track.K[0, 0] / true.K[0, 0] - 1)
+        row["monocap_focal_sigma_percent"] = 100 * track.focal_sigma
         row["monocap_registered"] = int(track.registered.sum())
         row["monocap_rotation_only"] = track.rotation_only
         row["frames"] = track.num_frames
@@ -140,6 +141,7 @@ def write_camera_report(report: dict, out: Path) -> Path:
         ("RPE (m)", "monocap_rpe_metric_trans_m"),
         ("RPE (deg)", "monocap_rpe_metric_rot_deg"),
         ("focal err (%)", "monocap_focal_error_percent"),
+        ("focal sigma (%)", "monocap_focal_sigma_percent"),
         ("registered", "monocap_registered"),
         ("track (s)", "track_seconds"),
         ("COLMAP ATE sim (%)", "colmap_ate_sim_percent"),
