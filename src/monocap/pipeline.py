@@ -167,13 +167,24 @@ def track_video(video: Path, out: Path, options: FitOptions | None = None, detec
         det.save(out / "detections")
     track = track_camera_with(v, det, options)
     v.save(out / "video")
-    record = Camera(track.K, track.rotation, track.translation, v.image_size, False)
-    (out / "camera_track.json").write_text(
-        json.dumps({**track.as_dict(), "unit": "tracker (median depth of the first keyframe's points = 1)"}, indent=2)
-        + "\n"
-    )
-    write_camera(record, v, out)
+    write_track_record(out / "camera_track.json", track)
+    write_camera(Camera(track.K, track.rotation, track.translation, v.image_size, False), v, out)
     return track
+
+
+def write_track_record(path: Path, track, camera=None) -> Path:
+    """``camera_track.json``: the tracking's figures (``CameraTrack.as_dict``) and their unit; with the fit's
+    ``camera`` (the tracked path in metres, scaled from the person) also the path's length and extent."""
+    import numpy as np
+
+    record = {**track.as_dict(), "unit": "tracker (median depth of the first keyframe's points = 1)"}
+    if camera is not None:
+        centres = np.einsum("tji,tj->ti", camera.rotation, -camera.translation)
+        record["unit"] = "metres (scale from the person)"
+        record["path_length_m"] = round(float(np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()), 4)
+        record["extent_m"] = round(float(np.linalg.norm(centres - centres[0], axis=1).max()), 4)
+    path.write_text(json.dumps(record, indent=2) + "\n")
+    return path
 
 
 def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunResult:
@@ -238,7 +249,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
                     "the camera's motion is in the person's world trajectory"
                 )
                 return path
-            path.write_text(json.dumps({**track.as_dict(), "unit": "metres (scale from the person)"}, indent=2))
+            write_track_record(path, track)  # rewritten in metres once the fit has scaled the path
             camera_decision += f"; {track.describe()}"
             notes.append(f"camera track: {track.describe()}")
             if not track.focal_constrained:
@@ -256,8 +267,8 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         nonlocal motion, camera
         motion, camera = fit_detections_with(det, config.fit, model, prior, track)
         write_camera(camera, v, out)
-        if track is not None and camera.num_frames:
-            _add_camera_scale(out / "camera_track.json", camera, track)
+        if track is not None:
+            write_track_record(out / "camera_track.json", track, camera)
         return motion.save(out / "motion")
 
     stage("fit", fit)
@@ -308,14 +319,3 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
             lambda: write_report(out / "report.html", motion, det, timings, summary, metrics, camera, track),
         )
     return RunResult(written, tuple(notes))
-
-
-def _add_camera_scale(path: Path, camera, track) -> None:
-    """Record in ``camera_track.json`` the metric path the fit gave the tracked camera (its length in metres)."""
-    import numpy as np
-
-    record = json.loads(path.read_text())
-    centres = np.einsum("tji,tj->ti", camera.rotation, -camera.translation)
-    record["path_length_m"] = round(float(np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()), 4)
-    record["extent_m"] = round(float(np.linalg.norm(centres - centres[0], axis=1).max()), 4)
-    path.write_text(json.dumps(record, indent=2) + "\n")

@@ -755,28 +755,27 @@ def _solve_segment(tracks: Tracks, K: np.ndarray, focal0: float, refine: bool, c
     )
 
 
-def _pose_residuals(w, t, m: _Map, pts, uv) -> np.ndarray:
-    """(N,) reprojection errors (pixels) of ``pts`` (point indices) seen at ``uv`` by the pose (w, t)."""
+def _project_posed(w, t, m: _Map, pts) -> np.ndarray:
+    """(N, 2) pixels where the pose (rotation vector w (3,), translation t (3,)) sees ``pts`` (point indices)."""
     n = len(pts)
-    proj = project_anchored(
+    return project_anchored(
         m.rotvec[m.anchor[pts]], m.transl[m.anchor[pts]], np.repeat(w[None], n, 0), np.repeat(t[None], n, 0),
         m.rho[pts], m.focal, m.anchor_uv[pts], m.centre,
     )  # fmt: skip
-    return np.linalg.norm(proj - uv, axis=1)
+
+
+def _pose_residuals(w, t, m: _Map, pts, uv) -> np.ndarray:
+    """(N,) reprojection errors (pixels) of ``pts`` (point indices) seen at ``uv`` by the pose (w, t)."""
+    return np.linalg.norm(_project_posed(w, t, m, pts) - uv, axis=1)
 
 
 def _solve_pose(w0, t0, m: _Map, pts, uv, config: TrackConfig):
     """One frame's world-to-camera pose (rotation vector, translation) against fixed points, from (w0, t0)."""
     if len(pts) < 6:
         return w0, t0
-    n = len(pts)
 
     def residual(x):
-        proj = project_anchored(
-            m.rotvec[m.anchor[pts]], m.transl[m.anchor[pts]], np.repeat(x[None, :3], n, 0),
-            np.repeat(x[None, 3:], n, 0), m.rho[pts], m.focal, m.anchor_uv[pts], m.centre,
-        )  # fmt: skip
-        return (proj - uv).ravel()
+        return (_project_posed(x[:3], x[3:], m, pts) - uv).ravel()
 
     sol = least_squares(residual, np.concatenate([w0, t0]), loss="soft_l1", f_scale=config.robust_px, max_nfev=20)
     return sol.x[:3], sol.x[3:]

@@ -85,7 +85,13 @@ def fit_detections(
         cam_rot, cam_t = np.repeat(np.eye(3)[None], t_frames, 0), np.zeros((t_frames, 3))
     else:
         cam_rot, cam_t = track.rotation, result.camera_scale * track.translation
-    joints_cam = np.einsum("tij,tnj->tni", cam_rot, joints_fit) + cam_t[:, None]
+    moved = track is not None  # a still camera's frame is the fit's: nothing to transform
+
+    def to_cameras(x: np.ndarray) -> np.ndarray:
+        """(T, N, 3) points in the fit's frame -> each frame's camera."""
+        return np.einsum("tij,tnj->tni", cam_rot, x) + cam_t[:, None] if moved else x
+
+    joints_cam = to_cameras(joints_fit)
     names = tuple(COCO23_NAMES) + tuple(f"{n}_joint" for n in model.joint_names)
     feet = kp_fit[:, 15:23]
     lowest = feet[np.arange(len(feet)), feet[..., 1].argmax(axis=1)]  # (camera 0's) image-down is roughly down
@@ -102,9 +108,7 @@ def fit_detections(
     pose_world[:, 0] = (Rotation.from_matrix(rot.T) * Rotation.from_rotvec(result.pose[:, 0])).as_rotvec()
     vertices_cam = None
     if save_vertices:
-        vertices_cam = (np.einsum("tij,tvj->tvi", cam_rot, out.vertices.double().numpy()) + cam_t[:, None]).astype(
-            np.float32
-        )
+        vertices_cam = to_cameras(out.vertices.double().numpy() if moved else out.vertices.numpy()).astype(np.float32)
     motion = Motion(
         body_model=model.name,
         fps=detections.fps,
