@@ -7,6 +7,8 @@ from fake_smpl import write_fake_smpl
 
 #: The clone's development data: the train clips of the written split (not part of the installed package).
 TRAIN_CLIPS = Path(__file__).resolve().parents[1] / "data" / "mocap" / "train"
+#: The CMU clips on Character Creator's rig beside the clone (development data, ../shared/data/README.md).
+CMU_CC = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap" / "cmu_cc"
 
 
 @pytest.fixture(scope="session")

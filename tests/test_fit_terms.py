@@ -159,7 +159,8 @@ def test_trained_pose_prior_prefers_real_poses():
 
 def test_trained_pose_prior_knows_the_held_out_clip(train_clips):
     """Poses the prior never saw cost tens, not hundreds: with a ridge of 1e-3 (no mirror images) the score
-    clip's median energy was 152 and the rest pose's 805; now they are 35 and 71."""
+    clip's median energy was 152 and the rest pose's 805; trained on three clips (ridge 0.03) 35 and 71; on the
+    59 train clips (ridge 0.1) 21 and 15 (the hard-pose score clips 16-29, from 113-228)."""
     from monocap.body import load_body_model
     from monocap.mocap.bvh import read_bvh
     from monocap.mocap.retarget import retarget_bvh
@@ -170,7 +171,7 @@ def test_trained_pose_prior_knows_the_held_out_clip(train_clips):
     split = load_split()
 
     def median_energy(which):
-        path = (split.train_paths(train_clips) if which == "train" else split.score_paths())[0]
+        path = train_clips / "01_01.bvh" if which == "train" else split.score_paths()[0]
         motion = retarget_bvh(read_bvh(path), body, np.full(6, 0.5), fps=30.0, name=path.stem)
         x = torch.as_tensor(motion.pose[::3, 1:].reshape(len(motion.pose[::3]), -1))
         return float(prior.energy(x).median())
@@ -207,8 +208,13 @@ def test_choose_ridge_prefers_the_ridge_that_generalizes():
     ]
     ridge, scores = choose_ridge(clips, k=1, ridges=(1e-6, 1e-2))
     assert ridge == 1e-2 and scores[1e-2] > scores[1e-6]
-    with pytest.raises(ValueError, match="two training clips"):
+    with pytest.raises(ValueError, match="two groups of training clips"):
         choose_ridge(clips[:1], k=1)
+    # held out by group: the two clips of group "a" leave together, so only "b" scores the held-out a's
+    ridge, grouped = choose_ridge(clips, k=1, ridges=(1e-6, 1e-2), groups=["a", "a", "b"])
+    assert ridge == 1e-2 and set(grouped) == {1e-6, 1e-2}
+    with pytest.raises(ValueError, match="two groups"):
+        choose_ridge(clips, k=1, groups=["a", "a", "a"])
 
 
 def test_joint_metrics_known_values_and_invariances():
@@ -367,19 +373,23 @@ def test_torso_length_sets_the_robust_scale():
 
 
 def test_train_prior_end_to_end_reproduces_the_shipped_prior(train_clips, tmp_path, capsys):
-    """`monocap train-prior` on the clone's train clips (retarget, mirror, leave-one-clip-out ridge, EM) gives the
-    prior the package ships, to rounding; without the clips it names the missing files and writes nothing."""
+    """`monocap train-prior` on the split's train clips (the clone's and the Character Creator clips beside
+    it: retarget, mirror, EM; with the ridge the held-out subjects chose, 0.1, to keep the test short) gives
+    the prior the package ships, to rounding; without the clips it names the missing files and writes
+    nothing."""
+    from conftest import CMU_CC
     from monocap.cli import main
 
     out = tmp_path / "prior.npz"
-    assert main(["train-prior", "--clips", str(train_clips), "--out", str(out)]) == 0
-    assert "ridge 0.03" in capsys.readouterr().out
+    assert main(["train-prior", "--clips", str(tmp_path), "--out", str(tmp_path / "none.npz")]) == 1
+    assert "01_01" in capsys.readouterr().err and not (tmp_path / "none.npz").exists()
+    if not CMU_CC.is_dir():
+        pytest.skip("the CMU clips on Character Creator's rig are not beside the repo")
+    assert main(["train-prior", "--clips", str(train_clips), str(CMU_CC), "--ridge", "0.1", "--out", str(out)]) == 0
     trained, shipped = GMMPrior.load(out), GMMPrior.load(default_prior_path("anny"))
     assert trained.source == shipped.source and trained.joint_names == shipped.joint_names
     for field in ("weights", "means", "precisions", "log_normalizers"):
         np.testing.assert_allclose(getattr(trained, field), getattr(shipped, field), rtol=1e-5, atol=1e-6)
-    assert main(["train-prior", "--clips", str(tmp_path), "--out", str(tmp_path / "none.npz")]) == 1
-    assert "01_01" in capsys.readouterr().err and not (tmp_path / "none.npz").exists()
 
 
 @pytest.mark.slow

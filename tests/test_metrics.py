@@ -432,3 +432,27 @@ def test_bench_detect_on_the_smoke_suite(smoke):
     assert mediapipe["pck_coco17"] > 0.5 and mediapipe["detected"] > 0.8 and simulated["pck"] > 0.8
     speed = report["speed_including_decode"]
     assert speed["frames"] == 10 and speed["video"].endswith("taiji.mp4") and speed["frames_per_second"] > 1
+
+
+def test_limb_pa_mpjpe_scores_the_limb_keypoints_after_alignment():
+    """MediaPipe's world landmarks and the fit are scored side by side on the 12 limb keypoints: a similarity
+    transform of the truth scores 0, an error on a non-limb keypoint (the nose) is not counted, one on a limb
+    keypoint is."""
+    from scipy.spatial.transform import Rotation
+
+    from monocap.evaluate.fit_bench import LIMB_KEYPOINTS, limb_pa_mpjpe
+    from monocap.layout import COCO23_NAMES
+
+    rng = np.random.default_rng(0)
+    gt = rng.normal(0, 0.4, (5, 23, 3))
+    moved = 1.7 * Rotation.from_rotvec([0.3, 1.0, -0.2]).apply(gt.reshape(-1, 3)).reshape(gt.shape) + 2.0
+    assert limb_pa_mpjpe(moved, gt) < 1e-6
+    nose = moved.copy()
+    nose[:, COCO23_NAMES.index("nose")] += 1.0
+    assert limb_pa_mpjpe(nose, gt) < 1e-6
+    knee = gt.copy()
+    knee[:, COCO23_NAMES.index("left_knee"), 0] += 0.12
+    assert (
+        120 / len(LIMB_KEYPOINTS) / 2 < limb_pa_mpjpe(knee, gt) < 3 * 120 / len(LIMB_KEYPOINTS)
+    )  # spread by the alignment
+    assert np.isnan(limb_pa_mpjpe(gt, gt, np.zeros(5, bool)))

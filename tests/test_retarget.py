@@ -1,14 +1,12 @@
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from conftest import TRAIN_CLIPS
+from conftest import CMU_CC, TRAIN_CLIPS
 from monocap.mocap.bvh import BvhClip, BvhError, bvh_forward_kinematics, read_bvh, write_bvh
 from monocap.mocap.retarget import RetargetError, resolve_joint_map, retarget_bvh
-from monocap.mocap.split import clip_name, load_split, score_dir
+from monocap.mocap.split import MocapSplit, clip_name, load_split, score_dir
 from monocap.synth.motions import PROCEDURAL, procedural_motion
 
 # CMU-style names for the fitting joints, used to write test BVH files from the Anny skeleton.
@@ -117,7 +115,7 @@ def test_missing_train_clips_name_the_folder(tmp_path):
 
     first, second = tmp_path / "a", tmp_path / "b"
     first.mkdir(), second.mkdir()
-    split = load_split()
+    split = MocapSplit(train=tuple(sorted(p.stem for p in TRAIN_CLIPS.glob("*.bvh"))), score=())
     for name in split.train[:-1]:
         shutil.copy(TRAIN_CLIPS / f"{name}.bvh", first / f"{name}.bvh")
     with lzma.open(second / f"{split.train[-1]}.bvh.xz", "wt") as f:
@@ -142,7 +140,10 @@ def test_split_is_written_and_disjoint(train_clips):
     split = load_split()
     assert split.train and split.score
     assert not set(split.train) & set(split.score)
-    assert all(p.is_file() for p in split.train_paths(train_clips) + split.score_paths())
+    folders = (train_clips, CMU_CC) if CMU_CC.is_dir() else (train_clips,)
+    if CMU_CC.is_dir():
+        assert all(p.is_file() for p in split.train_paths(folders))
+    assert all(p.is_file() for p in split.score_paths())
     # Each folder holds exactly its side of the split: no train clip is ever shipped in the package.
     assert sorted(clip_name(p) for p in score_dir().glob("*.bvh*")) == sorted(split.score)
     assert set(split.train) >= {clip_name(p) for p in train_clips.glob("*.bvh*")}
@@ -210,10 +211,6 @@ def test_synth_from_a_folder_of_bvh_clips(anny_body, tmp_path, capsys):
     empty.mkdir()
     (empty / "bad.bvh").write_text("nonsense")
     assert main(["synth", "--suite", "static", "--motions", str(empty), "--out", str(out)]) == 1
-
-
-#: Character Creator's rig of the CMU clips (development data beside the repository, see ../shared/data/README.md).
-CMU_CC = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap" / "cmu_cc"
 
 
 def test_character_creator_names_map():

@@ -160,7 +160,8 @@ def test_same_seed_same_output(smoke, tmp_path):
 def test_suites_are_complete():
     for name in SUITES[1:4]:
         specs = suite_specs(name, 0)
-        assert len(specs) >= 6 and all(s.frames >= 150 and (s.width, s.height) == (640, 480) for s in specs)
+        assert len(specs) >= 6 and all((s.width, s.height) == (640, 480) for s in specs)
+        assert all(s.frames >= 150 for s in specs if not s.name.endswith("_run"))  # the one run clip: 1.4 s
     assert {s.camera for s in suite_specs("moving")} >= {"shake", "pan", "orbit", "walk"}
     assert all(s.occluder for s in suite_specs("occlusion"))
     with pytest.raises(ValueError, match="unknown suite"):

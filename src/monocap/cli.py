@@ -379,6 +379,8 @@ def bench_fit(
     no_lift: bool = False,
     no_depth_cue: bool = False,
     intrinsics: Literal["guessed", "true"] = "guessed",
+    pose_prior: Path | None = None,
+    no_motion_prior: bool = False,
     out: Path | None = None,
 ) -> None:
     """Score the fitter on a synthetic suite: per-frame baseline against temporal fitting, from the suite's
@@ -400,14 +402,43 @@ def bench_fit(
         no_depth_cue: Ignore MediaPipe's 3D keypoints (the fit's depth cue; an ablation).
         intrinsics: guessed (the default focal length a user's run takes without --intrinsics: the main
             figure) or true (the suite's camera).
+        pose_prior: A GMM pose prior file (default: the shipped one; an older one to compare).
+        no_motion_prior: The temporal fit without the learned motion prior (an ablation).
         out: Also write the JSON report to this file.
     """
     from monocap.evaluate.fit_bench import benchmark_fitting
 
     report = benchmark_fitting(
-        suite, seed, synth_dir, tuple(sources), stage_iterations, not no_lift, not no_depth_cue, intrinsics
-    )
+        suite, seed, synth_dir, tuple(sources), stage_iterations, not no_lift, not no_depth_cue, intrinsics,
+        pose_prior, not no_motion_prior,
+    )  # fmt: skip
     _print_json(report, out)
+
+
+def bench_prior(
+    suites: tuple[Suite, ...] = ("static", "occlusion"),
+    seed: int = 0,
+    synth_dir: Path = Path("out/synth"),
+    prior: Path | None = None,
+    out: Path | None = None,
+) -> None:
+    """Score the learned motion prior's denoising: windows of the split's score clips and of the synthetic
+    suites' ground-truth motions, corrupted at fixed levels (noise, spikes, dropped joints, occluded spans of up
+    to 1 s), restored by interpolation alone, by a Gaussian filter, and by the prior; prints JSON with MPJPE
+    (all joints, and the missing ones), root-relative MPJPE, acceleration error, foot skating, and the
+    denoiser's frames per second.
+
+    Args:
+        suites: Synthetic suites whose ground truth is scored (rendered first if missing).
+        seed: Suite seed and corruption seed.
+        synth_dir: Where suites are (or get) rendered.
+        prior: A motion prior file (default: the shipped one).
+        out: Also write the JSON report to this file.
+    """
+    from monocap.evaluate.prior_bench import benchmark_prior
+    from monocap.priors.motion import load_motion_prior
+
+    _print_json(benchmark_prior(load_motion_prior(prior), tuple(suites), seed, synth_dir), out)
 
 
 def bench_suite(
@@ -548,6 +579,7 @@ def fit(
     body_model: BodyName = "anny",
     model_path: Path | None = None,
     prior: Path | None = None,
+    no_motion_prior: bool = False,
 ) -> None:
     """Fit the body model to 2D detections (static camera): writes OUT/motion.npz/.json and OUT/camera.npz/.json.
 
@@ -562,13 +594,14 @@ def fit(
         model_path: SMPL or SMPL-X model file or folder (required for smpl, smplx).
         prior: Pose prior: SMPLify's gmm_08.pkl (required for smpl, smplx) or a monocap .npz (default:
             Anny's, trained on the train clips).
+        no_motion_prior: Leave the learned motion prior out of the temporal fit (an ablation).
     """
     from monocap.pipeline import BodyChoice, FitOptions, fit_detections_with
     from monocap.types import Detections
 
     t0 = time.perf_counter()
     model, pose_prior = BodyChoice(body_model, model_path, prior).load()
-    options = FitOptions(per_frame, intrinsics, fov, save_vertices)
+    options = FitOptions(per_frame, intrinsics, fov, save_vertices, not no_motion_prior)
     motion, camera = fit_detections_with(Detections.load(detections), options, model, pose_prior)
     path = motion.save(out / "motion")
     camera.save(out / "camera")
@@ -593,6 +626,7 @@ def run(
     model_path: Path | None = None,
     prior: Path | None = None,
     camera: Literal["auto", "static", "moving"] = "auto",
+    no_motion_prior: bool = False,
 ) -> None:
     """Detect, fit and export: VIDEO (a file, image folder or one image) -> OUT/ detections, motion, camera
     (records; camera_tum.txt), overlay.mp4 (the fit drawn over the video), trajectory.png (world path from the
@@ -619,11 +653,12 @@ def run(
             the decision (camera_check.json) and track a moving camera (camera_track.json) so that the person's
             motion and the camera's path share one world frame; static: skip the check, fit a still camera;
             moving: skip the check, track the camera.
+        no_motion_prior: Leave the learned motion prior out of the temporal fit (an ablation).
     """
     from monocap.pipeline import BodyChoice, FitOptions, RunConfig, run_video
 
     config = RunConfig(
-        fit=FitOptions(per_frame, intrinsics, fov, save_vertices),
+        fit=FitOptions(per_frame, intrinsics, fov, save_vertices, not no_motion_prior),
         body=BodyChoice(body_model, model_path, prior),
         fps=fps,
         overlay=overlay,
@@ -725,25 +760,52 @@ def demo(
 
 
 def train_prior(
-    components: int = 8, seed: int = 0, clips: tuple[Path, ...] = TRAIN_DIRS, out: Path | None = None
+    components: int = 8,
+    seed: int = 0,
+    clips: tuple[Path, ...] = TRAIN_DIRS,
+    out: Path | None = None,
+    motion: bool = False,
+    steps: int = 6000,
+    minutes: float = 30.0,
+    ridge: float | None = None,
 ) -> None:
-    """Train the Gaussian-mixture pose prior on the train clips of the written split (never the score clips),
-    retargeted to Anny's fitting skeleton at 30 fps, with their mirror images and the covariance ridge chosen by
-    leaving one train clip out, and save it (default: the packaged prior, monocap/data/priors/anny_gmm8.npz).
-    The train clips are development data: they are in a clone, not in the installed package.
+    """Train a prior on the train clips of the written split (never the score clips), retargeted to Anny's
+    fitting skeleton at 30 fps: the Gaussian-mixture pose prior (with the clips' mirror images and the
+    covariance ridge chosen by leaving out one CMU subject's train clips at a time), or with --motion the
+    learned motion prior (monocap.priors.motion). Saved by default where the fitter loads it
+    (monocap/data/priors/anny_gmm8.npz, anny_motion.pt). The train clips are development data: they are in a
+    clone and beside it, not in the installed package.
 
     Args:
-        components: Mixture components.
-        seed: Seed of the k-means++ initialisation.
+        components: Mixture components (the pose prior).
+        seed: Seed (k-means++ initialisation; the motion prior's weights, windows and corruption).
         clips: Folders of the train clips, searched in order (default: a clone's data/mocap/train and
             ../shared/data/mocap/cmu_cc, relative to the current folder).
-        out: Output .npz (default: the prior the fitter loads).
+        out: Output file (default: the prior the fitter loads).
+        motion: Train the motion prior instead of the pose prior.
+        steps: Motion prior: optimisation steps.
+        minutes: Motion prior: stop early when this much time is spent.
+        ridge: Pose prior: this covariance ridge instead of choosing one by held-out subjects (the shipped
+            prior's is 0.1).
     """
+    print(f"train clips: the split's train list, looked for in {', '.join(str(c) for c in clips)}")
+    if motion:
+        from monocap.paths import packaged
+        from monocap.priors.motion import MotionTrainConfig, train_motion_prior
+
+        prior = train_motion_prior(MotionTrainConfig(seed=seed, steps=steps, minutes=minutes), tuple(clips))
+        path = prior.save(out or packaged("priors") / "anny_motion.pt")
+        last = prior.info["history"][-1]
+        print(
+            f"wrote {path}: {prior.info['parameters']} parameters, {prior.info['steps']} steps in "
+            f"{prior.info['seconds']:.0f} s; train loss {last['train_loss']}, validation loss {last['val_loss']}"
+        )
+        return
     from monocap.priors.gmm import default_prior_path, train_pose_prior
 
-    prior, n, scores = train_pose_prior(k=components, seed=seed, clips_dirs=tuple(clips))
+    prior, n, scores = train_pose_prior(k=components, seed=seed, ridge=ridge, clips_dirs=tuple(clips))
     for ridge, score in scores.items():
-        print(f"ridge {ridge:g}: held-out log-likelihood {score:.1f} per pose (leave one train clip out)")
+        print(f"ridge {ridge:g}: held-out log-likelihood {score:.1f} per pose (leave one subject's clips out)")
     path = prior.save(out or default_prior_path("anny"))
     print(f"wrote {path}: {components} components over {prior.dim} dims from {n} poses ({prior.source})")
 
@@ -772,6 +834,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
         "detect": bench_detect,
         "fit": bench_fit,
         "fit-speed": bench_fit_speed,
+        "prior": bench_prior,
     },
 }
 

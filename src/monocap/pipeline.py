@@ -52,12 +52,15 @@ class FitOptions:
     intrinsics: FX FY CX CY in pixels; else ``fov``, a horizontal field of view in degrees; else monocap's
     default focal length (:func:`monocap.fit.pipeline.intrinsics_for`).
     save_vertices: also store the mesh (``vertices_cam``, ``faces``) in the motion record.
+    motion_prior: the temporal fit uses the learned motion prior (:mod:`monocap.priors.motion`) where one is
+    shipped for the body model (Anny's) and the clip is at its 30 frames/s; False: the ablation without it.
     """
 
     per_frame: bool = False
     intrinsics: tuple[float, float, float, float] | None = None
     fov: float | None = None
     save_vertices: bool = False
+    motion_prior: bool = True
 
 
 @dataclass(frozen=True)
@@ -121,7 +124,20 @@ def fit_detections_with(detections, options: FitOptions, model, prior, track=Non
 
     K = intrinsics_for(detections.image_size, options.fov, options.intrinsics)
     config = FitConfig(temporal=not options.per_frame)
-    return fit_detections(detections, K, model, prior, config, options.save_vertices, track)
+    motion_prior = shipped_motion_prior(model) if options.motion_prior and not options.per_frame else None
+    return fit_detections(detections, K, model, prior, config, options.save_vertices, track, motion_prior)
+
+
+def shipped_motion_prior(model):
+    """The motion prior shipped for ``model`` (Anny's), or None for a body model without one (SMPL, SMPL-X:
+    another skeleton)."""
+    from monocap.errors import MissingDataError
+    from monocap.priors.motion import load_motion_prior
+
+    try:
+        return load_motion_prior(body_model=model.name)
+    except MissingDataError:
+        return None
 
 
 def track_camera_with(video, detections, options: FitOptions):

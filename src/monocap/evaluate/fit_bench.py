@@ -88,6 +88,35 @@ def focal_errors(folder: Path, info: dict, intrinsics: str) -> dict[str, float]:
     return out
 
 
+#: The limb keypoints on which the fit and MediaPipe's own 3D output (its world landmarks) are scored side by
+#: side (``mediapipe3d``): the only ones both have with one meaning.
+LIMB_KEYPOINTS = (
+    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
+    "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
+)  # fmt: skip
+
+
+def limb_pa_mpjpe(pred: np.ndarray, gt: np.ndarray, frames: np.ndarray | None = None) -> float:
+    """PA-MPJPE (mm) of (T, 23, 3) coco23 keypoints against the ground truth's, over ``LIMB_KEYPOINTS`` and the
+    frames given (default: all)."""
+    from monocap.evaluate.metrics3d import procrustes_align
+    from monocap.layout import COCO23_NAMES
+
+    idx = [COCO23_NAMES.index(n) for n in LIMB_KEYPOINTS]
+    sel = np.arange(len(pred)) if frames is None else np.nonzero(frames)[0]
+    if len(sel) == 0:
+        return float("nan")
+    p, g = pred[sel][:, idx].astype(np.float64), gt[sel][:, idx].astype(np.float64)
+    return float(np.linalg.norm(procrustes_align(p, g) - g, axis=-1).mean() * 1000)
+
+
+def _mean_rows(rows: dict[str, dict], suffix: str, names: list[str] | None = None) -> dict | None:
+    sel = [v for k, v in rows.items() if k.endswith(suffix) and (names is None or k.split("/")[0] in names)]
+    if not sel:
+        return None
+    return {k: round(float(np.nanmean([s[k] for s in sel])), 3) for k in sel[0]}
+
+
 def benchmark_fitting(
     suite: str,
     seed: int,
@@ -97,19 +126,27 @@ def benchmark_fitting(
     lift: bool = True,
     depth_cue: bool = True,
     intrinsics: str = "guessed",
+    pose_prior: Path | None = None,
+    motion_prior: bool = True,
 ) -> dict:
     """Per-frame against temporal fits of every sequence and source, scored on the fitting joints.
     ``intrinsics``: ``guessed`` (what a user gets without ``--intrinsics``: monocap's default focal length,
-    :func:`~monocap.fit.pipeline.intrinsics_for`) or ``true`` (the suite's camera)."""
+    :func:`~monocap.fit.pipeline.intrinsics_for`) or ``true`` (the suite's camera). ``pose_prior``: a GMM
+    prior file (default: the shipped one); ``motion_prior``: the temporal fit uses the shipped motion prior.
+    Sources with 3D keypoints (MediaPipe's) also score those keypoints themselves (``SOURCE/3d``) and the fits
+    on the same limb keypoints (``limb_pa_mpjpe_mm``), and the means are given over all sequences and, for
+    the static and occlusion suites, over the original six and the hard-pose ones apart (``groups``)."""
     from monocap.body import load_body_model
     from monocap.fit.temporal import FitConfig, fit_sequence
     from monocap.priors.gmm import GMMPrior, default_prior_path
-    from monocap.synth.suites import ensure_suite, score_clip_notes
+    from monocap.priors.motion import load_motion_prior
+    from monocap.synth.suites import ensure_suite, score_clip_notes, suite_groups
 
     folder = synth_dir / suite
     info = ensure_suite(suite, seed, synth_dir)
     body = load_body_model("anny")
-    prior = GMMPrior.load(default_prior_path("anny"))
+    prior = GMMPrior.load(pose_prior or default_prior_path("anny"))
+    mprior = load_motion_prior() if motion_prior else None
     iterations = stage_iterations or FitConfig.stage_iterations
     hips = hip_indices(body.joint_names)
     rows: dict[str, dict] = {}
@@ -119,16 +156,25 @@ def benchmark_fitting(
         gt = np.load(seq / "gt.npz")
         names = list(gt["joint_names"])
         gt_joints = gt["joints_cam"][:, [names.index(f"{n}_joint") for n in body.joint_names]]
+        gt_keypoints = gt["joints_cam"][:, : len(names) - body.num_joints]
         exact = Detections.load(seq / "detections_gt").keypoints
         K = camera_intrinsics(gt, intrinsics)
         for source in sources:
             det = suite_detections(seq, source)
             keypoints = det.keypoints
+            cue = det.keypoints3d if depth_cue else None
+            has3d = det.keypoints3d is not None and np.isfinite(det.keypoints3d).all(axis=(1, 2)).any()
+            frames3d = np.isfinite(det.keypoints3d).all(axis=(1, 2)) if has3d else None
+            if has3d:
+                rows[f"{name}/{source}/3d"] = {
+                    "limb_pa_mpjpe_mm": limb_pa_mpjpe(det.keypoints3d, gt_keypoints, frames3d)
+                }
             if source not in EXACT_2D_SOURCES:
                 shares.setdefault(source, []).append(fast_error_share(keypoints, exact, SLOW_WINDOW))
             for temporal in (False, True):
-                config = FitConfig(temporal=temporal, stage_iterations=iterations, lift_limbs=lift)
-                r = fit_sequence(keypoints, K, body, prior, config, det.keypoints3d if depth_cue else None)
+                config = FitConfig(temporal=temporal, stage_iterations=iterations, lift_limbs=lift, progress=False)
+                r = fit_sequence(keypoints, K, body, prior, config, cue, motion_prior=mprior if temporal else None,
+                                 fps=float(gt["fps"]))  # fmt: skip
                 with torch.no_grad():
                     out = body(
                         torch.as_tensor(r.pose, dtype=body.dtype),
@@ -136,13 +182,23 @@ def benchmark_fitting(
                         torch.as_tensor(r.translation, dtype=body.dtype),
                     )
                 m = joint_metrics(out.joints.double().numpy(), gt_joints, hips, float(gt["fps"]))
+                if has3d:
+                    m["limb_pa_mpjpe_mm"] = limb_pa_mpjpe(out.keypoints.double().numpy(), gt_keypoints, frames3d)
                 m["frames_per_second"] = len(keypoints) / r.seconds
                 rows[f"{name}/{source}/{'temporal' if temporal else 'per_frame'}"] = m
-    means = {}
+    groups = suite_groups(info)
+    means, by_group = {}, {}
     for source in sources:
-        for mode in ("per_frame", "temporal"):
-            sel = [v for k, v in rows.items() if k.endswith(f"/{source}/{mode}")]
-            means[f"{source}/{mode}"] = {k: round(float(np.mean([s[k] for s in sel])), 3) for k in sel[0]}
+        for mode in ("per_frame", "temporal", "3d"):
+            mean = _mean_rows(rows, f"/{source}/{mode}")
+            if mean is None:
+                continue
+            means[f"{source}/{mode}"] = mean
+            if len(groups) > 1:
+                for group, members in groups.items():
+                    g = _mean_rows(rows, f"/{source}/{mode}", members)
+                    if g is not None:
+                        by_group.setdefault(group, {})[f"{source}/{mode}"] = g
     return {
         "suite": suite,
         "seed": seed,
@@ -150,9 +206,12 @@ def benchmark_fitting(
         "lift_limbs": lift,
         "depth_cue": depth_cue,
         "intrinsics": intrinsics,
+        "pose_prior": prior.source,
+        "motion_prior": None if mprior is None else "shipped",
         "focal_error_percent": focal_errors(folder, info, intrinsics),
         "score_clip_notes": score_clip_notes(info),
         "mean": means,
+        "groups": {g: {"sequences": groups[g], **v} for g, v in by_group.items()},
         # per source, over the sequences: the share of its 2D error's energy that a 9-frame temporal filter
         # removes (``fast_error_share``; ~0.9 for noise independent between frames, 0 for a constant error)
         "fast_error_share": {k: round(float(np.nanmean(v)), 3) for k, v in shares.items()},

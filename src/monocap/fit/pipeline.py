@@ -52,6 +52,7 @@ def fit_detections(
     config: FitConfig | None = None,
     save_vertices: bool = False,
     track=None,
+    motion_prior=None,
 ) -> tuple[Motion, Camera]:
     """Fit and express the result in the camera frame and in a world frame whose ground plane is fitted to
     the feet (see ``monocap.fit.ground``). Without ``track`` the camera is static at the returned pose.
@@ -59,7 +60,10 @@ def fit_detections(
     ``track``: a moving camera's :class:`monocap.camera.track.CameraTrack` (its intrinsics replace ``K``): the
     fit is in its world frame, the scale of its path fitted with the motion (metres from the body's size),
     and the returned camera has a pose per frame (``static`` False) in the same gravity-aligned world frame
-    as the motion."""
+    as the motion.
+
+    ``motion_prior``: a :class:`~monocap.priors.motion.MotionPrior` for the temporal fit (its skeleton must be
+    the model's fitting skeleton)."""
     if detections.layout != "coco23":
         raise MonocapError(f"fitting needs coco23 detections, got {detections.layout}")
     if track is not None:
@@ -69,7 +73,11 @@ def fit_detections(
             )
         K = track.K
     cameras = None if track is None else (track.rotation, track.translation)
-    result = fit_sequence(detections.keypoints, K, model, prior, config, detections.keypoints3d, cameras)
+    if motion_prior is not None and motion_prior.skeleton.joint_names != tuple(model.joint_names):
+        raise MonocapError(f"the motion prior is for another skeleton than body model {model.name}'s")
+    result = fit_sequence(
+        detections.keypoints, K, model, prior, config, detections.keypoints3d, cameras, motion_prior, detections.fps
+    )
     with torch.no_grad():
         out = model(
             torch.as_tensor(result.pose, dtype=model.dtype),

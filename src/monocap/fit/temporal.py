@@ -12,6 +12,10 @@ holds them still. When the detector gives 3D keypoints (MediaPipe's world landma
 lambda_depth * the limb bones' disagreement with them about which way, and how steeply, each bone points
 along the camera's axis (``bone_depth``), and the lifting weighs the same cue. The shape is shared by the
 whole clip (the limit of the paper's shape-consistency term).
+With a learned motion prior (``monocap.priors.motion``, temporal mode), its energy joins from the second
+stage: the distance of the motion's features from their denoised version, the denoiser run once at the start
+of each stage with the joints the 2D keypoints see, so that an occluded span is pulled towards what the prior
+fills in.
 The metric terms (smoothness, friction, contacts, balance) are measured in units of the body's size
 (``body_size``): in metres they would favour a smaller body nearer the camera, which moves less in metres
 and looks the same, and the fit would shrink the body the longer it runs.
@@ -35,6 +39,7 @@ Solver: L-BFGS (strong Wolfe line search) over all parameters of a window at onc
 mesh-free fast path.
 """
 
+import logging
 import time
 from dataclasses import dataclass, field, replace
 
@@ -65,6 +70,8 @@ from monocap.geometry import slerp_rotvecs
 from monocap.layout import COCO23_NAMES, SOLE_NAMES
 from monocap.priors.gmm import GMMPrior
 from monocap.validate import check_shape
+
+log = logging.getLogger(__name__)
 
 
 class FitError(MonocapError):
@@ -144,6 +151,10 @@ class FitConfig:
     stage_iterations: int = 30
     window: int = 300
     overlap: int = 30
+    #: The learned motion prior's energy (``monocap.priors.motion``: the distance of the motion's features from
+    #: their denoised version, recomputed at the start of each stage with the joints seen, so that occluded
+    #: spans are pulled towards what the prior fills in), per stage; temporal mode, when a prior is given.
+    motion_prior: tuple[float, ...] = (0.0, 1.0e4, 1.0e4, 1.0e4)
     #: Show a progress bar over the frames fitted (with the time left), when the output is a terminal.
     progress: bool = True
 
@@ -386,6 +397,7 @@ def _fit_window(
     log_scale: float = 0.0,
     fit_scale: bool = False,
     stages: int = 4,
+    motion_prior=None,
 ):
     """One window's staged fit. ``fit_shape`` False holds the shape at ``init_shape`` (a long clip's later
     windows keep the shape the first one fitted).
@@ -434,6 +446,9 @@ def _fit_window(
         cam_r = torch.as_tensor(cameras[0], dtype=dtype)
         cam_t = torch.as_tensor(cameras[1], dtype=dtype)
     scale_log = torch.tensor(float(log_scale), dtype=dtype)
+    use_motion = motion_prior is not None and config.temporal and t >= 2
+    seen_joints = joint_conf > config.confidence_threshold  # (T, J): what the motion prior takes as observed
+    motion_target: list[torch.Tensor] = []
 
     def unit(joints):
         """Metres -> units of the body's size, as a factor: a smaller body moves less in metres, and measuring
@@ -471,6 +486,9 @@ def _fit_window(
                 if cued:
                     depth = bone_depth(kp_cam, cue_t, bones, cue_w, config.depth_cue_sigma)
                     terms["depth_cue"] = config.depth_cue * depth.mean()
+                if motion_target and config.motion_prior[stage] > 0:
+                    energy = motion_prior.energy(pose, root, target=motion_target[0])
+                    terms["motion_prior"] = config.motion_prior[stage] * energy
                 if config.temporal:
                     u = unit(out.joints)
                     rel = (out.joints - out.joints[:, :1]) * u
@@ -501,6 +519,11 @@ def _fit_window(
                 e.backward()
             return e
 
+        motion_target.clear()
+        if use_motion and stage is not None and config.motion_prior[stage] > 0:
+            with torch.no_grad():
+                pose_now, _, _, root_now = forward()
+            motion_target.append(motion_prior.reference(pose_now, root_now, seen_joints))
         _lbfgs(params, closure, iterations)
         with torch.no_grad():
             final_terms.clear()
@@ -596,6 +619,8 @@ def fit_sequence(
     config: FitConfig | None = None,
     keypoints3d: np.ndarray | None = None,
     cameras: tuple[np.ndarray, np.ndarray] | None = None,
+    motion_prior=None,
+    fps: float | None = None,
 ) -> FitResult:
     """Fit ``model`` to (T, 23, 3) ``coco23`` keypoints (pixels + confidence) seen by a camera with intrinsics K;
     ``keypoints3d``: (T, 23, 3) the detector's 3D keypoints, NaN where none (a depth cue, ``FitConfig``).
@@ -603,8 +628,15 @@ def fit_sequence(
     ``cameras``: a moving camera's tracked world-to-camera poses, (R (T, 3, 3), t (T, 3)) with ``t`` up to
     scale: the fit is then in their world frame, and the scale of their path is fitted with the motion
     (temporal mode; the per-frame mode keeps its start): :mod:`monocap.fit.scale`, from the feet of the
-    initialization, then of each stage's fit."""
+    initialization, then of each stage's fit.
+
+    ``motion_prior``: a :class:`~monocap.priors.motion.MotionPrior` whose energy joins the temporal fit
+    (``FitConfig.motion_prior``); it needs the clip's frame rate ``fps`` to be the prior's (30 frames/s), and
+    is left out, with a warning, when it is not."""
     config = config or FitConfig()
+    if motion_prior is not None and (fps is None or abs(fps / motion_prior.fps - 1) > 0.01):
+        log.warning("motion prior left out: it runs at %g frames/s, the clip has %s", motion_prior.fps, fps)
+        motion_prior = None
     start = time.perf_counter()
     t = len(keypoints)
     if keypoints3d is not None:
@@ -687,6 +719,7 @@ def fit_sequence(
             cameras=None if cameras is None else (cameras[0][begin:end], cameras[1][begin:end]),
             log_scale=log_scale,
             fit_scale=begin == 0,  # and one scale for the camera's path
+            motion_prior=motion_prior,
         )
         p[:ov], tr[:ov] = crossfade(pose[begin : begin + ov], transl[begin : begin + ov], p[:ov], tr[:ov])
         pose[begin:end], shape[begin:end], transl[begin:end] = p, s, tr

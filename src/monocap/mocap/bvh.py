@@ -186,8 +186,8 @@ def read_bvh(path: str | Path) -> BvhClip:
     )
 
 
-def write_bvh(path: str | Path, clip: BvhClip) -> Path:
-    """Write ``clip`` as a BVH file (tabs, 6 decimals)."""
+def write_bvh(path: str | Path, clip: BvhClip, decimals: int = 6) -> Path:
+    """Write ``clip`` as a BVH file (tabs, ``decimals`` decimals; xz-compressed when the name ends in ``.xz``)."""
     path = Path(path)
     children: dict[int, list[int]] = {}
     for j, p in enumerate(clip.parents):
@@ -198,7 +198,7 @@ def write_bvh(path: str | Path, clip: BvhClip) -> Path:
     out = ["HIERARCHY"]
 
     def fmt(v) -> str:
-        return " ".join(f"{x:.6f}" for x in v)
+        return " ".join(f"{x:.{decimals}f}" for x in v)
 
     def emit(j: int, depth: int) -> None:
         pad = "\t" * depth
@@ -226,8 +226,45 @@ def write_bvh(path: str | Path, clip: BvhClip) -> Path:
     columns = np.concatenate([np.arange(starts[j], starts[j + 1]) for j in order]).astype(int)
     out += ["MOTION", f"Frames: {clip.num_frames}", f"Frame Time: {clip.frame_time:.7f}"]
     out += [fmt(row) for row in clip.motion[:, columns]]
-    path.write_text("\n".join(out) + "\n")
+    text = "\n".join(out) + "\n"
+    if path.suffix == ".xz":
+        import lzma
+
+        with lzma.open(path, "wt", preset=9) as f:
+            f.write(text)
+    else:
+        path.write_text(text)
     return path
+
+
+def prune_bvh(clip: BvhClip, keep: set[int] | list[int]) -> BvhClip:
+    """The clip with only the joints ``keep`` (indices) and their ancestors; the motion of every kept joint is
+    unchanged. A kept joint left without children gets one End Site where its first child was (so the
+    direction of the bone it starts is kept); end sites of kept joints stay."""
+    kept = set()
+    for j in keep:
+        while j >= 0 and j not in kept:
+            kept.add(int(j))
+            j = int(clip.parents[j])
+    order = sorted(kept)  # parents come before children in file order
+    new_index = {j: i for i, j in enumerate(order)}
+    ends = [(new_index[int(p)], off) for off, p in zip(clip.end_sites, clip.end_parents, strict=True) if p in kept]
+    for j in order:
+        children = [k for k in range(len(clip.names)) if clip.parents[k] == j]
+        if children and not any(k in kept for k in children) and not any(p == new_index[j] for p, _ in ends):
+            ends.append((new_index[j], clip.offsets[children[0]]))
+    starts = np.cumsum([0] + [len(c) for c in clip.channels])
+    columns = np.concatenate([np.arange(starts[j], starts[j + 1]) for j in order]).astype(int)
+    return BvhClip(
+        names=tuple(clip.names[j] for j in order),
+        parents=np.array([new_index.get(int(clip.parents[j]), -1) for j in order]),
+        offsets=clip.offsets[order],
+        channels=tuple(clip.channels[j] for j in order),
+        end_sites=np.array([off for _, off in ends]).reshape(-1, 3),
+        end_parents=np.array([p for p, _ in ends], dtype=int),
+        frame_time=clip.frame_time,
+        motion=clip.motion[:, columns],
+    )
 
 
 def bvh_local_transforms(clip: BvhClip) -> tuple[np.ndarray, np.ndarray]:

@@ -113,7 +113,7 @@ def resolve_joint_map(names: tuple[str, ...]) -> dict[str, int]:
         raise RetargetError(f"no BVH joint found for {', '.join(missing)} (joints: {', '.join(names[:40])})")
     unknown = [n for i, n in enumerate(names) if i not in used]
     if unknown:
-        log.warning("BVH joints not mapped (ignored): %s", ", ".join(unknown))
+        log.info("BVH joints not mapped (ignored): %s", ", ".join(unknown))
     return found
 
 
@@ -198,21 +198,25 @@ def retarget_bvh(
     # the body model's (so a BVH of the model's own skeleton maps with the identity).
     c = _fit_rotation([left, up], [model_left, model_up])
 
+    leg_length = sum(np.linalg.norm(p[b] - p[a]) for a, b in (("left_hip", "left_knee"), ("left_knee", "left_ankle")))
+
     def child_direction_bvh(joint: str) -> np.ndarray | None:
         """Rest direction (canonical axes) of the bone starting at the BVH joint of ``joint``."""
         k = jmap[joint]
         kids = [i for i, par in enumerate(clip.parents) if par == k]
         mapped_kids = [jmap[n] for n in names if n in jmap and jmap[n] in kids and n != joint]
+        eyes = eye_joints(clip, k) if joint == "head" else []
         if mapped_kids:
             v = rest_pos[mapped_kids[0]] - rest_pos[k]
-        elif kids:
-            v = rest_pos[kids[0]] - rest_pos[k]
+        elif eyes:  # toward the eyes, as the body model's head (Character Creator's first child is at the head)
+            v = rest_pos[eyes].mean(axis=0) - rest_pos[k]
         else:
-            e = np.nonzero(clip.end_parents == k)[0]
-            if len(e) == 0:
+            tips = [rest_pos[i] for i in kids] + [rest_ends[e] for e in np.nonzero(clip.end_parents == k)[0]]
+            if not tips:
                 return None
-            v = rest_ends[e[0]] - rest_pos[k]
-        return c @ v if np.linalg.norm(v) > 1e-9 else None
+            v = max((t - rest_pos[k] for t in tips), key=np.linalg.norm)  # the longest bone: a zero-length
+            # child (a helper bone at the joint) has no direction
+        return c @ v if np.linalg.norm(v) > 1e-6 * leg_length else None
 
     def child_direction_model(joint: str) -> np.ndarray | None:
         j = jidx[joint]
@@ -258,7 +262,7 @@ def retarget_bvh(
         local[:, j] = np.swapaxes(world[:, parents[j]], -1, -2) @ world[:, j]
 
     if scale is None:
-        bvh_leg = sum(np.linalg.norm(p[b] - p[a]) for a, b in (("left_hip", "left_knee"), ("left_knee", "left_ankle")))
+        bvh_leg = leg_length
         model_leg = sum(
             np.linalg.norm(rest_j[jidx[b]] - rest_j[jidx[a]])
             for a, b in (("left_hip", "left_knee"), ("left_knee", "left_ankle"))
@@ -271,6 +275,17 @@ def retarget_bvh(
     pose, translation = resample(rotvecs, root, clip.fps, fps)
     translation = ground(model, shape, pose, translation)
     return RetargetedMotion(pose=pose, translation=translation, fps=fps, name=name)
+
+
+def eye_joints(clip: BvhClip, head: int) -> list[int]:
+    """The joints below ``head`` named as an eye (``LeftEye``, ``CC_Base_R_Eye``, ...; not an eyelid or brow)."""
+    below, found = {head}, []
+    for i, par in enumerate(clip.parents):  # parents come before children
+        if par in below:
+            below.add(i)
+            if re.fullmatch(r"(left|right|l|r)?eye", _norm(clip.names[i])):
+                found.append(i)
+    return found
 
 
 def _bend_degrees(pos: np.ndarray, jmap: dict[str, int], a: str, b: str, c: str) -> np.ndarray:

@@ -31,12 +31,14 @@ def score_dir() -> Path:
 
 @dataclass(frozen=True)
 class MocapSplit:
-    """Clip names (BVH file stems): ``train`` may train priors, ``score`` only evaluates; ``notes``: what a
-    reader of a clip's figures should know (a score clip close to a train clip, say), by clip name."""
+    """Clip names (BVH file stems): ``train`` may train priors, ``score`` only evaluates, ``excluded`` neither
+    (clip -> why: another conversion of a train clip, say); ``notes``: what a reader of a clip's figures should
+    know (a score clip close to a train clip, say), by clip name."""
 
     train: tuple[str, ...]
     score: tuple[str, ...]
     notes: dict[str, str] = field(default_factory=dict)
+    excluded: dict[str, str] = field(default_factory=dict)
 
     def score_paths(self) -> list[Path]:
         """The score clips, shipped with the package."""
@@ -81,10 +83,29 @@ def load_split(path: Path | None = None) -> MocapSplit:
     path = split_file() if path is None else Path(path)
     try:
         data = json.loads(path.read_text())
-        split = MocapSplit(train=tuple(data["train"]), score=tuple(data["score"]), notes=dict(data.get("notes", {})))
-    except (OSError, json.JSONDecodeError, KeyError, TypeError) as err:
+        split = MocapSplit(
+            train=tuple(data["train"]),
+            score=tuple(data["score"]),
+            notes=dict(data.get("notes", {})),
+            excluded=dict(data.get("excluded", {})),
+        )
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
         raise FormatError(f"{path}: cannot read the mocap split: {err}") from err
-    overlap = set(split.train) & set(split.score)
-    if overlap:
-        raise FormatError(f"{path}: clips in both train and score: {sorted(overlap)}")
+    for a, b in (("train", "score"), ("train", "excluded"), ("score", "excluded")):
+        overlap = set(getattr(split, a)) & set(getattr(split, b))
+        if overlap:
+            raise FormatError(f"{path}: clips in both {a} and {b}: {sorted(overlap)}")
+    trials = {}
+    for name in split.train:
+        trials.setdefault(cmu_trial(name), name)
+    same = [(n, trials[cmu_trial(n)]) for n in split.score if cmu_trial(n) in trials]
+    if same:
+        raise FormatError(f"{path}: score clips of the same CMU trial as a train clip: {same}")
     return split
+
+
+def cmu_trial(name: str) -> tuple[int, int] | str:
+    """A clip name ``SUBJECT_TRIAL`` (``01_01``, ``001_01``: the same CMU trial in two conversions) -> (subject,
+    trial); any other name is its own key."""
+    subject, _, trial = name.partition("_")
+    return (int(subject), int(trial)) if subject.isdigit() and trial.isdigit() else name

@@ -9,7 +9,8 @@ The pose vector is the fitting skeleton's local joint rotations without the glob
 with P_k = Sigma_k^-1 and c the minimum of the constant part, so a pose at the best component's mean has
 energy 0. Training (:func:`fit_gmm`) is plain EM with k-means++ initialisation and a ridge on the
 covariances; :func:`train_pose_prior` reads the split's train clips only, adds their mirror images, and picks
-the ridge by leaving one training clip out at a time (:func:`choose_ridge`): with a few thousand poses in 63
+the ridge by leaving one CMU subject's training clips out at a time
+(:func:`choose_ridge`): with a few thousand poses in 63
 dimensions, a small ridge makes a prior that knows only its training clips (every unseen pose, the rest pose
 included, costs hundreds).
 """
@@ -143,19 +144,25 @@ def log_likelihood(x: np.ndarray, weights: np.ndarray, means: np.ndarray, cov: n
 RIDGES = (1e-3, 3e-3, 1e-2, 3e-2, 1e-1)
 
 
-def choose_ridge(clips: list[np.ndarray], k: int, seed: int = 0, ridges=RIDGES) -> tuple[float, dict]:
-    """The covariance ridge with the best held-out likelihood, leaving out each training clip in turn (train
-    clips only; the score clips never enter). clips: a list of (N_i, D) pose arrays. Returns the ridge and
-    {ridge: mean held-out log-likelihood per pose}."""
-    if len(clips) < 2:
-        raise ValueError("choosing the ridge by leaving a clip out needs at least two training clips")
+def choose_ridge(
+    clips: list[np.ndarray], k: int, seed: int = 0, ridges=RIDGES, groups: list | None = None
+) -> tuple[float, dict]:
+    """The covariance ridge with the best held-out likelihood, leaving out each group of training clips in turn
+    (default: each clip; train clips only, the score clips never enter). clips: a list of (N_i, D) pose arrays;
+    groups: a label per clip (the CMU subject, say: clips of one subject are held out together). Returns the
+    ridge and {ridge: mean held-out log-likelihood per pose, over the groups}."""
+    labels = list(range(len(clips))) if groups is None else list(groups)
+    folds = sorted(set(labels), key=str)
+    if len(folds) < 2:
+        raise ValueError("choosing the ridge by leaving clips out needs at least two groups of training clips")
     scores = {}
     for ridge in ridges:
         held = []
-        for i, clip in enumerate(clips):
-            rest = np.concatenate([c for j, c in enumerate(clips) if j != i])
+        for fold in folds:
+            rest = np.concatenate([c for c, g in zip(clips, labels, strict=True) if g != fold])
+            out = np.concatenate([c for c, g in zip(clips, labels, strict=True) if g == fold])
             weights, means, cov = fit_gmm(rest, k=k, ridge=ridge, seed=seed)
-            held.append(log_likelihood(clip, weights, means, cov).mean())
+            held.append(log_likelihood(out, weights, means, cov).mean())
         scores[ridge] = float(np.mean(held))
     return max(scores, key=scores.get), scores
 
@@ -164,29 +171,32 @@ def train_pose_prior(
     k: int = 8, seed: int = 0, stride: int = 1, ridge: float | None = None, clips_dirs: tuple[Path, ...] = TRAIN_DIRS
 ):
     """Retarget the split's *train* clips (found in ``clips_dirs``, development data) to Anny, add each
-    pose's mirror image, and fit the mixture, with the covariance ridge chosen by :func:`choose_ridge` unless
-    given. Returns a :class:`GMMPrior`, the number of poses and the held-out scores per ridge ({} when the ridge
-    was given)."""
+    pose's mirror image, and fit the mixture, with the covariance ridge chosen by :func:`choose_ridge` (one CMU
+    subject's clips held out at a time) unless given. Returns a :class:`GMMPrior`, the number of poses and the
+    held-out scores per ridge ({} when the ridge was given)."""
     from monocap.body import load_body_model
     from monocap.mocap.bvh import read_bvh
     from monocap.mocap.retarget import retarget_bvh
-    from monocap.mocap.split import load_split
+    from monocap.mocap.split import cmu_trial, load_split
 
     split = load_split()
     paths = split.train_paths(clips_dirs)  # before the body model: a missing clip fails at once
     body = load_body_model("anny")
     names = tuple(body.joint_names[1:])
-    clips = []
+    clips, subjects = [], []
     for path in paths:
         motion = retarget_bvh(read_bvh(path), body, np.full(body.shape_dim, 0.5), fps=30.0, name=clip_name(path))
         pose = motion.pose[::stride, 1:]
         clips.append(np.concatenate([pose, mirror_body_pose(pose, names)]).reshape(2 * len(pose), -1))
+        trial = cmu_trial(clip_name(path))
+        subjects.append(trial[0] if isinstance(trial, tuple) else trial)
     scores = {}
     if ridge is None:
-        ridge, scores = choose_ridge(clips, k, seed)
+        ridge, scores = choose_ridge(clips, k, seed, groups=subjects)
     x = np.concatenate(clips)
     weights, means, cov = fit_gmm(x, k=k, seed=seed, ridge=ridge)
-    source = f"train: {', '.join(split.train)} and their mirror images; ridge {ridge:g}"
+    source = (f"train: {len(split.train)} clips of the split ({len(set(subjects))} CMU subjects) and their "
+              f"mirror images; ridge {ridge:g}")  # fmt: skip
     return GMMPrior.from_mixture(weights, means, cov, names, source), len(x), scores
 
 

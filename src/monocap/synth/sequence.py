@@ -61,6 +61,9 @@ class SequenceSpec:
     bvh_scale: float | None = None  # metres per BVH unit for the root path; None: from the leg length
     save_png: bool = False  # also write frames/000000.png ...
     distance_scale: float = 1.0  # camera distance multiplier (> 1: a distant, small person)
+    #: A BVH motion's span put on the ground by itself (its lowest foot on the floor), not the whole clip: a
+    #: span where the person sits on something that is not rendered.
+    reground: bool = False
 
 
 def _person_mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> Mesh:
@@ -94,6 +97,10 @@ def motion_for(spec: SequenceSpec, body: AnnyBody, shape: np.ndarray, rng: np.ra
         pose = motion.pose[first : first + spec.frames]
         translation = motion.translation[first : first + spec.frames].copy()
         translation[:, [0, 2]] -= translation[:, [0, 2]].mean(axis=0)
+        if spec.reground:
+            from monocap.mocap.retarget import ground
+
+            translation = ground(body, shape, pose, translation)
         return pose, translation
     raise ValueError(f"unknown motion source {spec.motion!r}")
 

@@ -1,7 +1,9 @@
 """The built-in synthetic suites, deterministic by seed.
 
 ``smoke``: 2 tiny sequences (320x240, 30 frames) exercising both camera paths and an occluder, for tests.
-``static``, ``moving``, ``occlusion``: 6 sequences each, 150 frames at 640x480, 30 fps.
+``static``, ``moving``, ``occlusion``: 6 sequences each, 150 frames at 640x480, 30 fps; the static suite has 4
+more (sitting, deep crouches, dance: 150 frames; a run: 43 frames) and the occlusion suite 3 more, from the
+hard-pose score clips (``HARD_POSE_GROUP``).
 ``distant``: 4 sequences with the camera 2.5 times farther (people 80-120 pixels tall), for small-person tests.
 BVH motions come only from the ``score`` clips of the written split (``monocap/data/mocap/split.json``, shipped
 with the package); the rest are procedural.
@@ -23,19 +25,28 @@ def _seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
 
 
+#: Sequences added to the static and occlusion suites from the score clips of hard poses (sitting, deep
+#: crouches, dance, a run); figures are reported for them apart from the suites' first six (``suite_groups``).
+HARD_POSE_GROUP = "hard_poses"
+
+
 def suite_specs(name: str, seed: int = 0) -> list[SequenceSpec]:
     """The sequence specs of a suite."""
     split = load_split()
-    clips = split.score_paths()
-    bvh = [f"bvh:{clips[i % len(clips)]}@{start}" for i, start in enumerate((0, 150))]
+    clips = {clip_name(p): str(p) for p in split.score_paths()}
+
+    def bvh(clip: str, start: int) -> str:
+        return f"bvh:{clips[clip]}@{start}"
+
     if name == "smoke":
         rows = [
             ("walk_static", "procedural:walk", "static", None),
-            ("mocap_shake_pillar", bvh[0].rsplit("@", 1)[0] + "@40", "shake", "pillar"),
+            ("mocap_shake_pillar", bvh("131_02", 40), "shake", "pillar"),
         ]
         return [
             SequenceSpec(n, m, c, 30, 320, 240, seed=_seed(seed, i), occluder=o) for i, (n, m, c, o) in enumerate(rows)
         ]
+    # (name, motion, camera, occluder[, frames, reground])
     if name == "static":
         rows = [
             ("walk", "procedural:walk", "static", None),
@@ -43,12 +54,16 @@ def suite_specs(name: str, seed: int = 0) -> list[SequenceSpec]:
             ("squat", "procedural:squat", "static", None),
             ("jumping_jacks", "procedural:jumping_jacks", "static", None),
             ("crouch", "procedural:crouch", "static", None),
-            ("mocap", bvh[0], "static", None),
+            ("mocap", bvh("131_02", 0), "static", None),
+            ("sit", bvh("001_08", 330), "static", None, 150, True),
+            ("bend", bvh("002_06", 0), "static", None),
+            ("dance", bvh("005_04", 150), "static", None),
+            ("run", bvh("002_03", 0), "static", None, 43),
         ]
     elif name == "moving":
         rows = [
             ("walk_shake", "procedural:walk", "shake", None),
-            ("mocap_pan", bvh[1], "pan", None),
+            ("mocap_pan", bvh("131_02", 150), "pan", None),
             ("turn_orbit", "procedural:turn", "orbit", None),
             ("walk_walkalong", "procedural:walk", "walk", None),
             ("squat_shake", "procedural:squat", "shake", None),
@@ -60,15 +75,18 @@ def suite_specs(name: str, seed: int = 0) -> list[SequenceSpec]:
             ("walk_pillar", "procedural:walk", "static", "pillar"),
             ("squat_pillar", "procedural:squat", "static", "pillar"),
             ("wave_table", "procedural:wave", "shake", "table"),
-            ("mocap_pillar", bvh[0], "static", "pillar"),
+            ("mocap_pillar", bvh("131_02", 0), "static", "pillar"),
             ("crouch_pillar", "procedural:crouch", "shake", "pillar"),
+            ("sit_table", bvh("001_08", 330), "static", "table", 150, True),
+            ("bend_pillar", bvh("002_06", 300), "static", "pillar"),
+            ("dance_pillar", bvh("005_04", 0), "shake", "pillar"),
         ]
     elif name == "distant":
         rows = [
             ("walk_far", "procedural:walk", "static", None),
             ("wave_far", "procedural:wave", "static", None),
             ("jacks_far", "procedural:jumping_jacks", "shake", None),
-            ("mocap_far", bvh[0], "static", None),
+            ("mocap_far", bvh("131_02", 0), "static", None),
         ]
         return [
             SequenceSpec(f"{i:02d}_{n}", m, c, 150, seed=_seed(seed, 100 + i), occluder=o, distance_scale=2.5)
@@ -76,9 +94,21 @@ def suite_specs(name: str, seed: int = 0) -> list[SequenceSpec]:
         ]
     else:
         raise ValueError(f"unknown suite {name!r}; choose one of {', '.join(SUITES)}")
-    return [
-        SequenceSpec(f"{i:02d}_{n}", m, c, 150, seed=_seed(seed, i), occluder=o) for i, (n, m, c, o) in enumerate(rows)
-    ]
+    specs = []
+    for i, (n, m, c, o, *rest) in enumerate(rows):
+        frames, reground = (list(rest) + [150, False][len(rest) :])[:2]
+        specs.append(SequenceSpec(f"{i:02d}_{n}", m, c, frames, seed=_seed(seed, i), occluder=o, reground=reground))
+    return specs
+
+
+def suite_groups(info: dict) -> dict[str, list[str]]:
+    """A rendered suite's sequences (``info``: its ``suite.json``) by group: ``original`` (the first six of the
+    static and occlusion suites, every sequence of the others) and ``hard_poses`` (the sequences added from the
+    hard-pose score clips)."""
+    names = list(info["sequences"])
+    if info["suite"] in ("static", "occlusion"):
+        return {"original": names[:6], HARD_POSE_GROUP: names[6:]}
+    return {"original": names}
 
 
 #: Per user-suite template: the camera kinds and occluders that the clips cycle through.
