@@ -160,7 +160,7 @@ def test_trained_pose_prior_prefers_real_poses():
 def test_trained_pose_prior_knows_the_held_out_clip(train_clips):
     """Poses the prior never saw cost tens, not hundreds: with a ridge of 1e-3 (no mirror images) the score
     clip's median energy was 152 and the rest pose's 805; trained on three clips (ridge 0.03) 35 and 71; on the
-    59 train clips (ridge 0.1) 21 and 15 (the hard-pose score clips 16-29, from 113-228)."""
+    59 train clips (ridge 0.03) 36 and 35 (the hard-pose score clips 33-60, from 113-228)."""
     from monocap.body import load_body_model
     from monocap.mocap.bvh import read_bvh
     from monocap.mocap.retarget import retarget_bvh
@@ -374,7 +374,7 @@ def test_torso_length_sets_the_robust_scale():
 
 def test_train_prior_end_to_end_reproduces_the_shipped_prior(train_clips, tmp_path, capsys):
     """`monocap train-prior` on the split's train clips (the clone's and the Character Creator clips beside
-    it: retarget, mirror, EM; with the ridge the held-out subjects chose, 0.1, to keep the test short) gives
+    it: retarget, mirror, EM with the shipped prior's ridge, 0.03, the default) gives
     the prior the package ships, to rounding; without the clips it names the missing files and writes
     nothing."""
     from conftest import CMU_CC
@@ -385,7 +385,7 @@ def test_train_prior_end_to_end_reproduces_the_shipped_prior(train_clips, tmp_pa
     assert "01_01" in capsys.readouterr().err and not (tmp_path / "none.npz").exists()
     if not CMU_CC.is_dir():
         pytest.skip("the CMU clips on Character Creator's rig are not beside the repo")
-    assert main(["train-prior", "--clips", str(train_clips), str(CMU_CC), "--ridge", "0.1", "--out", str(out)]) == 0
+    assert main(["train-prior", "--clips", str(train_clips), str(CMU_CC), "--out", str(out)]) == 0
     trained, shipped = GMMPrior.load(out), GMMPrior.load(default_prior_path("anny"))
     assert trained.source == shipped.source and trained.joint_names == shipped.joint_names
     for field in ("weights", "means", "precisions", "log_normalizers"):

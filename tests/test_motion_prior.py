@@ -261,6 +261,9 @@ def test_root_gaps_are_filled_from_the_predicted_velocities():
 
 
 def test_denoise_keeps_the_motion_type_and_checks_its_input(motion_prior, bend, anny_body):
+    from monocap import priors
+
+    assert priors.denoise is denoise  # the package's API
     out = denoise(bend, prior=motion_prior)
     assert type(out) is type(bend) and out.pose.shape == bend.pose.shape
     # a saved Motion: its world joints are recomputed from the denoised pose, the stale camera-frame ones dropped

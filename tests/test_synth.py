@@ -224,3 +224,25 @@ def test_a_suite_of_an_older_noise_version_gets_its_noisy_detections_simulated_a
     )
     assert (tmp_path / "smoke" / "walk_static" / "frames.mp4").stat().st_mtime_ns == frames  # not rendered again
     assert json.loads(summary.read_text())["noise_version"] == NOISE_VERSION
+
+
+def test_hard_pose_sequences_come_from_the_score_clips_and_sit_on_the_floor(anny_body):
+    """The suites' hard-pose sequences: the sitting span of 001_08 sits on a playground frame in the clip (feet
+    in the air, 0.5-1.3 m up); re-grounded on its own, the lowest foot touches the floor."""
+    from dataclasses import replace
+
+    from monocap.mocap.retarget import foot_heights
+    from monocap.synth.sequence import motion_for
+    from monocap.synth.suites import HARD_POSE_GROUP, suite_groups
+
+    specs = {s.name: s for s in suite_specs("static", 0)}
+    sit = specs["06_sit"]
+    assert sit.reground and "001_08" in sit.motion and specs["09_run"].frames == 43
+    shape = np.full(6, 0.5)
+    pose, path = motion_for(sit, anny_body, shape, np.random.default_rng(0))
+    assert abs(np.percentile(foot_heights(anny_body, shape, pose, path), 2)) < 0.01
+    pose, path = motion_for(replace(sit, reground=False), anny_body, shape, np.random.default_rng(0))
+    assert np.median(foot_heights(anny_body, shape, pose, path)) > 0.3
+    info = {"suite": "static", "sequences": {n: {} for n in specs}}
+    groups = suite_groups(info)
+    assert groups["original"] == list(specs)[:6] and groups[HARD_POSE_GROUP] == list(specs)[6:]

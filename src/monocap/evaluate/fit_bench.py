@@ -25,6 +25,7 @@ import torch
 
 from monocap.evaluate.keypoints2d import fast_error_share, slow_error
 from monocap.evaluate.metrics3d import hip_indices, joint_metrics
+from monocap.layout import COCO23_NAMES
 from monocap.types import Detections
 
 #: Sources whose 2D keypoints are the exact ones: no 2D error to split (``fast_error_share``).
@@ -100,7 +101,6 @@ def limb_pa_mpjpe(pred: np.ndarray, gt: np.ndarray, frames: np.ndarray | None = 
     """PA-MPJPE (mm) of (T, 23, 3) coco23 keypoints against the ground truth's, over ``LIMB_KEYPOINTS`` and the
     frames given (default: all)."""
     from monocap.evaluate.metrics3d import procrustes_align
-    from monocap.layout import COCO23_NAMES
 
     idx = [COCO23_NAMES.index(n) for n in LIMB_KEYPOINTS]
     sel = np.arange(len(pred)) if frames is None else np.nonzero(frames)[0]
@@ -137,6 +137,7 @@ def benchmark_fitting(
     on the same limb keypoints (``limb_pa_mpjpe_mm``), and the means are given over all sequences and, for
     the static and occlusion suites, over the original six and the hard-pose ones apart (``groups``)."""
     from monocap.body import load_body_model
+    from monocap.detect.mediapipe_pose import DetectionError
     from monocap.fit.temporal import FitConfig, fit_sequence
     from monocap.priors.gmm import GMMPrior, default_prior_path
     from monocap.priors.motion import load_motion_prior
@@ -151,6 +152,7 @@ def benchmark_fitting(
     hips = hip_indices(body.joint_names)
     rows: dict[str, dict] = {}
     shares: dict[str, list[float]] = {}
+    failed: dict[str, list[str]] = {}
     for name in info["sequences"]:
         seq = folder / name
         gt = np.load(seq / "gt.npz")
@@ -160,11 +162,18 @@ def benchmark_fitting(
         exact = Detections.load(seq / "detections_gt").keypoints
         K = camera_intrinsics(gt, intrinsics)
         for source in sources:
-            det = suite_detections(seq, source)
+            try:
+                det = suite_detections(seq, source)
+            except DetectionError as err:  # counted, as `monocap bench --suite` does, and left out of the means
+                failed.setdefault(source, []).append(f"{name}: {err}")
+                continue
             keypoints = det.keypoints
             cue = det.keypoints3d if depth_cue else None
-            has3d = det.keypoints3d is not None and np.isfinite(det.keypoints3d).all(axis=(1, 2)).any()
-            frames3d = np.isfinite(det.keypoints3d).all(axis=(1, 2)) if has3d else None
+            frames3d = None
+            if det.keypoints3d is not None:  # the frames with every limb keypoint in 3D (the toes may have none)
+                limbs = [COCO23_NAMES.index(n) for n in LIMB_KEYPOINTS]
+                frames3d = np.isfinite(det.keypoints3d[:, limbs]).all(axis=(1, 2))
+            has3d = frames3d is not None and frames3d.any()
             if has3d:
                 rows[f"{name}/{source}/3d"] = {
                     "limb_pa_mpjpe_mm": limb_pa_mpjpe(det.keypoints3d, gt_keypoints, frames3d)
@@ -210,6 +219,8 @@ def benchmark_fitting(
         "motion_prior": None if mprior is None else "shipped",
         "focal_error_percent": focal_errors(folder, info, intrinsics),
         "score_clip_notes": score_clip_notes(info),
+        # sequences where a detector found nobody: left out of that source's means (which are over the rest)
+        "failed": failed,
         "mean": means,
         "groups": {g: {"sequences": groups[g], **v} for g, v in by_group.items()},
         # per source, over the sequences: the share of its 2D error's energy that a 9-frame temporal filter
