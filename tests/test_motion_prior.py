@@ -343,3 +343,15 @@ def test_the_fit_uses_the_motion_prior_and_leaves_it_out_at_another_frame_rate(a
     with caplog.at_level(logging.WARNING):
         r = fit_sequence(det.keypoints, K, anny_body, prior, config, motion_prior=motion_prior, fps=60.0)
     assert "motion_prior" not in r.terms and "motion prior left out" in caplog.text
+
+
+def test_rotation_log_and_exp_match_scipy():
+    """The root filter's closed-form rotation log and exp against scipy's (the slow reference), near identity,
+    anywhere, and near a half turn."""
+    from monocap.priors.motion import _exp, _log
+
+    rots = Rotation.concatenate([Rotation.random(100, random_state=0), Rotation.from_rotvec([[1e-12, 0, 0],
+                                 [0, 3.14, 0], [0.0, 0.0, 0.0]])])  # fmt: skip
+    for r in rots:
+        np.testing.assert_allclose(_log(r.as_matrix()), r.as_rotvec(), atol=1e-9)
+        np.testing.assert_allclose(_exp(r.as_rotvec()), r.as_matrix(), atol=1e-12)

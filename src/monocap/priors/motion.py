@@ -361,10 +361,15 @@ def _exp(v: np.ndarray) -> np.ndarray:
 
 
 def _log(r: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation matrix -> (3,) rotation vector."""
-    from scipy.spatial.transform import Rotation
+    """(3, 3) rotation matrix -> (3,) rotation vector (closed form; scipy's near a half turn)."""
+    cos = (r[0, 0] + r[1, 1] + r[2, 2] - 1) / 2
+    if cos < -0.99:
+        from scipy.spatial.transform import Rotation
 
-    return Rotation.from_matrix(r).as_rotvec()
+        return Rotation.from_matrix(r).as_rotvec()
+    theta = np.arccos(min(1.0, cos))
+    vee = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2
+    return vee if theta < 1e-9 else vee * (theta / np.sin(theta))
 
 
 def _towards(a: np.ndarray, b: np.ndarray, share: float) -> np.ndarray:
