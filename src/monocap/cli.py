@@ -627,6 +627,8 @@ def run(
     prior: Path | None = None,
     camera: Literal["auto", "static", "moving"] = "auto",
     no_motion_prior: bool = False,
+    refine: bool = False,
+    depth: Path | None = None,
 ) -> None:
     """Detect, fit and export: VIDEO (a file, image folder or one image) -> OUT/ detections, motion, camera
     (records; camera_tum.txt), overlay.mp4 (the fit drawn over the video), trajectory.png (world path from the
@@ -654,9 +656,18 @@ def run(
             motion and the camera's path share one world frame; static: skip the check, fit a still camera;
             moving: skip the check, track the camera.
         no_motion_prior: Leave the learned motion prior out of the temporal fit (an ablation).
+        refine: Then refine the fit by the video's own pixels (002, `monocap refine` on OUT; static cameras).
+        depth: With --refine: a folder of depth maps for the scene (see `monocap refine --depth`).
     """
     from monocap.pipeline import BodyChoice, FitOptions, RunConfig, run_video
 
+    refine_options = None
+    if refine:
+        from monocap.refine.run import RefineOptions
+
+        refine_options = RefineOptions(depth=depth, save_vertices=save_vertices)
+    elif depth is not None:
+        raise MonocapError("--depth is used by the refinement: give --refine too")
     config = RunConfig(
         fit=FitOptions(per_frame, intrinsics, fov, save_vertices, not no_motion_prior),
         body=BodyChoice(body_model, model_path, prior),
@@ -666,6 +677,7 @@ def run(
         skip=frozenset(skip),
         gt=gt,
         camera=camera,
+        refine=refine_options,
     )
     _print_stages(run_video(video, out, config))
 
@@ -726,6 +738,91 @@ def bench_camera(
 
     report = benchmark_camera(suite, seed, synth_dir, source, intrinsics, not no_colmap, colmap_stride)
     print(write_camera_report(report, out).read_text())
+    print(f"wrote {out / 'report.json'}")
+
+
+def refine(
+    run_dir: Pos[Path],
+    out: Path | None = None,
+    depth: Path | None = None,
+    steps: int | None = None,
+    no_prior: bool = False,
+    no_merge: bool = False,
+    no_perturb: bool = False,
+    no_calibrate: bool = False,
+    no_scene: bool = False,
+    save_vertices: bool = False,
+) -> None:
+    """Refine a static-camera run by its own pixels (002): RUN_DIR (what `monocap run` wrote) -> OUT/ motion
+    (refined; the fit kept as motion_fit), background.png, scene_depth.npz, scene.ply, human.ply, refine.json,
+    refine_sheet.png, overlay.mp4 and report.html with a before/after section.
+
+    Args:
+        run_dir: The output folder of `monocap run` (video, detections with masks, motion, camera).
+        out: Output folder (default: RUN_DIR itself).
+        depth: Folder of depth maps (16-bit PNG in millimetres, or .npy/.npz in metres; one for the clip or one
+            per frame), calibrated to the motion; default: depth from the ground plane and the person's motion.
+        steps: Updates per frame (passes over the clip; default 8).
+        no_prior: Without the motion prior's guidance (L_ref).
+        no_merge: Sum the appearance and prior gradients instead of merging them by occlusion.
+        no_perturb: Plain mode estimation of the background (no semantic perturbation).
+        no_calibrate: Use --depth as it is (no polyline calibration).
+        no_scene: Without scene radiance: the body alone, scored inside the person mask.
+        save_vertices: Store the meshes (vertices_cam, faces) in motion.npz and motion_fit.npz.
+    """
+    from dataclasses import replace
+
+    from monocap.refine.optimize import RefineConfig
+    from monocap.refine.run import RefineOptions, refine_run
+
+    config = RefineConfig()
+    config = replace(config, prior=not no_prior, merge=not no_merge, calibrate=not no_calibrate, scene=not no_scene,
+                     mode=replace(config.mode, perturb=not no_perturb))  # fmt: skip
+    if steps is not None:
+        if steps < 1:
+            raise MonocapError(f"--steps must be at least 1, got {steps}")
+        config = replace(config, epochs=steps)
+    record = refine_run(run_dir, out, RefineOptions(config, depth, save_vertices))
+    where = out or run_dir
+    print(f"refined {record['frames']} frames in {record['seconds']['total']:.1f} s; IoU with the person mask "
+          f"{record['mask_iou_fit']} (fit) -> {record['mask_iou_refined']} (refined); wrote {where}")  # fmt: skip
+    for note in record["notes"]:
+        print(f"  {note}")
+
+
+def bench_refine(
+    suite: Literal["occlusion", "static", "smoke"] = "occlusion",
+    seed: int = 0,
+    synth_dir: Path = Path("out/synth"),
+    variants: tuple[str, ...] = ("full",),
+    frames: int | None = None,
+    intrinsics: Literal["guessed", "true"] = "guessed",
+    steps: int | None = None,
+    sequences: tuple[str, ...] | None = None,
+    out: Path = Path("out/bench_refine"),
+) -> None:
+    """Score the refinement (002) against the fit it starts from on a synthetic suite: IoU, OMR, MPJPE,
+    PA-MPJPE, GMPJPE, Skat, Acc, Dist per sequence and mean, and the ablations; writes OUT/report.md/.json.
+
+    Args:
+        suite: Synthetic suite (its static-camera sequences).
+        seed: Suite seed.
+        synth_dir: Where suites are (or get) rendered.
+        variants: full, no_scene, no_prior, no_merge, no_perturb, depth_calibrated, depth_uncalibrated.
+        frames: Only each sequence's first FRAMES frames (default: all).
+        intrinsics: guessed (a user's default focal length: the main figure) or true.
+        steps: Updates per frame (default 8).
+        sequences: Only these sequences (names).
+        out: Report folder.
+    """
+    from dataclasses import replace
+
+    from monocap.evaluate.refine_bench import benchmark_refine, write_refine_report
+    from monocap.refine.optimize import RefineConfig
+
+    config = RefineConfig() if steps is None else replace(RefineConfig(), epochs=steps)
+    report = benchmark_refine(suite, seed, synth_dir, variants, frames, intrinsics, config, sequences)
+    print(write_refine_report(report, out).read_text())
     print(f"wrote {out / 'report.json'}")
 
 
@@ -821,6 +918,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "fit": fit,
     "run": run,
     "track-camera": track_camera,
+    "refine": refine,
     "import-keypoints": import_keypoints,
     "export-openpose": export_openpose,
     "train-prior": train_prior,
@@ -835,6 +933,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
         "fit": bench_fit,
         "fit-speed": bench_fit_speed,
         "prior": bench_prior,
+        "refine": bench_refine,
     },
 }
 

@@ -39,3 +39,8 @@ class MissingDataError(MonocapError):
 
 class DependencyError(MonocapError):
     """A package that a feature needs is not installed; the message gives the command that installs it."""
+
+
+class RefineError(MonocapError):
+    """The refinement (002) cannot run on this input: a moving camera, no person masks, frame counts that
+    disagree."""

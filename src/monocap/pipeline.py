@@ -77,6 +77,9 @@ class RunConfig:
     ``camera_track.json``) so that the fit is in one world frame with it; ``static`` skips the check and fits
     a still camera, ``moving`` skips it and tracks. A camera that cannot be tracked (too little background)
     is fitted as still, with a warning in the notes, the report and ``camera_track.json``.
+    refine: :class:`monocap.refine.run.RefineOptions` to refine the fit by the video's pixels (002) after the
+    exports (``monocap run --refine``): the folder then holds what ``monocap refine`` writes; a moving camera
+    raises :class:`monocap.refine.optimize.RefineError` once the run's own outputs are written.
     """
 
     fit: FitOptions = field(default_factory=FitOptions)
@@ -87,6 +90,7 @@ class RunConfig:
     skip: frozenset[str] = frozenset()
     gt: Path | None = None
     camera: str = "auto"
+    refine: object | None = None
 
     def __post_init__(self) -> None:
         unknown = set(self.skip) - set(OUTPUTS)
@@ -334,4 +338,8 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
             "report",
             lambda: write_report(out / "report.html", motion, det, timings, summary, metrics, camera, track),
         )
+    if config.refine is not None:
+        from monocap.refine.run import refine_run
+
+        stage("refine", lambda: (refine_run(out, out, config.refine), out / "motion.npz")[1])
     return RunResult(written, tuple(notes))

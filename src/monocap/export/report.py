@@ -97,12 +97,43 @@ def _figures(
     return out
 
 
+def _refine_section(refine: dict, detections: Detections) -> list[str]:
+    import base64
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    before, after = np.asarray(refine["iou_fit"]), np.asarray(refine["iou_refined"])
+    t = np.arange(len(before)) / detections.fps
+    fig, ax = plt.subplots(figsize=(11, 3.4))
+    ax.plot(t, before, lw=1, color="tab:orange", label=f"fit (mean {np.nanmean(before):.3f})")
+    ax.plot(t, after, lw=1, color="tab:blue", label=f"refined (mean {np.nanmean(after):.3f})")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("IoU with the person mask")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    title = "<h3>Overlap of the body with the person mask per frame</h3>"
+    parts = ['<section id="refine"><h2>Refinement (002): before and after</h2>',
+             f'<figure class="plot">{title}{_svg(fig)}</figure>']  # fmt: skip
+    sheet = refine.get("sheet")
+    if sheet is not None and Path(sheet).is_file():
+        data = base64.b64encode(Path(sheet).read_bytes()).decode("ascii")
+        parts.append(f'<figure><h3>Fit (top, orange) and refined (bottom, blue)</h3><img alt="before and after" '
+                     f'style="max-width:100%" src="data:image/png;base64,{data}"></figure>')  # fmt: skip
+    parts.append("</section>")
+    return parts
+
+
 def write_report(out: Path, motion: Motion, detections: Detections, timings: dict[str, float],
                  summary: dict[str, str], metrics: dict[str, float] | None = None, camera=None,
-                 track=None) -> Path:  # fmt: skip
+                 track=None, refine: dict | None = None) -> Path:  # fmt: skip
     """Write the report to ``out`` (atomically). ``camera``: the fit's Camera record (a moving one's path is
     drawn beside the person's); ``track``: the camera tracking (:class:`monocap.camera.track.CameraTrack`), a
-    figure of its points and errors per frame."""
+    figure of its points and errors per frame; ``refine``: the refinement's before/after (``iou_fit``,
+    ``iou_refined`` (T,) the body's overlap with the person mask per frame, ``sheet`` the side-by-side PNG,
+    embedded)."""
     rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>" for k, v in summary.items())
     parts = [
         "<!DOCTYPE html>",
@@ -115,6 +146,8 @@ def write_report(out: Path, motion: Motion, detections: Detections, timings: dic
     ]
     for title, svg in _figures(motion, detections, timings, camera, track):
         parts.append(f'<figure class="plot"><h2>{html.escape(title)}</h2>{svg}</figure>')
+    if refine is not None:
+        parts.extend(_refine_section(refine, detections))
     if metrics:
         mrows = "".join(f"<tr><th>{html.escape(k)}</th><td>{v:.4g}</td></tr>" for k, v in metrics.items())
         parts.append(f'<h2>Metrics against ground truth</h2><table id="metrics">{mrows}</table>')

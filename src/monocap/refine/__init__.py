@@ -1,0 +1,1 @@
+"""002 refinement: appearance as evidence for a static camera (see :mod:`monocap.refine.optimize`)."""
