@@ -289,11 +289,24 @@ def test_refine_motion_rejects_a_moving_camera_and_missing_masks(anny_body):
 
 @pytest.fixture(scope="module")
 def smoke_run(smoke, tmp_path_factory):
+    """`monocap run --refine` (one pass) on the smoke suite's still-camera walk."""
     from monocap.pipeline import RunConfig, run_video
+    from monocap.refine.optimize import RefineConfig
+    from monocap.refine.run import RefineOptions
 
     out = tmp_path_factory.mktemp("run")
-    run_video(smoke[0] / "walk_static" / "frames.mp4", out, RunConfig(camera="static", skip=frozenset({"overlay"})))
+    refine = RefineOptions(RefineConfig(epochs=1), overlay=False)
+    config = RunConfig(camera="static", skip=frozenset({"overlay"}), refine=refine)
+    result = run_video(smoke[0] / "walk_static" / "frames.mp4", out, config)
+    assert "refine" in result.stages and (out / "motion_fit.npz").is_file() and (out / "refine.json").is_file()
     return out
+
+
+def test_run_depth_without_refine_is_an_error(tmp_path, capsys):
+    from monocap.cli import main
+
+    assert main(["run", str(tmp_path / "x.mp4"), "--depth", str(tmp_path)]) == 1
+    assert "--refine" in capsys.readouterr().err
 
 
 def test_refine_command_writes_every_output(smoke_run, anny_body, tmp_path, capsys):
@@ -355,4 +368,4 @@ def test_bench_refine_end_to_end_on_the_smoke_suite(smoke):
         assert 0 < walk[name]["mask_iou"] <= 1 and walk[name]["mpjpe_mm"] > 0
     assert walk["background_psnr_db"]["perturbed"] > 15
     assert walk["depth_calibrated"]["depth_source"] == "given, calibrated"
-    assert report["mean"]["sequences"] == 1
+    assert report["mean"]["sequences"] == 1 and report["mean"]["not_applicable"] == 1 and report["mean"]["failed"] == 0

@@ -853,7 +853,8 @@ def demo(
     result = run_video(video, out)
     print(f"monocap demo on {video}: {time.perf_counter() - t0:.1f} s")
     _print_stages(result)
-    print("  not built yet: appearance refinement (002) and online scene reconstruction (001)")
+    print("  also: `monocap refine OUT` refines a still camera's fit by the video's pixels (002); "
+          "not built yet: online scene reconstruction (001)")  # fmt: skip
 
 
 def train_prior(

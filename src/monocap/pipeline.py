@@ -214,6 +214,10 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
 
     config = config or RunConfig()
     require_mediapipe()
+    if config.refine is not None and config.refine.depth is not None and not Path(config.refine.depth).is_dir():
+        from monocap.errors import FormatError
+
+        raise FormatError(f"{config.refine.depth}: depth folder not found")
     model, prior = config.body.load()
     v = open_video(video, fps=config.fps)  # a missing or unreadable video fails here, before anything is written
     written: dict[str, StageResult] = {}

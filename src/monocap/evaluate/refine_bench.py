@@ -122,7 +122,11 @@ def benchmark_refine(
         if info["spec"]["camera"] != "static":
             row["skipped"] = f"camera {info['spec']['camera']}: 002 needs a still camera"
             continue
-        det = suite_detections(seq, "mediapipe")
+        try:
+            det = suite_detections(seq, "mediapipe")
+        except MonocapError as err:  # a failure counts: the row says so and the means say how many were done
+            row["failed"] = f"detect: {err}"
+            continue
         n = det.num_frames if frames is None else min(frames, det.num_frames)
         det = replace(det, keypoints=det.keypoints[:n], frame_indices=det.frame_indices[:n], masks=det.masks[:n],
                       keypoints3d=None if det.keypoints3d is None else det.keypoints3d[:n])  # fmt: skip
@@ -185,6 +189,8 @@ def _means(rows: dict, names: list[str]) -> dict:
         out[name] = {k: round(float(np.mean([r[name][k] for r in done if k in r[name]])), 4) for k in METRICS
                      if any(k in r[name] for r in done)}  # fmt: skip
     out["sequences"] = len(done)
+    out["failed"] = sum("failed" in r for r in rows.values())
+    out["not_applicable"] = sum("skipped" in r for r in rows.values())
     return out
 
 
@@ -196,8 +202,9 @@ def write_refine_report(report: dict, out: Path) -> Path:
     lines = [f"# bench refine: suite {report['suite']} (seed {report['seed']}), {report['mean']['sequences']} "
              f"sequences, frames {report['frames'] or 'all'}, intrinsics {report['intrinsics']}", "",
              "| variant | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]  # fmt: skip
+    lines[0] += f"; failed {report['mean']['failed']}, not applicable (camera moves) {report['mean']['not_applicable']}"
     for name, row in report["mean"].items():
-        if name == "sequences":
+        if not isinstance(row, dict):
             continue
         lines.append(f"| {name} | " + " | ".join(str(row.get(k, "")) for k in cols) + " |")
     path = out / "report.md"
