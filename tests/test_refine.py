@@ -369,3 +369,14 @@ def test_bench_refine_end_to_end_on_the_smoke_suite(smoke):
     assert walk["background_psnr_db"]["perturbed"] > 15
     assert walk["depth_calibrated"]["depth_source"] == "given, calibrated"
     assert report["mean"]["sequences"] == 1 and report["mean"]["not_applicable"] == 1 and report["mean"]["failed"] == 0
+
+
+def test_bench_refine_from_the_truth_scores_the_truth_as_perfect(smoke):
+    from monocap.evaluate.refine_bench import benchmark_refine
+    from monocap.refine.optimize import RefineConfig
+
+    report = benchmark_refine("smoke", 0, smoke[0].parent, ("full",), frames=8, intrinsics="true",
+                              config=RefineConfig(epochs=1), sequences=("walk_static",), start="truth")  # fmt: skip
+    truth = report["sequences"]["walk_static"]["fit"]
+    assert truth["mask_iou"] > 0.97 and truth["mpjpe_mm"] < 1e-3 and truth["gmpjpe_mm"] < 1e-3
+    assert report["sequences"]["walk_static"]["full"]["mask_iou"] > 0.8

@@ -799,6 +799,7 @@ def bench_refine(
     intrinsics: Literal["guessed", "true"] = "guessed",
     steps: int | None = None,
     sequences: tuple[str, ...] | None = None,
+    start: Literal["fit", "truth"] = "fit",
     out: Path = Path("out/bench_refine"),
 ) -> None:
     """Score the refinement (002) against the fit it starts from on a synthetic suite: IoU, OMR, MPJPE,
@@ -813,6 +814,8 @@ def bench_refine(
         intrinsics: guessed (a user's default focal length: the main figure) or true.
         steps: Updates per frame (default 8).
         sequences: Only these sequences (names).
+        start: fit (the temporal fit, the benchmark) or truth (a diagnostic: start from the true motion in the
+            true camera, to see how far the method's objective pulls a correct motion).
         out: Report folder.
     """
     from dataclasses import replace
@@ -821,7 +824,7 @@ def bench_refine(
     from monocap.refine.optimize import RefineConfig
 
     config = RefineConfig() if steps is None else replace(RefineConfig(), epochs=steps)
-    report = benchmark_refine(suite, seed, synth_dir, variants, frames, intrinsics, config, sequences)
+    report = benchmark_refine(suite, seed, synth_dir, variants, frames, intrinsics, config, sequences, start)
     print(write_refine_report(report, out).read_text())
     print(f"wrote {out / 'report.json'}")
 

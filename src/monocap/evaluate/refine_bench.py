@@ -70,6 +70,28 @@ def gmpjpe_mm(motion, gt_folder: Path) -> float:
     return float(np.linalg.norm(pred - ref, axis=-1).mean() * 1000)
 
 
+def true_motion(model, gt, frames: int):
+    """(Motion, Camera) of a sequence's ground truth (``gt.npz`` arrays), its first ``frames`` frames."""
+    import torch
+
+    from monocap.layout import COCO23_NAMES
+    from monocap.types import Camera, Motion
+
+    pose, trans = gt["pose"][:frames], gt["translation"][:frames]
+    shape = np.tile(np.atleast_2d(gt["shape"])[:1], (frames, 1))
+    with torch.no_grad():
+        out = model(torch.as_tensor(pose, dtype=model.dtype), torch.as_tensor(shape[:1], dtype=model.dtype),
+                    torch.as_tensor(trans, dtype=model.dtype))  # fmt: skip
+    names = tuple(COCO23_NAMES) + tuple(f"{n}_joint" for n in model.joint_names)
+    world = np.concatenate([out.keypoints.double().numpy(), out.joints.double().numpy()], axis=1)
+    w2c = gt["world_to_cam"][:frames]
+    camera = Camera(gt["K"], w2c[:, :3, :3], w2c[:, :3, 3], tuple(int(v) for v in gt["image_size"]), True)
+    joints_cam = world @ w2c[0, :3, :3].T + w2c[0, :3, 3]
+    motion = Motion(model.name, float(gt["fps"]), np.arange(frames), pose, shape, trans, names, world, joints_cam,
+                    gt["K"])  # fmt: skip
+    return motion, camera
+
+
 def _score(motion, gt_folder: Path) -> dict:
     m = evaluate_motion(motion, gt_folder)
     m["gmpjpe_mm"] = gmpjpe_mm(motion, gt_folder)
@@ -85,8 +107,11 @@ def benchmark_refine(
     intrinsics: str = "guessed",
     config=None,
     sequences: tuple[str, ...] | None = None,
+    start: str = "fit",
 ) -> dict:
-    """Run the benchmark (module docstring); ``frames``: only each sequence's first frames (None: all)."""
+    """Run the benchmark (module docstring); ``frames``: only each sequence's first frames (None: all).
+    ``start="truth"``: a diagnostic, the refinement started from the true motion in the true camera (the row
+    named ``fit`` is then the truth itself): how far the method's own objective pulls a correct motion."""
     from monocap.body import load_body_model
     from monocap.errors import MonocapError
     from monocap.fit.pipeline import fit_detections
@@ -110,7 +135,9 @@ def benchmark_refine(
     motion_prior = shipped_motion_prior(model)
     from monocap.refine.run import SETTINGS
 
-    report: dict = {"suite": suite, "seed": seed, "frames": frames, "intrinsics": intrinsics,
+    if start not in ("fit", "truth"):
+        raise MonocapError(f"start must be fit or truth, got {start!r}")
+    report: dict = {"suite": suite, "seed": seed, "frames": frames, "intrinsics": intrinsics, "start": start,
                     "variants": list(variants), "settings": {k: getattr(base, k) for k in SETTINGS},
                     "sequences": {}}  # fmt: skip
     for seq in sorted(p for p in root.iterdir() if (p / "sequence.json").is_file()):
@@ -135,13 +162,16 @@ def benchmark_refine(
         with tempfile.TemporaryDirectory() as tmp:
             gt_folder = _truncated_gt(seq, n, Path(tmp))
             t0 = time.perf_counter()
-            try:
-                motion, camera = fit_detections(det, K, model, prior, None, True, None, motion_prior)
-            except MonocapError as err:
-                row["failed"] = f"fit: {err}"
-                continue
+            if start == "truth":
+                motion, camera = true_motion(model, gt_arrays, n)
+            else:
+                try:
+                    motion, camera = fit_detections(det, K, model, prior, None, True, None, motion_prior)
+                except MonocapError as err:
+                    row["failed"] = f"fit: {err}"
+                    continue
             row["fit_seconds"] = round(time.perf_counter() - t0, 2)
-            row["fit"] = _score(motion, gt_folder)
+            row["fit"] = _score(motion_with(motion, model, motion.pose, motion.translation, camera, True), gt_folder)
             video = open_video(seq / "frames.mp4")
             clip = np.stack([f for _, f in zip(range(n), iter_frames(video), strict=False)])
             true_bg = np.load(seq / "background.npz")
