@@ -380,3 +380,26 @@ def test_bench_refine_from_the_truth_scores_the_truth_as_perfect(smoke):
     truth = report["sequences"]["walk_static"]["fit"]
     assert truth["mask_iou"] > 0.97 and truth["mpjpe_mm"] < 1e-3 and truth["gmpjpe_mm"] < 1e-3
     assert report["sequences"]["walk_static"]["full"]["mask_iou"] > 0.8
+
+
+def test_geometric_depth_puts_the_scene_behind_the_seen_body_and_an_occluder_in_front():
+    from monocap.refine.depth import geometric_depth
+
+    K = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
+    sp, cp = math.sin(math.radians(5)), math.cos(math.radians(5))
+    rot = np.array([[1, 0, 0], [0, -cp, -sp], [0, -sp, cp]])
+    w2c = np.eye(4)
+    w2c[:3, :3] = rot
+    w2c[:3, 3] = -rot @ np.array([0.0, 1.5, 0.0])
+    t = 6
+    body = np.full((t, 48, 64), np.inf)
+    body[:, 10:40, 20:40] = 5.0  # the fitted body, 5 m away
+    masks = np.zeros((t, 48, 64), dtype=bool)
+    masks[:, 10:40, 20:30] = True  # its left half seen; the right half hidden in every frame: an occluder
+    depth, summary = geometric_depth(K, w2c, body, masks)
+    assert depth.shape == (48, 64) and np.isfinite(depth).all()
+    assert (depth[15:35, 22:27] >= 5.0 + 0.25 - 1e-6).all()  # behind the seen body
+    assert (depth[15:35, 33:38] <= 5.0 - 0.25 + 1e-6).all()  # the occluder in front
+    floor = floor_depth(K, w2c, 64, 48)
+    assert np.allclose(depth[-1], np.minimum(floor[-1], summary["wall_depth_m"]))
+    assert summary["occluder_share"] > 0 and summary["wall_depth_m"] == pytest.approx(7.0)

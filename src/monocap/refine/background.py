@@ -9,10 +9,10 @@ A person who stands still for most of the clip would be the mode where they stan
 before the histogram, the pixels inside the (dilated) person masks are replaced by uniform random colours, so
 the person's votes spread over all ``bins**3`` bins while the scene, seen in the remaining frames, keeps its
 own; the scene wins wherever it is seen in more frames than the noise puts into any single bin (a few
-frames). The winning bin's colour is the mean of its unperturbed samples where it has any (so a bin the
-scene won does not take the noise's colours in). Where the person covers a pixel in every frame, nothing
-shows the scene; those pixels are reported (``never_seen``) and filled from the nearest seen ones (OpenCV's
-Telea inpainting).
+frames). The winning bin's colour is the mean of its unperturbed samples (a uniformly random colour lands in
+a uniformly random bin, so the noise is drawn as bins directly). Where the winning bin holds no unperturbed
+sample (the person covers the pixel in every frame, or nearly), nothing shows the scene; those pixels are
+reported (``never_seen``) and filled from the nearest seen ones (OpenCV's Telea inpainting).
 """
 
 from dataclasses import dataclass
@@ -30,16 +30,16 @@ class ModeConfig:
     dilated by this fraction of the image's longer side before perturbing. seed: the noise's seed."""
 
     bins: int = 8
-    max_frames: int = 240
+    max_frames: int = 150
     perturb: bool = True
     dilate_frac: float = 0.01
     seed: int = 0
 
 
 @numba.njit(cache=True, parallel=True)
-def _mode(frames, keys, clean, out, votes):
-    """Per pixel: the most frequent key over time (ties: the smallest key), and the mean colour of its frames
-    (of its unperturbed ones, ``clean``, where it has any: the noise's colours are not the scene's)."""
+def _mode(frames, keys, clean, out, votes, found):
+    """Per pixel: the most frequent key over time (ties: the smallest key), and the mean colour of the frames
+    in it that are not perturbed (``clean``); ``found`` False where the winning bin holds no such frame."""
     t_len, h, w = keys.shape
     for y in numba.prange(h):
         buf = np.empty(t_len, dtype=keys.dtype)
@@ -56,12 +56,11 @@ def _mode(frames, keys, clean, out, votes):
             for t in range(t_len):
                 if keys[t, y, x] == best and clean[t, y, x]:
                     n_clean += 1
-            for t in range(t_len):
-                if keys[t, y, x] == best and (clean[t, y, x] or n_clean == 0):
                     acc0 += frames[t, y, x, 0]
                     acc1 += frames[t, y, x, 1]
                     acc2 += frames[t, y, x, 2]
-            n_used = n_clean if n_clean > 0 else best_n
+            found[y, x] = n_clean > 0
+            n_used = max(n_clean, 1)
             out[y, x, 0] = acc0 / n_used
             out[y, x, 1] = acc1 / n_used
             out[y, x, 2] = acc2 / n_used
@@ -108,27 +107,30 @@ def scene_mode(frames: np.ndarray, masks: np.ndarray | None, config: ModeConfig 
     if masks is not None and masks.shape != frames.shape[:3]:
         raise ShapeError(f"masks: expected {frames.shape[:3]}, got {masks.shape}")
     keep = frame_subset(len(frames), config.max_frames)
-    frames = frames[keep]
-    masks = None if masks is None else masks[keep]
+    if len(keep) < len(frames):
+        frames = frames[keep]
+        masks = None if masks is None else masks[keep]
     t_len, h, w = frames.shape[:3]
-    never = np.zeros((h, w), dtype=bool)
-    work = frames
     clean = np.ones((t_len, h, w), dtype=np.bool_)
     if config.perturb:
         if masks is None:
             raise ValueRangeError("semantic perturbation needs the person masks (detections with masks)")
-        dilated = dilate_masks(masks, round(config.dilate_frac * max(h, w)))
-        rng = np.random.default_rng(config.seed)
-        work = frames.copy()
-        noise = rng.integers(0, 256, size=(int(dilated.sum()), 3), dtype=np.uint8)
-        work[dilated] = noise
-        clean = ~dilated
-        never = dilated.all(axis=0)
-    q = (work.astype(np.int32) * config.bins) >> 8
-    keys = ((q[..., 0] * config.bins + q[..., 1]) * config.bins + q[..., 2]).astype(np.int32)
+        clean = ~dilate_masks(masks, round(config.dilate_frac * max(h, w)))
+    rng = np.random.default_rng(config.seed)
+    n_bins = config.bins**3
+    keys = np.empty((t_len, h, w), dtype=np.uint16 if n_bins <= 65536 else np.uint32)
+    for t in range(t_len):  # one frame at a time: no clip-sized integer copies
+        q = (frames[t].astype(np.int32) * config.bins) >> 8
+        key = (q[..., 0] * config.bins + q[..., 1]) * config.bins + q[..., 2]
+        noisy = ~clean[t]
+        # a uniformly random colour falls in a uniformly random bin: the perturbation's votes, drawn directly
+        key[noisy] = rng.integers(0, n_bins, size=int(noisy.sum()))
+        keys[t] = key
     out = np.empty((h, w, 3), dtype=np.float64)
     votes = np.empty((h, w), dtype=np.int64)
-    _mode(work, keys, clean, out, votes)
+    found = np.empty((h, w), dtype=np.bool_)
+    _mode(frames, keys, clean, out, votes, found)
+    never = ~found
     image = np.clip(np.rint(out), 0, 255).astype(np.uint8)
     if never.any() and not never.all():
         import cv2

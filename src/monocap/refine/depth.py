@@ -130,6 +130,58 @@ def _erode(mask: np.ndarray, radius: int) -> np.ndarray:
     return cv2.erode(mask.astype(np.uint8), kernel) > 0
 
 
+class DepthEvidence:
+    """What the fitted body says about the scene's depth (the module docstring), gathered frame by frame so
+    that a clip's rendered bodies are never held together: :meth:`add` each frame, then :meth:`depth`."""
+
+    def __init__(self, height: int, width: int, config: GeometricDepthConfig | None = None):
+        self.config = config or GeometricDepthConfig()
+        self.nearest_seen = np.full((height, width), np.inf)
+        self.covered = np.zeros((height, width), dtype=np.int64)
+        self.hidden = np.zeros((height, width), dtype=np.int64)
+        self.hidden_depth = np.zeros((height, width))
+        self.farthest = -np.inf
+
+    def add(self, body_depth: np.ndarray, person_mask: np.ndarray) -> None:
+        """body_depth: (H, W) the fitted mesh's rendered depth (inf where it is not drawn); person_mask: (H, W)
+        bool the detector's mask of the same frame."""
+        drawn = np.isfinite(body_depth)
+        if not drawn.any():
+            return
+        self.farthest = max(self.farthest, float(body_depth[drawn].max()))
+        rows = np.flatnonzero(drawn.any(axis=1))
+        core = _erode(drawn, max(1, round(self.config.erode_frac * (rows[-1] - rows[0] + 1))))
+        seen = core & person_mask
+        self.nearest_seen[seen] = np.minimum(self.nearest_seen[seen], body_depth[seen])
+        gone = core & ~_dilate(person_mask, 2)
+        self.covered += core
+        self.hidden += gone
+        self.hidden_depth[gone] += body_depth[gone]
+
+    def depth(self, K: np.ndarray, world_to_cam: np.ndarray) -> tuple[np.ndarray, dict]:
+        """(H, W) float32 scene depth and a summary (pixel shares of each source)."""
+        config = self.config
+        h, w = self.covered.shape
+        far = self.farthest + config.wall_margin if np.isfinite(self.farthest) else 10.0
+        depth = floor_depth(K, world_to_cam, w, h)
+        floor = depth < far
+        depth = np.where(floor, depth, far)
+        behind = np.isfinite(self.nearest_seen)
+        depth = np.where(behind, np.maximum(depth, self.nearest_seen + config.margin), depth)
+        hidden = self.hidden
+        occluder = (hidden >= config.occluder_frames) & (hidden >= config.occluder_share * np.maximum(self.covered, 1))
+        occ_depth = np.where(occluder, self.hidden_depth / np.maximum(hidden, 1) - config.margin, np.inf)
+        depth = np.where(occluder, np.maximum(np.minimum(depth, occ_depth), 0.1), depth)
+        summary = {
+            "floor_share": round(float(floor.mean()), 4),
+            "wall_share": round(float((~floor).mean()), 4),
+            "behind_person_share": round(float(behind.mean()), 4),
+            "occluder_share": round(float(occluder.mean()), 4),
+            "wall_depth_m": round(far, 3),
+        }
+        return depth.astype(np.float32), summary
+
+
 def geometric_depth(
     K: np.ndarray,
     world_to_cam: np.ndarray,
@@ -137,45 +189,12 @@ def geometric_depth(
     person_masks: np.ndarray,
     config: GeometricDepthConfig | None = None,
 ) -> tuple[np.ndarray, dict]:
-    """(H, W) float32 scene depth (see the module docstring) and a summary (pixel shares of each source).
-
-    body_depth: (T, H, W) the fitted mesh's rendered depth (inf where it is not drawn). person_masks: (T, H, W)
-    bool the detector's person masks, same frames."""
-    config = config or GeometricDepthConfig()
-    t_len, h, w = body_depth.shape
-    drawn = np.isfinite(body_depth)
-    far = float(np.nanmax(np.where(drawn, body_depth, np.nan))) + config.wall_margin if drawn.any() else 10.0
-    depth = floor_depth(K, world_to_cam, w, h)
-    floor = depth < far
-    depth = np.where(floor, depth, far)
-    nearest_seen = np.full((h, w), np.inf)
-    covered = np.zeros((h, w), dtype=np.int64)
-    hidden = np.zeros((h, w), dtype=np.int64)
-    hidden_depth = np.zeros((h, w))
-    for t in range(t_len):
-        if not drawn[t].any():
-            continue
-        rows = np.flatnonzero(drawn[t].any(axis=1))
-        core = _erode(drawn[t], max(1, round(config.erode_frac * (rows[-1] - rows[0] + 1))))
-        seen = core & person_masks[t]
-        nearest_seen[seen] = np.minimum(nearest_seen[seen], body_depth[t][seen])
-        gone = core & ~_dilate(person_masks[t], 2)
-        covered += core
-        hidden += gone
-        hidden_depth[gone] += body_depth[t][gone]
-    behind = np.isfinite(nearest_seen)
-    depth = np.where(behind, np.maximum(depth, nearest_seen + config.margin), depth)
-    occluder = (hidden >= config.occluder_frames) & (hidden >= config.occluder_share * np.maximum(covered, 1))
-    occ_depth = np.where(occluder, hidden_depth / np.maximum(hidden, 1) - config.margin, np.inf)
-    depth = np.where(occluder, np.maximum(np.minimum(depth, occ_depth), 0.1), depth)
-    summary = {
-        "floor_share": round(float(floor.mean()), 4),
-        "wall_share": round(float((~floor).mean()), 4),
-        "behind_person_share": round(float(behind.mean()), 4),
-        "occluder_share": round(float(occluder.mean()), 4),
-        "wall_depth_m": round(far, 3),
-    }
-    return depth.astype(np.float32), summary
+    """:class:`DepthEvidence` of the frames ``body_depth`` (T, H, W) (inf where the body is not drawn) and
+    ``person_masks`` (T, H, W) bool: (H, W) float32 scene depth and a summary."""
+    evidence = DepthEvidence(*body_depth.shape[1:], config)
+    for bd, mask in zip(body_depth, person_masks, strict=True):
+        evidence.add(bd, mask)
+    return evidence.depth(K, world_to_cam)
 
 
 def _dilate(mask: np.ndarray, radius: int) -> np.ndarray:

@@ -40,12 +40,16 @@ import torch
 
 from monocap.errors import RefineError
 from monocap.refine.background import Background, ModeConfig, dilate_masks, frame_subset, scene_mode
-from monocap.refine.depth import GeometricDepthConfig, calibrate_polyline, geometric_depth
+from monocap.refine.depth import DepthEvidence, GeometricDepthConfig, calibrate_polyline
 from monocap.refine.human import HumanGaussians
 from monocap.refine.merge import merge_gradients
 from monocap.refine.scene import SceneConfig, fit_scene
 from monocap.splat.project import project_gaussians
 from monocap.splat.raster import composite, gaussian_colors
+from monocap.synth.raster import rasterize
+
+#: Frames of a given per-frame depth used for its calibration and the scene's depth (evenly spaced).
+DEPTH_FRAMES = 60
 
 
 @dataclass(frozen=True)
@@ -136,34 +140,29 @@ def body_vertices(model, pose: torch.Tensor, shape: torch.Tensor, translation: t
     return out.vertices, out.joints
 
 
-def render_bodies(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int):
-    """The fitted mesh's z-buffer per frame: depth (T, H, W) (inf = empty) and face ids (T, H, W) (-1)."""
-    from monocap.synth.raster import rasterize
+class FaceColors:
+    """Each triangle's mean colour in [0, 1] over the pixels where the fitted mesh shows it inside the person
+    mask, gathered frame by frame (:meth:`add`); :meth:`mean` gives triangles never seen the mean of the
+    seen ones."""
 
-    depth = np.empty((len(vertices_cam), height, width), dtype=np.float32)
-    ids = np.empty((len(vertices_cam), height, width), dtype=np.int32)
-    for t, v in enumerate(vertices_cam):
-        d, f, _ = rasterize(v, faces, K, height, width)
-        depth[t], ids[t] = d, f
-    return depth, ids
+    def __init__(self, num_faces: int):
+        self.total = np.zeros((num_faces, 3))
+        self.count = np.zeros(num_faces)
 
-
-def face_colors(frames: np.ndarray, face_ids: np.ndarray, masks: np.ndarray, num_faces: int) -> np.ndarray:
-    """(F, 3) mean colour in [0, 1] of each triangle over the pixels where the fitted mesh shows it inside the
-    person mask; triangles never seen get the mean of the seen ones."""
-    total = np.zeros((num_faces, 3))
-    count = np.zeros(num_faces)
-    for t in range(len(frames)):
-        sel = (face_ids[t] >= 0) & masks[t]
-        ids = face_ids[t][sel]
-        count += np.bincount(ids, minlength=num_faces)
+    def add(self, frame: np.ndarray, face_ids: np.ndarray, mask: np.ndarray) -> None:
+        sel = (face_ids >= 0) & mask
+        ids = face_ids[sel]
+        n = len(self.count)
+        self.count += np.bincount(ids, minlength=n)
         for c in range(3):
-            total[:, c] += np.bincount(ids, weights=frames[t][sel][:, c].astype(np.float64), minlength=num_faces)
-    seen = count > 0
-    colors = np.empty((num_faces, 3))
-    colors[seen] = total[seen] / count[seen, None] / 255.0
-    colors[~seen] = colors[seen].mean(axis=0) if seen.any() else 0.5
-    return colors
+            self.total[:, c] += np.bincount(ids, weights=frame[sel][:, c].astype(np.float64), minlength=n)
+
+    def mean(self) -> np.ndarray:
+        seen = self.count > 0
+        colors = np.empty_like(self.total)
+        colors[seen] = self.total[seen] / self.count[seen, None] / 255.0
+        colors[~seen] = colors[seen].mean(axis=0) if seen.any() else 0.5
+        return colors
 
 
 class _LazyMomentum:
@@ -429,43 +428,65 @@ def refine_motion(
 
     # 1. the static scene, from a subset of the frames
     sub = frame_subset(t_len, config.mode.max_frames)
-    f_full = frames.get(sub)
-    bg = scene_mode(f_full, masks[sub], config.mode)
-    f_sub = f_full if (w, h) == (width, height) else np.stack([_resize(x, (w, h)) for x in f_full])
-    del f_full
-    m_sub = small_masks(sub)
+    f_sub = frames.get(sub)
+    bg = scene_mode(f_sub, masks[sub], config.mode)
+    if (w, h) != (width, height):
+        f_sub = np.stack([_resize(x, (w, h)) for x in f_sub])
     lap("background")
-    body_depth, face_ids = render_bodies(mesh_cam(sub), faces.numpy(), Kw, w, h)
+    # what the fitted body says, frame by frame: the scene's depth, the triangles' colours, calibration pairs
+    evidence = DepthEvidence(h, w, config.geometry)
+    colors = FaceColors(len(faces))
+    calib = depth is not None and config.calibrate
+    per_frame_depth = depth is not None and len(depth) == t_len
+    depth_frames = sub[frame_subset(len(sub), DEPTH_FRAMES)] if per_frame_depth else sub[:0]
+    pairs: list[tuple[np.ndarray, np.ndarray]] = []
+    one_map = None if depth is None or per_frame_depth else _resize(depth[0], (w, h), nearest=True)
+    cams = mesh_cam(sub)
+    for k, t in enumerate(sub):
+        bd, fid, _ = rasterize(cams[k], faces.numpy(), Kw, h, w)
+        m = small_masks([t])[0]
+        evidence.add(bd, m)
+        colors.add(f_sub[k], fid, m)
+        if calib:
+            drawn = np.isfinite(bd) & m
+            if per_frame_depth and t in depth_frames:
+                d = _resize(depth[t], (w, h), nearest=True)
+                pairs.append((d[drawn], bd[drawn]))
+            elif one_map is not None:
+                pairs.append(_contact_pairs(one_map, bd[None], drawn[None]))
+    del cams, f_sub
     lap("fitted_mesh")
     # 2. depth
     summary: dict = {}
     if depth is None:
-        scene_depth, summary = geometric_depth(Kw, view_np, body_depth, m_sub, config.geometry)
+        scene_depth, summary = evidence.depth(Kw, view_np)
         summary["source"] = "geometry (ground plane and the person's motion)"
     else:
-        maps = depth[sub] if len(depth) == t_len else depth
-        maps = np.stack([_resize(d, (w, h), nearest=True) for d in maps])
-        if config.calibrate:
-            drawn = np.isfinite(body_depth) & m_sub
-            if len(maps) == len(sub) and len(depth) == t_len:
-                src, tgt = maps[drawn], body_depth[drawn]
-            else:
-                src, tgt = _contact_pairs(maps[0], body_depth, drawn)
+        maps = (
+            np.stack([_resize(depth[t], (w, h), nearest=True) for t in depth_frames])
+            if per_frame_depth
+            else one_map[None]
+        )
+        line = None
+        if calib:
+            src = np.concatenate([p[0] for p in pairs])
+            tgt = np.concatenate([p[1] for p in pairs])
             line = calibrate_polyline(maps, src, tgt)
             maps = line(maps).astype(np.float32)
             summary["polyline"] = {"knots": line.knots.round(4).tolist(), "values": line.values.round(4).tolist()}
-        summary["source"] = "given" + (", calibrated" if config.calibrate else ", not calibrated")
-        if len(depth) == t_len:
-            stack = np.where(~dilate_masks(m_sub, 2), maps, np.nan)
+        summary["source"] = "given" + (", calibrated" if calib else ", not calibrated")
+        if per_frame_depth:
+            away = ~dilate_masks(small_masks(depth_frames), 2)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # pixels the person covers in every frame
-                scene_depth = np.nanmedian(stack, axis=0)
+                scene_depth = np.nanmedian(np.where(away, maps, np.nan), axis=0)
                 holes = ~np.isfinite(scene_depth)
                 if holes.any():
                     scene_depth[holes] = np.nanmedian(maps, axis=0)[holes]
         else:
             scene_depth = maps[0]
         scene_depth = scene_depth.astype(np.float32)
+        del maps
     lap("depth")
     # 3. scene radiance
     scene = None
@@ -475,8 +496,7 @@ def refine_motion(
     # 4. human radiance
     with torch.no_grad():
         rest = model(model.zero_pose(1), shape_t, with_vertices=True).vertices[0]
-    human = HumanGaussians.on_mesh(rest, faces, torch.as_tensor(face_colors(f_sub, face_ids, m_sub, len(faces))))
-    del body_depth, face_ids, f_sub
+    human = HumanGaussians.on_mesh(rest, faces, torch.as_tensor(colors.mean()))
     for p in human.parameters():
         p.requires_grad_(True)
     app_opt = torch.optim.Adam(
