@@ -3,7 +3,8 @@
 Sections: the run's summary (video, frames, fit mode, the camera decision, outputs), the world trajectory
 (side and top, with a moving camera's path), a moving camera's tracking (points and reprojection error per
 frame), the detector's confidence per keypoint over time, the reprojection error of the fitted body over time (pixels,
-against detections with confidence > 0.3), the time of every stage, and metrics when ground truth is given.
+against detections with confidence > 0.3), the time of every stage, metrics when ground truth is given, and after
+``monocap refine`` the refinement's before/after (the body's overlap with the person mask per frame, the sheet).
 """
 
 import html
