@@ -285,6 +285,8 @@ def test_refine_motion_rejects_a_moving_camera_and_missing_masks(anny_body):
         refine_motion(frames[:3], masks[:3], motion, still, anny_body)
     with pytest.raises(RefineError, match="depth"):
         refine_motion(frames, masks, motion, still, anny_body, depth=np.ones((2, 24, 32), dtype=np.float32))
+    with pytest.raises(RefineError, match="background cannot be recovered"):
+        refine_motion(frames, np.ones_like(masks), motion, still, anny_body)
 
 
 @pytest.fixture(scope="module")

@@ -48,6 +48,8 @@ from monocap.splat.project import project_gaussians
 from monocap.splat.raster import composite, gaussian_colors
 from monocap.synth.raster import rasterize
 
+#: The largest share of the image the background may leave unseen (the person always there) for a refinement.
+MAX_UNSEEN = 0.5
 #: Frames of a given per-frame depth used for its calibration and the scene's depth (evenly spaced).
 DEPTH_FRAMES = 60
 
@@ -430,6 +432,11 @@ def refine_motion(
     sub = frame_subset(t_len, config.mode.max_frames)
     f_sub = frames.get(sub)
     bg = scene_mode(f_sub, masks[sub], config.mode)
+    if bg.never_seen.mean() > MAX_UNSEEN:
+        raise RefineError(
+            f"the background cannot be recovered: the person covers {100 * bg.never_seen.mean():.0f}% of the image "
+            "in (nearly) every frame; refinement (002) needs the scene to show"
+        )
     if (w, h) != (width, height):
         f_sub = np.stack([_resize(x, (w, h)) for x in f_sub])
     lap("background")
