@@ -10,7 +10,6 @@ rest pose with the motion's shape.
 
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from monocap.splat.project import quat_to_matrix
@@ -74,7 +73,3 @@ class HumanGaussians:
         centroids, frames, _ = face_frames(vertices, faces)
         local = quat_to_matrix(self.local)
         return centroids, matrix_to_quat(frames @ local)
-
-    def state(self) -> dict[str, np.ndarray]:
-        return {"log_scales": self.log_scales.detach().numpy(), "local": self.local.detach().numpy(),
-                "colors": self.colors.detach().numpy()}  # fmt: skip

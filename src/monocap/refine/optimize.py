@@ -75,7 +75,6 @@ class RefineConfig:
     scene: bool = True
     calibrate: bool = True
     visibility_every: int = 2
-    blur_px: float = 0.0
     window: int = 300
     seed: int = 0
     mode: ModeConfig = field(default_factory=ModeConfig)
@@ -100,22 +99,6 @@ class RefineResult:
     visible: np.ndarray
     depth_summary: dict
     seconds: dict
-
-
-def gaussian_blur(img: torch.Tensor, sigma: float) -> torch.Tensor:
-    """(H, W, C) image blurred by a separable Gaussian of ``sigma`` pixels (reflecting borders); as is for 0."""
-    if sigma <= 0:
-        return img
-    r = max(1, int(3 * sigma))
-    x = torch.arange(-r, r + 1, dtype=img.dtype)
-    k = torch.exp(-0.5 * (x / sigma) ** 2)
-    k = k / k.sum()
-    c = img.shape[-1]
-    z = img.permute(2, 0, 1)[None]
-    z = torch.nn.functional.pad(z, (r, r, r, r), mode="reflect" if min(img.shape[:2]) > r else "replicate")
-    z = torch.nn.functional.conv2d(z, k.reshape(1, 1, 1, -1).repeat(c, 1, 1, 1), groups=c)
-    z = torch.nn.functional.conv2d(z, k.reshape(1, 1, -1, 1).repeat(c, 1, 1, 1), groups=c)
-    return z[0].permute(1, 2, 0)
 
 
 def scaled_intrinsics(K: np.ndarray, scale: float) -> np.ndarray:
@@ -557,7 +540,7 @@ def refine_motion(
                 dt = d_trans[idx].clone().requires_grad_(True)
                 verts, joints = body_vertices(model, (pose0[idx] + dp).to(dtype), shape_t, (trans0[idx] + dt).to(dtype))
                 loss_rgb = _appearance_loss(sv, human, verts, faces, targets[local], wmasks[local], view_np,
-                                            config.scene, config.blur_px, w * h)  # fmt: skip
+                                            config.scene, w * h)  # fmt: skip
                 app_opt.zero_grad()
                 if use_ref:
                     jr, jp = j_ref[idx], joints.double()
@@ -595,7 +578,7 @@ def refine_motion(
     )  # fmt: skip
 
 
-def _appearance_loss(sv, human, verts, faces, targets, masks, view_np, with_scene, blur_px, n_pixels):
+def _appearance_loss(sv, human, verts, faces, targets, masks, view_np, with_scene, n_pixels):
     """L_RGB of a chunk (eq. 6): each frame's crop around the person rendered (scene and human together) and
     compared with the frame, summed over the crop's pixels and divided by the image's (so pixels outside the
     crop, where the human does not reach, count as their constant error: a mean over the image, up to a
@@ -611,9 +594,7 @@ def _appearance_loss(sv, human, verts, faces, targets, masks, view_np, with_scen
         out = sv.render(means[0], quats[0], scales, colors, human.opacity, box)
         target = torch.as_tensor(targets[b, y0:y1, x0:x1], dtype=torch.float32) / 255.0
         if with_scene:
-            loss = loss + (gaussian_blur(out.rgb, blur_px) - gaussian_blur(target, blur_px)).pow(2).sum() / (
-                3 * n_pixels
-            )
+            loss = loss + (out.rgb - target).pow(2).sum() / (3 * n_pixels)
         else:
             m = torch.as_tensor(masks[b, y0:y1, x0:x1], dtype=torch.float32)
             err = (out.rgb - target).pow(2).mean(-1) * m + (out.alpha - m).pow(2)
