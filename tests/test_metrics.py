@@ -255,17 +255,18 @@ def test_bench_suite_counts_a_failed_detection(smoke, tmp_path, monkeypatch, cap
     """A sequence where the detector finds nobody is reported as failed and counted as PCK 0, not left out."""
     import json
 
-    import monocap.detect.mediapipe_pose as mp_pose
+    import monocap.detect.people as people
     from monocap.cli import main
+    from monocap.detect.mediapipe_pose import DetectionError
 
-    real = mp_pose.detect_video
+    real = people.detect_subject
 
     def nobody_in_the_walk(video, *args, **kwargs):
         if "walk_static" in str(video.source):
-            raise mp_pose.DetectionError("no person detected in any frame")
+            raise DetectionError("no person detected in any frame")
         return real(video, *args, **kwargs)
 
-    monkeypatch.setattr(mp_pose, "detect_video", nobody_in_the_walk)
+    monkeypatch.setattr(people, "detect_subject", nobody_in_the_walk)
     synth_dir = smoke[0].parent
     args = ["bench", "--suite", "smoke", "--synth-dir", str(synth_dir), "--stages", "detect", "--out", str(tmp_path)]
     assert main(args) == 0
@@ -374,7 +375,7 @@ def test_slow_error_keeps_a_constant_error_and_averages_alternating_noise_away()
 
 
 def test_fit_bench_oracle_sources_split_mediapipe_from_the_truth(tmp_path):
-    from monocap.detect.mediapipe_pose import DETECTOR_VERSION
+    from monocap.detect.people import DETECTOR_VERSION
     from monocap.evaluate.fit_bench import suite_detections
     from monocap.layout import COCO23_NAMES
     from monocap.types import Detections
@@ -427,11 +428,15 @@ def test_bench_detect_on_the_smoke_suite(smoke):
     from monocap.evaluate.detect_bench import benchmark_detection
 
     report = benchmark_detection("smoke", 0, smoke[0].parent, False, None, 10)
-    mediapipe, simulated = report["results"]["mediapipe"]["mean"], report["results"]["simulated_noise"]["mean"]
-    assert set(report["results"]["mediapipe"]["sequences"]) == set(smoke[1]["sequences"])
-    assert mediapipe["pck_coco17"] > 0.5 and mediapipe["detected"] > 0.8 and simulated["pck"] > 0.8
+    simulated = report["results"]["simulated_noise"]["mean"]
+    for detector in ("monocap", "mediapipe"):  # ours (every person, the main one scored) and MediaPipe's tracker
+        mean = report["results"][detector]["mean"]
+        assert set(report["results"][detector]["sequences"]) == set(smoke[1]["sequences"])
+        assert mean["pck_coco17"] > 0.5 and mean["detected"] > 0.8
+    assert simulated["pck"] > 0.8
     speed = report["speed_including_decode"]
-    assert speed["frames"] == 10 and speed["video"].endswith("taiji.mp4") and speed["frames_per_second"] > 1
+    assert speed["frames"] == 10 and speed["video"].endswith("taiji.mp4")
+    assert speed["monocap_frames_per_second"] > 1 and speed["mediapipe_frames_per_second"] > 1
 
 
 def test_limb_pa_mpjpe_scores_the_limb_keypoints_after_alignment():

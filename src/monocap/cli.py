@@ -252,15 +252,15 @@ def detect(
     stop: int | None = None,
     stride: int = 1,
     fps: float | None = None,
-    no_crop: bool = False,
+    people: str = "main",
     no_masks: bool = False,
-    any_person: bool = False,
     openpose: bool = False,
 ) -> None:
-    """Detect one tracked person's 2D keypoints (coco23) and mask per frame with MediaPipe Pose.
+    """Detect every person's 2D keypoints (coco23) and mask per frame, each with a track id.
 
-    Writes OUT/detections.npz + OUT/detections.json (see the README), and with --openpose also
-    OUT/openpose/*_keypoints.json. Frames with no person are kept with confidence 0.
+    Writes OUT/tracks.npz + OUT/tracks.json (every person) and OUT/detections.npz + OUT/detections.json (the
+    chosen person: what `monocap fit` reads; see the README), and with --openpose also
+    OUT/openpose/*_keypoints.json. Frames where a person is not seen keep confidence 0.
 
     Args:
         video: Video file, image folder or image.
@@ -269,26 +269,76 @@ def detect(
         stop: Source frame to stop before (default: the end).
         stride: Take every stride-th frame.
         fps: Image folders: their frame rate (default 30). Video files: a target rate (sets the stride).
-        no_crop: Do not re-run on a crop around small (distant) people.
+        people: Whose detections.npz to write: main (the main subject, see the README), all (every person in
+            tracks.npz, the main subject in detections.npz) or a track id (`monocap tracks` lists them).
         no_masks: Do not keep person masks.
-        any_person: Keep whoever MediaPipe tracks, even when it jumps to another person (by default the
-            first person tracked is followed and frames with only someone else get no detection).
-        openpose: Also write OpenPose BODY_25 JSON files.
+        openpose: Also write OpenPose BODY_25 JSON files (of the chosen person).
     """
     from monocap.detect.interop import write_openpose
-    from monocap.detect.mediapipe_pose import DetectConfig, detect_video
+    from monocap.detect.people import PeopleConfig, detect_people, person_id
     from monocap.video import open_video
 
+    if people != "all":
+        person_id_check(people)
     v = open_video(video, start=start, stop=stop, stride=stride, fps=fps)
     t0 = time.perf_counter()
-    det = detect_video(v, DetectConfig(crop_small=not no_crop, masks=not no_masks, one_person=not any_person))
+    found_people = detect_people(v, PeopleConfig(masks=not no_masks))
     seconds = time.perf_counter() - t0
+    chosen = person_id(found_people, "main" if people == "all" else people)
+    found_people.save(out / "tracks")
+    det = found_people.person(chosen)
     path = det.save(out / "detections")
     found = int((det.keypoints[..., 2] > 0).any(axis=1).sum())
-    print(f"wrote {path}: person in {found} of {det.num_frames} frames ({det.num_frames / seconds:.1f} frames/s)")
+    print(
+        f"found {len(found_people.track_ids)} people in {det.num_frames} frames "
+        f"({det.num_frames / seconds:.1f} frames/s)"
+    )
+    print(_tracks_table(found_people))
+    print(f"wrote {out / 'tracks.npz'}; {path}: person {chosen} in {found} of {det.num_frames} frames")
     if openpose:
         files = write_openpose(det, out / "openpose")
         print(f"wrote {len(files)} OpenPose files to {out / 'openpose'}")
+
+
+def person_id_check(person: str) -> None:
+    """``main`` or a non-negative integer; else a MonocapError naming the choices."""
+    if person != "main" and not person.isdigit():
+        raise MonocapError(f"--people/--person must be main, all or a track id (a number), got {person!r}")
+
+
+def _tracks_table(tracks) -> str:
+    """The people found, one line each: id, frames seen, first and last frame, mean height, main score."""
+    lines = [f"{'id':>4} {'frames':>7} {'seen':>11} {'height px':>10} {'main score':>11}"]
+    for row in tracks.summary():
+        seen = f"{row['first']}-{row['last']}" if row["frames"] else "-"
+        mark = "  <- main subject" if row["main"] else ""
+        lines.append(
+            f"{row['id']:>4} {row['frames']:>7} {seen:>11} {row['mean_height_px']:>10.1f} "
+            f"{row['main_score']:>11.4f}{mark}"
+        )
+    return "\n".join(lines)
+
+
+def tracks(source: Pos[Path], fps: float | None = None) -> None:
+    """List the people in a video, or in a folder `monocap detect` or `monocap run` wrote (its tracks.npz): id,
+    frames seen, first and last frame, mean box height and the main-subject score; pick one with
+    `--person ID` (run) or `--people ID` (detect).
+
+    Args:
+        source: A video file, image folder or image (detected now, nothing written), or an output folder.
+        fps: Image folders: their frame rate (default 30).
+    """
+    from monocap.types import Tracks
+
+    if source.is_dir() and (source / "tracks.npz").is_file():
+        found = Tracks.load(source / "tracks")
+    else:
+        from monocap.detect.people import detect_people
+        from monocap.video import open_video
+
+        found = detect_people(open_video(source, fps=fps))
+    print(f"{len(found.track_ids)} people in {found.num_frames} frames")
+    print(_tracks_table(found))
 
 
 def import_keypoints(
@@ -346,11 +396,15 @@ def bench_detect(
     crop_ablation: bool = False,
     speed_video: Path | None = None,
     speed_frames: int = 150,
+    people: bool = False,
     out: Path | None = None,
 ) -> None:
     """Measure 2D detection on a synthetic suite (rendered first if missing) and its speed on a video; prints
     JSON: mean pixel error, PCK@0.1 torso, detected fraction, left/right swap rate and mask IoU, for
-    MediaPipe and for the suite's simulated noisy detections.
+    monocap's detector (every person tracked, the main subject scored), MediaPipe's single-person tracker
+    alone, and the suite's simulated noisy detections. With --people: the multi-person figures on the crowd
+    suite instead (identity switches, fragmentation, MOTA, IDF1, recall, the main-subject choice, speed at
+    1280x720).
 
     Args:
         suite: Synthetic suite to score on.
@@ -359,10 +413,14 @@ def bench_detect(
         crop_ablation: Also score MediaPipe without the small-person crop.
         speed_video: Video for the speed figure (frames/s including decoding; default: the packaged sample).
         speed_frames: Frames of it to time (0: no speed figure).
+        people: The multi-person benchmark on the crowd suite (--suite is not used).
         out: Also write the JSON report to this file.
     """
-    from monocap.evaluate.detect_bench import benchmark_detection
+    from monocap.evaluate.detect_bench import benchmark_detection, benchmark_people
 
+    if people:
+        _print_json(benchmark_people(seed, synth_dir), out)
+        return
     report = benchmark_detection(suite, seed, synth_dir, crop_ablation, speed_video, speed_frames)
     _print_json(report, out)
 
@@ -629,6 +687,7 @@ def run(
     no_motion_prior: bool = False,
     refine: bool = False,
     depth: Path | None = None,
+    person: str = "main",
 ) -> None:
     """Detect, fit and export: VIDEO (a file, image folder or one image) -> OUT/ detections, motion, camera
     (records; camera_tum.txt), overlay.mp4 (the fit drawn over the video), trajectory.png (world path from the
@@ -658,6 +717,10 @@ def run(
         no_motion_prior: Leave the learned motion prior out of the temporal fit (an ablation).
         refine: Then refine the fit by the video's own pixels (002, `monocap refine` on OUT; static cameras).
         depth: With --refine: a folder of depth maps for the scene (see `monocap refine --depth`).
+        person: Whom to fit: main (the main subject: size, time in view, centrality, motion; see the README),
+            a track id (`monocap tracks` lists them), or all (every person: OUT/people/ID/motion.npz,
+            detections and motion.bvh each, all in the main subject's world; the overlay, motion.glb and the
+            report show everyone; the top-level motion is the main subject's).
     """
     from monocap.pipeline import BodyChoice, FitOptions, RunConfig, run_video
 
@@ -678,6 +741,7 @@ def run(
         gt=gt,
         camera=camera,
         refine=refine_options,
+        person=person,
     )
     _print_stages(run_video(video, out, config))
 
@@ -919,6 +983,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "body-info": body_info,
     "synth": synth,
     "detect": detect,
+    "tracks": tracks,
     "fit": fit,
     "run": run,
     "track-camera": track_camera,

@@ -8,6 +8,7 @@ sequence, ``metrics.json``), and returns what each stage wrote and how long it t
 model or prior fails before any work is done, and before anything is written.
 """
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -80,6 +81,9 @@ class RunConfig:
     refine: :class:`monocap.refine.run.RefineOptions` to refine the fit by the video's pixels (002) after the
     exports (``monocap run --refine``): the folder then holds what ``monocap refine`` writes; a moving camera
     raises :class:`monocap.refine.optimize.RefineError` once the run's own outputs are written.
+    person: whom to fit: ``main`` (the main subject, :mod:`monocap.detect.subject`), a track id, or ``all``
+    (every person, each in ``people/ID/``, all in the main subject's world; the top-level motion is the main
+    subject's, the overlay, GLB and report show everyone).
     """
 
     fit: FitOptions = field(default_factory=FitOptions)
@@ -91,8 +95,11 @@ class RunConfig:
     gt: Path | None = None
     camera: str = "auto"
     refine: object | None = None
+    person: str = "main"
 
     def __post_init__(self) -> None:
+        if self.person not in ("main", "all") and not str(self.person).isdigit():
+            raise MonocapError(f"person must be main, all or a track id (a number), got {self.person!r}")
         unknown = set(self.skip) - set(OUTPUTS)
         if unknown:
             raise MonocapError(f"unknown outputs to skip: {sorted(unknown)}; choose from {', '.join(OUTPUTS)}")
@@ -180,11 +187,15 @@ def track_video(video: Path, out: Path, options: FitOptions | None = None, detec
         if det.num_frames != v.num_frames:
             raise MonocapError(f"{detections}: {det.num_frames} frames, the video's selection {v.num_frames}")
     else:
-        from monocap.detect.mediapipe_pose import detect_video, require_mediapipe
+        from monocap.detect.mediapipe_pose import require_mediapipe
+        from monocap.detect.people import detect_subject
 
         require_mediapipe()
-        det = detect_video(v)
+        tracks, det = detect_subject(v)
+        tracks.save(out / "tracks")
         det.save(out / "detections")
+        if len(tracks.track_ids) > 1 and tracks.labels is not None:
+            det = dataclasses.replace(det, masks=tracks.labels > 0)  # every person masked out
     track = track_camera_with(v, det, options)
     v.save(out / "video")
     write_track_record(out / "camera_track.json", track)
@@ -209,7 +220,9 @@ def write_track_record(path: Path, track, camera=None) -> Path:
 
 def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunResult:
     """Detect, fit and export ``video`` (a file, an image folder or one image) into the folder ``out``."""
-    from monocap.detect.mediapipe_pose import detect_video, require_mediapipe
+    from monocap.detect.mediapipe_pose import require_mediapipe
+    from monocap.detect.people import detect_people, person_id
+    from monocap.export.report import people_summary
     from monocap.video import open_video
 
     config = config or RunConfig()
@@ -230,14 +243,28 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         return path
 
     v.save(out / "video")
-    det = None
+    det = tracks = scene_det = None
 
     def detect() -> Path:
-        nonlocal det
-        det = detect_video(v)
+        nonlocal det, tracks, scene_det
+        tracks = detect_people(v)
+        tracks.save(out / "tracks")  # before choosing: a wrong --person ID can be looked up (`monocap tracks`)
+        det = tracks.person(person_id(tracks, "main" if config.person == "all" else config.person))
+        scene_det = det  # what the camera stages mask out: every person
+        if len(tracks.track_ids) > 1 and tracks.labels is not None:
+            scene_det = dataclasses.replace(det, masks=tracks.labels > 0)
         return det.save(out / "detections")
 
     stage("detect", detect)
+    main_id = person_id(tracks, "main" if config.person == "all" else config.person)
+    notes.append(
+        f"people: {len(tracks.track_ids)} found; fitted: "
+        + (
+            "every one"
+            if config.person == "all"
+            else f"person {main_id}" + (" (the main subject)" if main_id == tracks.main else "")
+        )
+    )
     camera_decision = {"static": "static (not checked: --camera static)", "moving": "moving (--camera moving)"}.get(
         config.camera, ""
     )
@@ -247,7 +274,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
 
         def check() -> Path:
             nonlocal camera_decision, moving
-            result = detect_camera_motion(v, det)
+            result = detect_camera_motion(v, scene_det)
             path = out / "camera_check.json"
             path.write_text(json.dumps(result.as_dict(), indent=2) + "\n")
             camera_decision = result.describe()
@@ -264,7 +291,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
             nonlocal track, camera_decision
             path = out / "camera_track.json"
             try:
-                track = track_camera_with(v, det, config.fit)
+                track = track_camera_with(v, scene_det, config.fit)
             except TrackingError as err:
                 path.write_text(json.dumps({"failed": str(err)}, indent=2) + "\n")
                 camera_decision += f"; tracking failed: {err}"
@@ -296,6 +323,33 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         return motion.save(out / "motion")
 
     stage("fit", fit)
+    people = {}  # with --person all: {track id: (detections, motion in the main subject's world)}
+    if config.person == "all":
+
+        def fit_people() -> Path:
+            from monocap.export.bvh import export_bvh
+            from monocap.fit.pipeline import reexpress_motion
+
+            for pid in tracks.track_ids.tolist():
+                folder = out / "people" / str(pid)
+                if pid == main_id:
+                    person_det, person_motion = det, motion
+                else:
+                    person_det = tracks.person(pid)
+                    try:
+                        fitted, fitted_camera = fit_detections_with(person_det, config.fit, model, prior, track)
+                    except MonocapError as err:
+                        notes.append(f"warning: person {pid} could not be fitted: {err}")
+                        continue
+                    person_motion = reexpress_motion(fitted, fitted_camera, camera)
+                person_det.save(folder / "detections")
+                person_motion.save(folder / "motion")
+                if "bvh" not in config.skip:
+                    export_bvh(person_motion, model, folder / "motion.bvh")
+                people[pid] = (person_det, person_motion)
+            return out / "people"
+
+        stage("people", fit_people)
     skip = config.skip
     if "bvh" not in skip:
         from monocap.export.bvh import export_bvh
@@ -306,13 +360,22 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
     elif "glb" not in skip:
         from monocap.export.gltf import export_glb
 
-        stage("glb", lambda: export_glb(motion, model, out / "motion.glb", camera))
+        if people:
+            stage("glb", lambda: export_glb([m for _, m in people.values()], model, out / "motion.glb", camera,
+                                            [str(p) for p in people]))  # fmt: skip
+        else:
+            stage("glb", lambda: export_glb(motion, model, out / "motion.glb", camera))
     if "overlay" not in skip:
         from monocap.export.overlay import write_overlay
 
         def draw() -> Path:
-            keypoints = det if config.draw_keypoints else None
-            write_overlay(v, motion, camera, out / "overlay.mp4", model, config.overlay, keypoints)
+            if people:
+                keypoints = [d for d, _ in people.values()] if config.draw_keypoints else None
+                write_overlay(v, [m for _, m in people.values()], camera, out / "overlay.mp4", model, config.overlay,
+                              keypoints, labels=[str(p) for p in people])  # fmt: skip
+            else:
+                keypoints = det if config.draw_keypoints else None
+                write_overlay(v, motion, camera, out / "overlay.mp4", model, config.overlay, keypoints)
             return out / "overlay.mp4"
 
         stage("overlay", draw)
@@ -340,7 +403,17 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         timings = {name: r.seconds for name, r in written.items()}
         stage(
             "report",
-            lambda: write_report(out / "report.html", motion, det, timings, summary, metrics, camera, track),
+            lambda: write_report(
+                out / "report.html",
+                motion,
+                det,
+                timings,
+                summary,
+                metrics,
+                camera,
+                track,
+                people=people_summary(v, tracks, set(people) or {main_id}),
+            ),
         )
     if config.refine is not None:
         from monocap.refine.run import refine_run

@@ -346,6 +346,120 @@ class Detections(_Record):
 
 
 @dataclass(frozen=True)
+class Tracks(_Record):
+    """Every person detected in a video, each with a track id (``tracks.npz/.json``).
+
+    track_ids: (N,) int64 the people's ids, 0, 1, ... in order of first appearance.
+    keypoints: (N, T, K, 3) float32 each person's keypoints as in :class:`Detections` (confidence 0 where that
+        person is not seen).
+    boxes: (N, T, 4) float32 ``x0 y0 x1 y1`` pixels, the box of each person's confident keypoints; NaN where
+        not seen.
+    main_score: (N,) float64 the main-subject score of each person (``monocap.detect.subject``).
+    main: the id of the main subject (the highest score).
+    layout, keypoint_names, image_size, fps, frame_indices: as :class:`Detections`.
+    labels: optional (T, H, W) uint8 person masks as one label image: 0 nobody, ``i + 1`` the person of row
+        ``i`` (where two people's masks overlap, the more confident one).
+    keypoints3d: optional (N, T, K, 3) float32 each person's 3D keypoints as in :class:`Detections`.
+    """
+
+    KIND: ClassVar[str] = "tracks"
+    ARRAYS: ClassVar[tuple[str, ...]] = (
+        "track_ids", "keypoints", "boxes", "main_score", "frame_indices", "labels", "keypoints3d",
+    )  # fmt: skip
+
+    track_ids: np.ndarray
+    keypoints: np.ndarray
+    boxes: np.ndarray
+    main_score: np.ndarray
+    main: int
+    layout: str
+    image_size: tuple[int, int]
+    fps: float
+    frame_indices: np.ndarray
+    keypoint_names: tuple[str, ...] = ()
+    labels: np.ndarray | None = None
+    keypoints3d: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.layout not in LAYOUTS:
+            raise ValueRangeError(f"layout: unknown {self.layout!r}; known: {sorted(LAYOUTS)}")
+        names = LAYOUTS[self.layout]
+        if self.keypoint_names and tuple(self.keypoint_names) != names:
+            raise ValueRangeError(f"keypoint_names do not match layout {self.layout}")
+        object.__setattr__(self, "keypoint_names", names)
+        check_shape("track_ids", self.track_ids, (None,))
+        n = len(self.track_ids)
+        if n == 0 or len(np.unique(self.track_ids)) != n:
+            raise ValueRangeError("track_ids: expected at least one id, all different")
+        object.__setattr__(self, "track_ids", np.asarray(self.track_ids, dtype=np.int64))
+        check_shape("keypoints", self.keypoints, (n, None, len(names), 3))
+        check_finite("keypoints", self.keypoints)
+        check_range("keypoints confidence", self.keypoints[..., 2], 0.0, 1.0)
+        t = self.keypoints.shape[1]
+        check_shape("boxes", self.boxes, (n, t, 4))
+        check_shape("main_score", self.main_score, (n,))
+        check_finite("main_score", self.main_score)
+        if int(self.main) not in set(self.track_ids.tolist()):
+            raise ValueRangeError(f"main: {self.main} is not one of the track ids {self.track_ids.tolist()}")
+        object.__setattr__(self, "main", int(self.main))
+        if self.fps <= 0:
+            raise ValueRangeError(f"fps must be positive, got {self.fps}")
+        size = _check_image_size(tuple(self.image_size))
+        object.__setattr__(self, "image_size", size)
+        _check_frames("frame_indices", self.frame_indices, t)
+        if self.labels is not None:
+            check_shape("labels", self.labels, (t, size[1], size[0]))
+            if self.labels.dtype != np.uint8 or int(self.labels.max(initial=0)) > n:
+                raise ValueRangeError(f"labels: expected uint8 values 0..{n}")
+        if self.keypoints3d is not None:
+            check_shape("keypoints3d", self.keypoints3d, (n, t, len(names), 3))
+            object.__setattr__(self, "keypoints3d", self.keypoints3d.astype(np.float32))
+
+    @property
+    def num_frames(self) -> int:
+        return self.keypoints.shape[1]
+
+    def index(self, track_id: int) -> int:
+        """The row of ``track_id``; raises :class:`ValueRangeError` listing the ids found."""
+        rows = np.nonzero(self.track_ids == int(track_id))[0]
+        if len(rows) == 0:
+            raise ValueRangeError(f"no person with id {track_id}; the ids found: {self.track_ids.tolist()}")
+        return int(rows[0])
+
+    def person(self, track_id: int) -> "Detections":
+        """The :class:`Detections` of one person (their keypoints, mask and 3D keypoints)."""
+        i = self.index(track_id)
+        return Detections(
+            keypoints=self.keypoints[i],
+            layout=self.layout,
+            image_size=self.image_size,
+            fps=self.fps,
+            frame_indices=self.frame_indices,
+            masks=None if self.labels is None else self.labels == i + 1,
+            keypoints3d=None if self.keypoints3d is None else self.keypoints3d[i],
+        )
+
+    def summary(self) -> list[dict[str, Any]]:
+        """Per person: id, frames seen, first and last frame seen, mean box height (pixels), main score."""
+        rows = []
+        for i, tid in enumerate(self.track_ids.tolist()):
+            seen = np.nonzero((self.keypoints[i, ..., 2] > 0).any(axis=1))[0]
+            heights = self.boxes[i, seen, 3] - self.boxes[i, seen, 1]
+            rows.append(
+                {
+                    "id": tid,
+                    "frames": len(seen),
+                    "first": int(seen[0]) if len(seen) else None,
+                    "last": int(seen[-1]) if len(seen) else None,
+                    "mean_height_px": round(float(np.nanmean(heights)), 1) if len(seen) else 0.0,
+                    "main_score": round(float(self.main_score[i]), 4),
+                    "main": tid == self.main,
+                }
+            )
+        return rows
+
+
+@dataclass(frozen=True)
 class Motion(_Record):
     """A body-model motion: per-frame parameters and the resulting 3D joints.
 

@@ -56,13 +56,13 @@ def suite_detections(seq: Path, source: str) -> Detections:
         return replace(noisy, keypoints=keypoints)
     if source != "mediapipe":
         return Detections.load(seq / f"detections_{source}")
-    from monocap.detect.mediapipe_pose import DETECTOR_VERSION, detect_video
+    from monocap.detect.people import DETECTOR_VERSION, detect_subject
     from monocap.video import open_video
 
     stamp = seq / "detections_mediapipe.version"
     if (seq / "detections_mediapipe.json").is_file() and stamp.is_file() and stamp.read_text() == DETECTOR_VERSION:
         return Detections.load(seq / "detections_mediapipe")
-    det = detect_video(open_video(seq / "frames.mp4"), progress=False)
+    det = detect_subject(open_video(seq / "frames.mp4"), progress=False)[1]
     det.save(seq / "detections_mediapipe")
     stamp.write_text(DETECTOR_VERSION)
     return det

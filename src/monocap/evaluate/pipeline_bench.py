@@ -60,7 +60,8 @@ def benchmark_pipeline(
     from monocap.body import load_body_model
     from monocap.camera.motion import detect_camera_motion
     from monocap.camera.track import TrackingError, track_camera
-    from monocap.detect.mediapipe_pose import DetectionError, detect_video
+    from monocap.detect.mediapipe_pose import DetectionError
+    from monocap.detect.people import detect_subject
     from monocap.fit.pipeline import fit_detections
     from monocap.priors.gmm import GMMPrior, default_prior_path
     from monocap.synth.suites import ensure_suite, score_clip_notes
@@ -79,7 +80,7 @@ def benchmark_pipeline(
         if "detect" in stages:
             t0 = time.perf_counter()
             try:
-                det = detect_video(open_video(seq / "frames.mp4"), progress=False)
+                det = detect_subject(open_video(seq / "frames.mp4"), progress=False)[1]
             except DetectionError as err:
                 det = None
                 failed[name] = f"detection: {err}"

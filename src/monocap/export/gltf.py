@@ -7,6 +7,9 @@ e.g. Anny's toes), inverse bind matrices, four joint influences per vertex (the 
 glTF viewers such as three.js read only one set), and one animation with a rotation channel per node and a
 translation channel on the root (linear interpolation, the motion's frame times in seconds).
 
+Several people (``monocap run --person all``): one skinned mesh, skeleton and set of channels per person, their
+node names prefixed ``person_ID_``, in the same animation.
+
 With the camera (``camera``), a node ``camera`` holds a glTF perspective camera (vertical field of view and
 aspect ratio from K and the image size), placed and animated as the shot was filmed: glTF cameras look down
 their -Z with +Y up, so the node's rotation is the camera-to-world rotation of the OpenCV camera (x right,
@@ -16,6 +19,7 @@ translation and a rotation channel.
 
 import json
 import struct
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -66,8 +70,9 @@ def top_influences(weights: np.ndarray, k: int = _INFLUENCES) -> tuple[np.ndarra
     return idx.astype(np.uint16), w.astype(np.float32)
 
 
-def motion_to_glb(motion: Motion, model: BodyModel, camera: Camera | None = None) -> bytes:
-    """The GLB file's bytes (with a camera node when ``camera`` is given: the module docstring)."""
+def _add_person(b: _Builder, motion: Motion, model: BodyModel, times: int, first_node: int, prefix: str) -> dict:
+    """One person's skinned mesh, skeleton nodes (numbered from ``first_node``, names after ``prefix``) and
+    animation channels, into ``b``: {"nodes", "roots", "mesh", "skin", "samplers", "channels"}."""
     from monocap.synth.render import vertex_normals
 
     check_motion_model(motion, model)
@@ -79,7 +84,6 @@ def motion_to_glb(motion: Motion, model: BodyModel, camera: Camera | None = None
     faces = model.faces
     joints, weights = top_influences(rig.weights)
     n = len(rig.names)
-    b = _Builder()
     position = b.add(verts.astype(np.float32), "VEC3", _FLOAT, _ARRAY_BUFFER, bounds=True)
     normal = b.add(vertex_normals(verts, faces).astype(np.float32), "VEC3", _FLOAT, _ARRAY_BUFFER)
     joint_acc = b.add(joints, "VEC4", _USHORT, _ARRAY_BUFFER)
@@ -90,28 +94,67 @@ def motion_to_glb(motion: Motion, model: BodyModel, camera: Camera | None = None
     ibm_acc = b.add(ibm.transpose(0, 2, 1).reshape(n, 16).astype(np.float32), "MAT4", _FLOAT)  # column-major
 
     t = motion.num_frames
-    times = b.add((np.arange(t) / motion.fps).astype(np.float32), "SCALAR", _FLOAT, bounds=True)
     quats = Rotation.from_rotvec(motion.pose.reshape(-1, 3)).as_quat().reshape(t, -1, 4)  # x, y, z, w
     samplers, channels = [], []
     for node in range(n):
         q = quats[:, rig.rotation_source[node]]
         q = q / np.linalg.norm(q, axis=1, keepdims=True)
         samplers.append({"input": times, "output": b.add(q.astype(np.float32), "VEC4", _FLOAT)})
-        channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": "rotation"}})
+        channels.append({"sampler": len(samplers) - 1, "target": {"node": first_node + node, "path": "rotation"}})
     samplers.append({"input": times, "output": b.add(motion.translation.astype(np.float32), "VEC3", _FLOAT)})
-    channels.append({"sampler": len(samplers) - 1, "target": {"node": 0, "path": "translation"}})
-
+    channels.append({"sampler": len(samplers) - 1, "target": {"node": first_node, "path": "translation"}})
     nodes = []
     for node in range(n):
         p = rig.parents[node]
         offset = rig.rest[node] - (rig.rest[p] if p >= 0 else 0.0)
-        entry = {"name": rig.names[node], "translation": [float(v) for v in offset]}
-        kids = [c for c in range(n) if rig.parents[c] == node]
+        entry = {"name": prefix + rig.names[node], "translation": [float(v) for v in offset]}
+        kids = [first_node + c for c in range(n) if rig.parents[c] == node]
         if kids:
             entry["children"] = kids
         nodes.append(entry)
-    nodes.append({"name": "body", "mesh": 0, "skin": 0})
-    roots = [0, n]
+    mesh = {
+        "name": prefix + "body",
+        "primitives": [
+            {
+                "attributes": {"POSITION": position, "NORMAL": normal, "JOINTS_0": joint_acc, "WEIGHTS_0": weight_acc},
+                "indices": indices,
+                "mode": 4,
+            }
+        ],
+    }
+    skin = {"joints": [first_node + j for j in range(n)], "inverseBindMatrices": ibm_acc, "skeleton": first_node}
+    return {"nodes": nodes, "mesh": mesh, "skin": skin, "samplers": samplers, "channels": channels}
+
+
+def motion_to_glb(
+    motion: Motion | Sequence[Motion], model: BodyModel, camera: Camera | None = None,
+    names: Sequence[str] | None = None,
+) -> bytes:  # fmt: skip
+    """The GLB file's bytes (with a camera node when ``camera`` is given: the module docstring). Several
+    people: ``motion`` a sequence in one world frame, each a skinned mesh of its own named after ``names``
+    (``person_ID_...``; one person keeps the plain names)."""
+    motions = [motion] if isinstance(motion, Motion) else list(motion)
+    t = motions[0].num_frames
+    if any(m.num_frames != t for m in motions):
+        raise ShapeError(f"every person's motion needs the same frames, got {[m.num_frames for m in motions]}")
+    if names is not None and len(names) != len(motions):
+        raise ShapeError(f"{len(names)} names for {len(motions)} people")
+    b = _Builder()
+    times = b.add((np.arange(t) / motions[0].fps).astype(np.float32), "SCALAR", _FLOAT, bounds=True)
+    nodes, roots, meshes, skins, samplers, channels = [], [], [], [], [], []
+    for k, m in enumerate(motions):
+        prefix = "" if len(motions) == 1 else f"person_{names[k] if names is not None else k}_"
+        part = _add_person(b, m, model, times, len(nodes), prefix)
+        for ch in part["channels"]:
+            ch["sampler"] += len(samplers)
+        samplers += part["samplers"]
+        channels += part["channels"]
+        roots.append(len(nodes))
+        nodes += part["nodes"]
+        nodes.append({"name": prefix + "body", "mesh": len(meshes), "skin": len(skins)})
+        roots.append(len(nodes) - 1)
+        meshes.append(part["mesh"])
+        skins.append(part["skin"])
     cameras = []
     if camera is not None:
         if camera.num_frames != t:
@@ -135,24 +178,8 @@ def motion_to_glb(motion: Motion, model: BodyModel, camera: Camera | None = None
         "scene": 0,
         "scenes": [{"nodes": roots}],
         "nodes": nodes,
-        "meshes": [
-            {
-                "name": "body",
-                "primitives": [
-                    {
-                        "attributes": {
-                            "POSITION": position,
-                            "NORMAL": normal,
-                            "JOINTS_0": joint_acc,
-                            "WEIGHTS_0": weight_acc,
-                        },
-                        "indices": indices,
-                        "mode": 4,
-                    }
-                ],
-            }
-        ],
-        "skins": [{"joints": list(range(n)), "inverseBindMatrices": ibm_acc, "skeleton": 0}],
+        "meshes": meshes,
+        "skins": skins,
         **({"cameras": cameras} if cameras else {}),
         "animations": [{"name": "motion", "samplers": samplers, "channels": channels}],
         "accessors": b.accessors,
@@ -182,11 +209,13 @@ def _gltf_camera_poses(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     return position, quat
 
 
-def export_glb(motion: Motion, model: BodyModel, path: Path, camera: Camera | None = None) -> Path:
-    """Write ``motion`` (and ``camera``) as a GLB file to ``path`` (atomically); returns the path."""
+def export_glb(motion: Motion | Sequence[Motion], model: BodyModel, path: Path, camera: Camera | None = None,
+               names: Sequence[str] | None = None) -> Path:  # fmt: skip
+    """Write ``motion`` (one person or several, see :func:`motion_to_glb`) and ``camera`` as a GLB file to
+    ``path`` (atomically); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(motion_to_glb(motion, model, camera))
+    tmp.write_bytes(motion_to_glb(motion, model, camera, names))
     tmp.replace(path)
     return path

@@ -6,7 +6,7 @@ optionally the detected keypoints (green dots). ``trajectory.png``: the pelvis p
 second, seen from the side (x horizontal, y up) and from above (x, z), in the motion's world frame (metres).
 """
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +25,9 @@ LIMBS = (
     ("right_ankle", "right_big_toe"),
 )  # fmt: skip
 LEFT, RIGHT, POINT = (80, 160, 255), (255, 120, 80), (60, 255, 60)
+#: One colour per person in a multi-person overlay (the first, the main subject's, is the single-person one).
+PEOPLE_COLORS = ((170, 200, 255), (255, 190, 120), (150, 235, 150), (240, 150, 220), (255, 235, 120),
+                 (140, 230, 230), (200, 170, 255), (230, 230, 230))  # fmt: skip
 
 
 def draw_keypoints(frame: np.ndarray, keypoints: np.ndarray, min_conf: float = 0.3, points: bool = True,
@@ -49,7 +52,8 @@ def draw_keypoints(frame: np.ndarray, keypoints: np.ndarray, min_conf: float = 0
 def draw_mesh(frame: np.ndarray, vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray,
               color=(170, 200, 255), opacity: float = 0.6) -> np.ndarray:  # fmt: skip
     """A copy of ``frame`` with the mesh (V, 3 camera-frame metres) blended over it, shaded by its normals
-    facing the camera."""
+    facing the camera. ``color``: one RGB colour, or (F, 3) one per face (several people in one mesh, so that
+    the nearer hides the farther)."""
     from monocap.synth.raster import rasterize
 
     h, w = frame.shape[:2]
@@ -64,8 +68,10 @@ def draw_mesh(frame: np.ndarray, vertices_cam: np.ndarray, faces: np.ndarray, K:
         np.linalg.norm(normal, axis=1) * np.linalg.norm(centre, axis=1), 1e-12
     )
     shade = 0.35 + 0.65 * cos[face_id[hit]]
+    color = np.asarray(color, dtype=np.float32)
+    tint = color[face_id[hit]] if color.ndim == 2 else color
     out = frame.astype(np.float32)
-    out[hit] = (1 - opacity) * out[hit] + opacity * shade[:, None] * np.asarray(color, dtype=np.float32)
+    out[hit] = (1 - opacity) * out[hit] + opacity * shade[:, None] * tint
     return out.clip(0, 255).astype(np.uint8)
 
 
@@ -98,13 +104,17 @@ def _label(img: np.ndarray, text: str) -> np.ndarray:
     return img
 
 
-def write_overlay(video: Video, motion: Motion, camera, out: Path, model: BodyModel | None = None,
-                  mode: str = "mesh", detections: Detections | None = None, progress: bool = True) -> int:  # fmt: skip
+def write_overlay(video: Video, motion: Motion | Sequence[Motion], camera, out: Path, model: BodyModel | None = None,
+                  mode: str = "mesh", detections: Detections | Sequence[Detections] | None = None,
+                  progress: bool = True, labels: Sequence[str] | None = None) -> int:  # fmt: skip
     """Write ``out`` (H.264): the fit drawn over every frame of ``video``; returns the frame count.
 
     mode: ``mesh`` (needs ``model`` or stored vertices) or ``skeleton``. camera: the fit's Camera record.
-    Frames where the person was not detected (``motion.observed`` False) show the fill-in over the frame in
-    grey, with "not detected" written on them.
+    Several people: ``motion`` (and ``detections``) a sequence, one per person, all in ``camera``'s world; each
+    is drawn in its own colour (:data:`PEOPLE_COLORS`, in one raster so that the nearer hides the farther)
+    with its label (``labels``, e.g. the track ids) above the head. Frames where nobody was detected
+    (``observed`` False for everyone) show the fill-in over the frame in grey, with "not detected" written on
+    them.
     """
     from tqdm import tqdm
 
@@ -113,38 +123,79 @@ def write_overlay(video: Video, motion: Motion, camera, out: Path, model: BodyMo
 
     if mode not in ("mesh", "skeleton"):
         raise MonocapError(f"overlay mode must be mesh or skeleton, got {mode!r}")
-    K = motion.K if motion.K is not None else camera.K
+    motions = [motion] if isinstance(motion, Motion) else list(motion)
+    dets = [] if detections is None else [detections] if isinstance(detections, Detections) else list(detections)
+    if labels is not None and len(labels) != len(motions):
+        raise MonocapError(f"{len(labels)} labels for {len(motions)} people")
+    K = motions[0].K if motions[0].K is not None else camera.K
     n_kp = len(COCO23_NAMES)
-    names = motion.joint_names
-    if tuple(names[:n_kp]) != tuple(COCO23_NAMES) or motion.joints_cam is None:
-        raise MonocapError("the overlay needs a motion with coco23 joints in the camera frame (joints_cam)")
-    skeleton = np.concatenate(
-        [project_points(motion.joints_cam[:, :n_kp], K), np.ones((motion.num_frames, n_kp, 1))], -1
+    for m in motions:
+        if tuple(m.joint_names[:n_kp]) != tuple(COCO23_NAMES) or m.joints_cam is None:
+            raise MonocapError("the overlay needs motions with coco23 joints in the camera frame (joints_cam)")
+    frames_total = min(m.num_frames for m in motions)
+    skeletons = [
+        np.concatenate([project_points(m.joints_cam[:, :n_kp], K), np.ones((m.num_frames, n_kp, 1))], -1)
+        for m in motions
+    ]
+    meshes = (
+        [mesh_vertices_cam(m, model, camera.rotation, camera.translation) for m in motions] if mode == "mesh" else None
     )
-    meshes = mesh_vertices_cam(motion, model, camera.rotation, camera.translation) if mode == "mesh" else None
-    faces = (motion.faces if motion.faces is not None else model.faces) if mode == "mesh" else None
+    faces = [(m.faces if m.faces is not None else model.faces) for m in motions] if mode == "mesh" else None
+    several = len(motions) > 1
+    if mode == "mesh" and several:
+        face_colors = np.concatenate(
+            [np.tile(PEOPLE_COLORS[i % len(PEOPLE_COLORS)], (len(f), 1)) for i, f in enumerate(faces)]
+        )
 
     def frames():
-        bar = tqdm(total=motion.num_frames, desc="overlay", unit="frame", disable=None if progress else True)
+        bar = tqdm(total=frames_total, desc="overlay", unit="frame", disable=None if progress else True)
         for i, frame in enumerate(iter_frames(video)):
-            if i >= motion.num_frames:
+            if i >= frames_total:
                 break
-            unseen = motion.observed is not None and not motion.observed[i]
+            unseen = all(m.observed is not None and not m.observed[i] for m in motions)
             frame = _greyed(frame) if unseen else frame
-            img = (
-                draw_mesh(frame, next(meshes), faces, K)
-                if mode == "mesh"
-                else draw_keypoints(frame, skeleton[i], points=False)
-            )
+            if mode == "mesh" and several:
+                verts = [next(g) for g in meshes]
+                start = np.cumsum([0] + [len(v) for v in verts[:-1]])
+                img = draw_mesh(
+                    frame, np.concatenate(verts), np.concatenate([f + s for f, s in zip(faces, start, strict=True)]),
+                    K, face_colors,
+                )  # fmt: skip
+            elif mode == "mesh":
+                img = draw_mesh(frame, next(meshes[0]), faces[0], K)
+            else:
+                img = frame
+                for sk in skeletons:
+                    img = draw_keypoints(img, sk[i], points=False)
             if unseen:
                 img = _label(img, "not detected")
-            if detections is not None:
-                img = draw_keypoints(img, detections.keypoints[i], limbs=False)
+            for d in dets:
+                img = draw_keypoints(img, d.keypoints[i], limbs=False)
+            if labels is not None:
+                for k, (sk, text) in enumerate(zip(skeletons, labels, strict=True)):
+                    if motions[k].observed is None or motions[k].observed[i]:
+                        img = _tag(img, sk[i], text, PEOPLE_COLORS[k % len(PEOPLE_COLORS)])
             bar.update(1)
             yield img
         bar.close()
 
     return write_video(out, frames(), video.fps)
+
+
+def _tag(img: np.ndarray, skeleton: np.ndarray, text: str, color) -> np.ndarray:
+    """``text`` written in ``color`` above the head of a projected (23, 3) skeleton."""
+    import cv2
+
+    head = skeleton[:5, :2]
+    x, y = head[:, 0].mean(), head[:, 1].min()
+    h, w = img.shape[:2]
+    if not (np.isfinite(x) and np.isfinite(y)) or not (0 <= x < w and 0 <= y < h + 50):
+        return img
+    size = max(0.5, h / 900)
+    pos = (int(np.clip(x - 10 * size, 0, w - 30)), int(np.clip(y - 25 * size, 20, h - 5)))
+    cv2.putText(img, text, pos, cv2.FONT_HERSHEY_SIMPLEX, size, (0, 0, 0), 4, cv2.LINE_AA)
+    cv2.putText(img, text, pos, cv2.FONT_HERSHEY_SIMPLEX, size, tuple(int(c) for c in color), 2, cv2.LINE_AA)
+    return img
 
 
 def plot_trajectory(motion: Motion, out: Path, every_seconds: float = 1.0, camera: Camera | None = None) -> Path:

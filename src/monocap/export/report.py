@@ -1,12 +1,14 @@
 """``report.html``: one self-contained page (inline SVG plots, no external files or scripts) about a run.
 
-Sections: the run's summary (video, frames, fit mode, the camera decision, outputs), the world trajectory
+Sections: the run's summary (video, frames, fit mode, the camera decision, outputs), the people found (a
+thumbnail each, how long each was seen, the main-subject score, whether fitted), the world trajectory
 (side and top, with a moving camera's path), a moving camera's tracking (points and reprojection error per
 frame), the detector's confidence per keypoint over time, the reprojection error of the fitted body over time (pixels,
 against detections with confidence > 0.3), the time of every stage, metrics when ground truth is given, and after
 ``monocap refine`` the refinement's before/after (the body's overlap with the person mask per frame, the sheet).
 """
 
+import base64
 import html
 import io
 from pathlib import Path
@@ -99,8 +101,6 @@ def _figures(
 
 
 def _refine_section(refine: dict, detections: Detections) -> list[str]:
-    import base64
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -127,14 +127,64 @@ def _refine_section(refine: dict, detections: Detections) -> list[str]:
     return parts
 
 
+def people_summary(video, tracks, fitted: set[int], size: int = 96) -> list[dict]:
+    """Per person found (a :class:`~monocap.types.Tracks`' rows): the :meth:`~monocap.types.Tracks.summary`
+    row, whether they were ``fitted``, and ``thumbnail``, a JPEG (bytes) of their box in the frame where it is
+    tallest, ``size`` pixels high (the video decoded once, only those frames kept)."""
+    import cv2
+
+    from monocap.video import iter_frames
+
+    rows = tracks.summary()
+    heights = tracks.boxes[..., 3] - tracks.boxes[..., 1]
+    best = {i: int(np.nanargmax(heights[i])) for i in range(len(rows)) if np.isfinite(heights[i]).any()}
+    wanted = {f: [i for i, g in best.items() if g == f] for f in set(best.values())}
+    thumbs: dict[int, bytes] = {}
+    for t, frame in enumerate(iter_frames(video)):
+        for i in wanted.get(t, ()):
+            x0, y0, x1, y1 = tracks.boxes[i, t]
+            pad = 0.1 * (y1 - y0)
+            h, w = frame.shape[:2]
+            xa, xb = int(max(x0 - pad, 0)), int(min(x1 + pad + 1, w))
+            ya, yb = int(max(y0 - pad, 0)), int(min(y1 + pad + 1, h))
+            crop = frame[ya:yb, xa:xb]
+            if crop.size:
+                scale = size / crop.shape[0]
+                crop = cv2.resize(crop, (max(1, round(crop.shape[1] * scale)), size), interpolation=cv2.INTER_AREA)
+                thumbs[i] = cv2.imencode(".jpg", cv2.cvtColor(crop, cv2.COLOR_RGB2BGR))[1].tobytes()
+    return [{**row, "fitted": row["id"] in fitted, "thumbnail": thumbs.get(i)} for i, row in enumerate(rows)]
+
+
+def _people_section(people: list[dict], fps: float) -> list[str]:
+    """The people found: a row each with a thumbnail, how long they were seen, their main-subject score."""
+    rows = []
+    for p in people:
+        img = ""
+        if p.get("thumbnail"):
+            data = base64.b64encode(p["thumbnail"]).decode("ascii")
+            img = f'<img alt="person {p["id"]}" src="data:image/jpeg;base64,{data}">'
+        seen = f"frames {p['first']}-{p['last']}" if p["frames"] else "-"
+        rows.append(
+            f"<tr><td>{img}</td><td>{p['id']}{' (main subject)' if p['main'] else ''}</td>"
+            f"<td>{p['frames']} ({p['frames'] / fps:.1f} s), {seen}</td><td>{p['mean_height_px']:.0f}</td>"
+            f"<td>{p['main_score']:.4f}</td><td>{'yes' if p['fitted'] else 'no'}</td></tr>"
+        )
+    return [
+        '<section id="people"><h2>People found</h2><table><tr><th></th><th>id</th><th>seen (frames, seconds)</th>'
+        "<th>mean height (px)</th><th>main-subject score</th><th>fitted</th></tr>",
+        *rows,
+        "</table></section>",
+    ]
+
+
 def write_report(out: Path, motion: Motion, detections: Detections, timings: dict[str, float],
                  summary: dict[str, str], metrics: dict[str, float] | None = None, camera=None,
-                 track=None, refine: dict | None = None) -> Path:  # fmt: skip
+                 track=None, refine: dict | None = None, people: list[dict] | None = None) -> Path:  # fmt: skip
     """Write the report to ``out`` (atomically). ``camera``: the fit's Camera record (a moving one's path is
     drawn beside the person's); ``track``: the camera tracking (:class:`monocap.camera.track.CameraTrack`), a
     figure of its points and errors per frame; ``refine``: the refinement's before/after (``iou_fit``,
     ``iou_refined`` (T,) the body's overlap with the person mask per frame, ``sheet`` the side-by-side PNG,
-    embedded)."""
+    embedded); ``people``: the people found (:func:`people_summary`), a table with a thumbnail each."""
     rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>" for k, v in summary.items())
     parts = [
         "<!DOCTYPE html>",
@@ -145,6 +195,8 @@ def write_report(out: Path, motion: Motion, detections: Detections, timings: dic
         "<h1>monocap report</h1>",
         f"<table>{rows}</table>",
     ]
+    if people:
+        parts.extend(_people_section(people, motion.fps))
     for title, svg in _figures(motion, detections, timings, camera, track):
         parts.append(f'<figure class="plot"><h2>{html.escape(title)}</h2>{svg}</figure>')
     if refine is not None:

@@ -1,5 +1,7 @@
 """Detections in, a Motion and a Camera out: intrinsics, the fit, and the gravity-aligned world frame."""
 
+import dataclasses
+
 import numpy as np
 import torch
 
@@ -135,3 +137,31 @@ def fit_detections(
     # world -> fit frame -> each camera: R_c (R x + t) + t_c
     camera = Camera(K, cam_rot @ rot, np.einsum("tij,j->ti", cam_rot, t) + cam_t, detections.image_size, track is None)
     return motion, camera
+
+
+def reexpress_motion(motion: Motion, camera: Camera, target: Camera) -> Motion:
+    """``motion`` (in the world of ``camera``, its fit's camera) expressed in the world of ``target`` (another
+    fit's camera of the same frames and intrinsics): each frame's points go to the camera frame and back out
+    through ``target``, ``x' = R_t(f)^T (R_c(f) x + t_c(f) - t_t(f))``; the root rotation turns likewise. The
+    camera-frame joints and mesh do not change. Several people of one video so share one world (the main
+    subject's): its ground plane and, for a still camera, its camera pose."""
+    if camera.num_frames != motion.num_frames or target.num_frames != motion.num_frames:
+        raise MonocapError(
+            f"cameras of {camera.num_frames} and {target.num_frames} frames for a motion of {motion.num_frames}"
+        )
+    from scipy.spatial.transform import Rotation
+
+    turn = np.einsum("fji,fjk->fik", target.rotation, camera.rotation)  # R_t^T R_c, per frame
+    shift = np.einsum("fji,fj->fi", target.rotation, camera.translation - target.translation)
+
+    def move(x: np.ndarray) -> np.ndarray:  # (T, N, 3)
+        return np.einsum("fij,fnj->fni", turn, x) + shift[:, None]
+
+    pose = motion.pose.copy()
+    pose[:, 0] = (Rotation.from_matrix(turn) * Rotation.from_rotvec(motion.pose[:, 0])).as_rotvec()
+    return dataclasses.replace(
+        motion,
+        pose=pose,
+        translation=move(motion.translation[:, None])[:, 0],
+        joints_world=move(motion.joints_world),
+    )

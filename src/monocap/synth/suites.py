@@ -5,6 +5,8 @@
 more (sitting, deep crouches, dance: 150 frames; a run: 43 frames) and the occlusion suite 3 more, from the
 hard-pose score clips (``HARD_POSE_GROUP``).
 ``distant``: 4 sequences with the camera 2.5 times farther (people 80-120 pixels tall), for small-person tests.
+``crowd``: 4 sequences of 2 to 4 people, 120 frames at 640x480 (``monocap.synth.crowd``), for the multi-person
+detection and tracking.
 BVH motions come only from the ``score`` clips of the written split (``monocap/data/mocap/split.json``, shipped
 with the package); the rest are procedural.
 """
@@ -18,7 +20,7 @@ import numpy as np
 from monocap.mocap.split import clip_name, load_split
 from monocap.synth.sequence import NOISE_VERSION, SequenceSpec, noisy_detections
 
-SUITES = ("smoke", "static", "moving", "occlusion", "distant")
+SUITES = ("smoke", "static", "moving", "occlusion", "distant", "crowd")
 
 
 def _seed(seed: int, index: int) -> int:
@@ -30,8 +32,13 @@ def _seed(seed: int, index: int) -> int:
 HARD_POSE_GROUP = "hard_poses"
 
 
-def suite_specs(name: str, seed: int = 0) -> list[SequenceSpec]:
-    """The sequence specs of a suite."""
+def suite_specs(name: str, seed: int = 0) -> list:
+    """The sequence specs of a suite (:class:`SequenceSpec`, or :class:`~monocap.synth.crowd.CrowdSpec` for
+    ``crowd``)."""
+    if name == "crowd":
+        from monocap.synth.crowd import crowd_specs
+
+        return crowd_specs(seed)
     split = load_split()
     clips = {clip_name(p): str(p) for p in split.score_paths()}
 
@@ -180,12 +187,20 @@ def _worker_init() -> None:
     torch.set_num_threads(1)
 
 
-def _render_one(args: tuple[SequenceSpec, Path]) -> tuple[str, dict]:
-    from monocap.body import load_body_model
+def render_spec(spec, body, folder: Path, progress=None) -> dict:
+    """Render one spec (a single-person or a crowd sequence) into ``folder``; its summary."""
+    from monocap.synth.crowd import CrowdSpec, render_crowd
     from monocap.synth.sequence import render_sequence
 
+    render = render_crowd if isinstance(spec, CrowdSpec) else render_sequence
+    return render(spec, body, folder, progress=progress)
+
+
+def _render_one(args: tuple[SequenceSpec, Path]) -> tuple[str, dict]:
+    from monocap.body import load_body_model
+
     spec, folder = args
-    return spec.name, render_sequence(spec, load_body_model("anny"), folder)
+    return spec.name, render_spec(spec, load_body_model("anny"), folder)
 
 
 def render_suite(
@@ -218,11 +233,10 @@ def render_suite(
                     bar.update(frames[seq_name])
         else:
             from monocap.body import load_body_model
-            from monocap.synth.sequence import render_sequence
 
             body = load_body_model("anny")
             for spec in specs:
-                summaries[spec.name] = render_sequence(spec, body, folder, progress=bar)
+                summaries[spec.name] = render_spec(spec, body, folder, progress=bar)
     seconds = time.perf_counter() - start
     report = {
         "suite": name,

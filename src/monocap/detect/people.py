@@ -1,0 +1,473 @@
+"""Every person in a video, each followed with a stable identity (``monocap detect --people``).
+
+Per frame:
+
+1. **Find everyone**: MoveNet MultiPose (:mod:`monocap.detect.movenet`) gives every person's box and 17
+   keypoints at an input of ``movenet_size`` pixels; every ``search_every`` frames, and every frame while a
+   tracked person is small, also at ``search_size``, which finds smaller, farther people (each size loses
+   people of the other's scale; the two are merged, the better scored of overlapping finds kept).
+2. **Link to tracks**: the Hungarian assignment (``scipy.optimize.linear_sum_assignment``) of people to tracks,
+   on a cost of box overlap with the track's predicted box (its last box moved by its velocity), the jump of the
+   box centre in box heights and the clothes' similarity (the torso and leg colour histograms of
+   :mod:`monocap.detect.identity`). A pair is allowed only within reach (``max_jump`` box heights, plus
+   ``jump_per_lost_frame`` for every frame the track has missed its person, up to ``max_reach``) and when the
+   clothes do not clearly differ. A person left over is first offered to the tracks that lost theirs
+   (re-identification by clothes, ``same_clothes``, at any distance), else starts a new track.
+3. **Landmarks per track**: each track runs its own stream of BlazePose's landmark model
+   (:mod:`monocap.detect.landmark_model`: MediaPipe's model and steps, run directly), so that every person gets
+   the same 33 landmarks (as 23 keypoints), 3D keypoints and mask as the single-person detector. The stream's
+   region follows the person through the model's own landmarks, as MediaPipe's does; it starts, and restarts,
+   from MoveNet's keypoints of the person. Its result must agree with MoveNet's keypoints of that person (else
+   it has latched onto someone next to them, and restarts from MoveNet's); when nothing agrees, MoveNet's 17
+   keypoints stand in.
+4. **Orientation**: when the model finds nobody where MoveNet sees a person (upside down, lying, a
+   cartwheel), the region is retried turned by 90, 180 and 270 degrees; the region then follows the person's
+   own orientation from the landmarks.
+
+MoveNet runs every ``find_every`` frames and whenever a stream has lost its person; in between (and for
+``recover_frames`` frames after MoveNet last saw a person), each stream follows its person from its own last
+landmarks, as long as the result stays within reach, is not someone another track has, and does not wear other
+clothes. At
+the end, tracks with fewer than ``min_track_frames`` detections are dropped, the rest numbered 0, 1, ... in
+order of appearance, and the main subject chosen (:mod:`monocap.detect.subject`).
+"""
+
+import logging
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from monocap.detect.blazepose import blazepose_to_coco23, blazepose_world_to_coco23
+from monocap.detect.identity import appearance, box_jump, person_box, similarity
+from monocap.detect.landmark_model import LandmarkModel, LandmarkStream, region_from_keypoints
+from monocap.detect.mediapipe_pose import DetectionError
+from monocap.detect.movenet import Candidate, MoveNet
+from monocap.errors import ValueRangeError
+from monocap.layout import COCO23_NAMES, LAYOUT_COCO23
+from monocap.types import Detections, Tracks, Video
+
+log = logging.getLogger(__name__)
+
+#: Changes whenever the detections this module gives change (benchmarks keep detections under it).
+DETECTOR_VERSION = "people-1"
+
+_K = len(COCO23_NAMES)
+_NO_WORLD = np.full((_K, 3), np.nan, np.float32)
+_NO_WORLD.setflags(write=False)
+_BIG = 1e6
+
+
+@dataclass(frozen=True)
+class PeopleConfig:
+    """Options of :func:`detect_people` (see the module docstring).
+
+    find_every: MoveNet runs every this many frames (and whenever a track's stream has lost its person); in
+    between, the streams follow their people alone;
+    movenet_size, search_size, search_every, small_fraction: MoveNet's input sides, how often the larger
+    runs, and the box height (over the image height) of a tracked person under which it runs every frame;
+    min_score: MoveNet's person score to consider a person; new_track_score: to start a track;
+    recover_frames: frames a stream keeps following a person MoveNet misses; rotate: retry rotated regions;
+    agree: the stream's keypoints must lie within this many box heights (median) of MoveNet's;
+    max_jump, jump_per_lost_frame, max_reach: the reach of a track (box heights); same_clothes: similarity at
+    which a person beyond reach is re-identified; different_clothes: similarity under which a person within
+    reach is someone else; learn: the clothes reference's update rate; warmup: frames averaged into it first;
+    min_track_frames: a track detected in fewer frames is dropped; masks, mask_threshold: the person masks (on
+    the model's soft mask); min_presence: the landmark model's person flag; smooth_landmarks: MediaPipe's
+    filters (:mod:`monocap.detect.landmark_model`).
+    """
+
+    movenet_size: int = 256
+    search_size: int = 512
+    find_every: int = 2
+    search_every: int = 15
+    small_fraction: float = 0.35
+    min_score: float = 0.25
+    new_track_score: float = 0.35
+    recover_frames: int = 5
+    rotate: bool = True
+    agree: float = 0.15
+    max_jump: float = 0.6
+    jump_per_lost_frame: float = 0.05
+    max_reach: float = 2.0
+    same_clothes: float = 0.7
+    different_clothes: float = 0.45
+    learn: float = 0.05
+    warmup: int = 10
+    min_track_frames: int = 8
+    masks: bool = True
+    mask_threshold: float = 0.5
+    min_presence: float = 0.5
+    smooth_landmarks: bool = True
+
+    def __post_init__(self) -> None:
+        if min(self.search_every, self.min_track_frames) < 1:
+            raise ValueError("search_every and min_track_frames must be at least 1")
+
+
+@dataclass(frozen=True)
+class Seen:
+    """One track's detection in one frame: keypoints (23, 3), world (23, 3) (NaN where none), soft mask (H, W)
+    float32 or None."""
+
+    keypoints: np.ndarray
+    world: np.ndarray
+    mask: np.ndarray | None
+
+
+def box_iou(a, b) -> float:
+    """Intersection over union of two boxes (x0, y0, x1, y1)."""
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    if w <= 0 or h <= 0:
+        return 0.0
+    inter = w * h
+    return float(inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter))
+
+
+def agrees(keypoints: np.ndarray, candidate: Candidate, threshold: float, min_conf: float = 0.3) -> bool:
+    """Whether (23, 3) keypoints are of the person MoveNet found: their median distance to MoveNet's
+    keypoints (those confident in both, at least 4) is under ``threshold`` x the box height; with fewer shared
+    keypoints, whether their box overlaps MoveNet's by half."""
+    both = (keypoints[:17, 2] > min_conf) & (candidate.keypoints[:, 2] > min_conf)
+    height = max(float(candidate.box[3] - candidate.box[1]), 10.0)
+    if both.sum() >= 4:
+        d = np.linalg.norm(keypoints[:17][both, :2] - candidate.keypoints[both, :2], axis=1)
+        return float(np.median(d)) < threshold * height
+    box = person_box(keypoints)
+    return box is not None and box_iou(box, candidate.box) > 0.5
+
+
+def _padded(candidate: Candidate) -> np.ndarray:
+    """MoveNet's (17, 3) keypoints as (23, 3) ``coco23`` (the feet unseen)."""
+    out = np.zeros((_K, 3), np.float32)
+    out[:17] = candidate.keypoints
+    return out
+
+
+@dataclass
+class _Track:
+    id: int
+    box: np.ndarray
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    lost: int = 0
+    seen: int = 0
+    reference: np.ndarray | None = None
+    stream: LandmarkStream | None = None
+
+    def predicted(self) -> np.ndarray:
+        shift = self.velocity * (self.lost + 1)
+        return self.box + np.r_[shift, shift]
+
+
+class PeopleTracker:
+    """The state that links frames: the detectors, the tracks and their streams."""
+
+    def __init__(self, config: PeopleConfig, width: int, height: int, fps: float) -> None:
+        self.config, self.width, self.height, self.fps = config, width, height, fps
+        self.movenet = MoveNet(config.movenet_size, config.min_score)
+        self.search = MoveNet(config.search_size, config.min_score) if config.search_size else None
+        self.model = LandmarkModel()
+        self.tracks: list[_Track] = []
+        self.frame = 0
+
+    def _stream(self) -> LandmarkStream:
+        c = self.config
+        return LandmarkStream(
+            self.model, (self.width, self.height), self.fps, c.masks, c.smooth_landmarks, c.min_presence
+        )
+
+    # --- finding people ----------------------------------------------------------------------------------------
+    def _candidates(self, frame: np.ndarray) -> list[Candidate]:
+        """MoveNet's people; also at the larger input every ``search_every`` frames and whenever a tracked
+        person is small (under ``small_fraction`` of the image height), where of two overlapping finds the
+        better scored is kept."""
+        c = self.config
+        found = self.movenet(frame)
+        small = any(
+            t.lost <= c.recover_frames and t.box[3] - t.box[1] < c.small_fraction * self.height for t in self.tracks
+        )
+        if self.search is not None and (small or self.frame % c.search_every < c.find_every):
+            for extra in self.search(frame):
+                overlap = [i for i, cand in enumerate(found) if box_iou(extra.box, cand.box) >= 0.5]
+                if not overlap:
+                    found.append(extra)
+                elif all(extra.score > found[i].score for i in overlap):
+                    found = [cand for i, cand in enumerate(found) if i not in overlap] + [extra]
+        return found
+
+    def _cost(self, track: _Track, candidate: Candidate, look: np.ndarray | None) -> float:
+        c = self.config
+        predicted = track.predicted()
+        reach = min(c.max_jump + c.jump_per_lost_frame * track.lost, c.max_reach)
+        jump = box_jump(tuple(predicted), tuple(candidate.box))
+        ha, hb = predicted[3] - predicted[1], candidate.box[3] - candidate.box[1]
+        if jump > reach or max(ha, hb) > 2.5 * max(min(ha, hb), 1.0):
+            return _BIG
+        match = similarity(look, track.reference) if look is not None and track.reference is not None else None
+        if match is not None and match < c.different_clothes:
+            return _BIG
+        clothes = 0.25 if match is None else 0.5 * (1 - match)
+        return (1 - box_iou(predicted, candidate.box)) + 0.5 * jump + clothes
+
+    def _assign(self, frame, candidates: list[Candidate]) -> dict[int, tuple[Candidate, np.ndarray | None]]:
+        """{track id: (its person, their clothes)}, new tracks included."""
+        from scipy.optimize import linear_sum_assignment
+
+        c = self.config
+        looks = [appearance(frame, _padded(cand)) for cand in candidates]
+        live = [t for t in self.tracks if t.lost <= c.recover_frames + 60]
+        pairs: dict[int, tuple[Candidate, np.ndarray | None]] = {}
+        used: set[int] = set()
+        if live and candidates:
+            cost = np.array(
+                [[self._cost(t, cand, look) for cand, look in zip(candidates, looks, strict=True)] for t in live]
+            )
+            for r, j in zip(*linear_sum_assignment(cost), strict=True):
+                if cost[r, j] < _BIG:
+                    pairs[live[r].id] = (candidates[j], looks[j])
+                    used.add(j)
+        for j, (cand, look) in enumerate(zip(candidates, looks, strict=True)):
+            if j in used:
+                continue
+            best, best_match = None, c.same_clothes
+            for track in self.tracks:  # re-identification: a track that lost its person, by clothes
+                if track.id in pairs or track.lost == 0 or track.reference is None or look is None:
+                    continue
+                match = similarity(look, track.reference)
+                if match is not None and match >= best_match:
+                    best, best_match = track, match
+            if best is None:
+                if cand.score < c.new_track_score:
+                    continue
+                best = _Track(len(self.tracks), cand.box.astype(np.float64), stream=self._stream())
+                self.tracks.append(best)
+            else:
+                log.debug("track %d re-identified in frame %d (clothes %.2f)", best.id, self.frame, best_match)
+                best.stream.reset()
+                best.velocity[:] = 0
+            pairs[best.id] = (cand, look)
+        return pairs
+
+    # --- the streams -------------------------------------------------------------------------------------------
+    def _seen(self, landmarks) -> Seen:
+        size = (self.width, self.height)
+        keypoints = blazepose_to_coco23(landmarks.image, size)
+        return Seen(keypoints, blazepose_world_to_coco23(landmarks.world, keypoints), landmarks.mask)
+
+    def _landmarks(self, track: _Track, frame: np.ndarray, candidate: Candidate) -> Seen:
+        """The track's stream on its person (on the region its last landmarks give, else on one from MoveNet's
+        keypoints); rotated retries when it finds nobody; MoveNet's keypoints when nothing agrees with them."""
+        c = self.config
+        stream = track.stream
+        if stream.region is not None:
+            found = stream.step(frame)
+            if found is not None and agrees(self._seen(found).keypoints, candidate, c.agree):
+                return self._seen(found)
+            stream.reset()  # lost, or latched onto someone next to them: start again from MoveNet's person
+        region = region_from_keypoints(candidate.keypoints)
+        if region is not None:
+            turns = (0.0, 90.0, 180.0, 270.0) if c.rotate and candidate.score >= c.new_track_score else (0.0,)
+            for turn in turns:
+                found = stream.step(frame, region.turned(turn))
+                if found is not None and agrees(self._seen(found).keypoints, candidate, c.agree):
+                    if turn:
+                        log.debug("track %d found turned by %g degrees in frame %d", track.id, turn, self.frame)
+                    return self._seen(found)
+                stream.reset()
+        return Seen(_padded(candidate), _NO_WORLD, None)
+
+    def _follow(self, track: _Track, frame: np.ndarray, taken: list[np.ndarray]) -> Seen | None:
+        """The track's person followed by its stream alone (in the frames MoveNet does not run, and when MoveNet
+        missed them): from the last landmarks, within reach, not someone already found (``taken`` boxes), and
+        not in clothes that clearly differ."""
+        if track.stream.region is None or track.lost >= self.config.recover_frames:
+            return None
+        found = track.stream.step(frame)
+        if found is None:
+            return None
+        seen = self._seen(found)
+        box = person_box(seen.keypoints)
+        c = self.config
+        reach = min(c.max_jump + c.jump_per_lost_frame * track.lost, c.max_reach)
+        if (seen.keypoints[:, 2] > 0.3).sum() < 6 or box is None or box_jump(tuple(track.predicted()), box) > reach:
+            track.stream.reset()
+            return None
+        if any(box_iou(box, other) > 0.5 for other in taken):
+            track.stream.reset()
+            return None
+        look = appearance(frame, seen.keypoints)
+        match = similarity(look, track.reference) if look is not None and track.reference is not None else None
+        return None if match is not None and match < c.different_clothes else seen
+
+    def _update(self, track: _Track, seen: Seen, look: np.ndarray | None) -> None:
+        box = person_box(seen.keypoints)
+        if box is not None:
+            box = np.asarray(box)
+            shift = ((box[:2] + box[2:]) - (track.box[:2] + track.box[2:])) / 2 / (track.lost + 1)
+            track.velocity = 0.5 * track.velocity + 0.5 * shift if track.seen else np.zeros(2)
+            track.box = box
+        track.lost = 0
+        c = self.config
+        if look is not None:
+            match = similarity(look, track.reference) if track.reference is not None else None
+            if track.reference is None:
+                track.reference = look
+            elif track.seen < c.warmup:
+                track.reference = track.reference + (look - track.reference) / (track.seen + 1)
+            elif match is not None and match >= c.same_clothes:  # only clear matches teach it: it cannot drift
+                track.reference = (1 - c.learn) * track.reference + c.learn * look
+        track.seen += 1
+
+    # --- one frame -----------------------------------------------------------------------------------------------
+    def step(self, frame: np.ndarray) -> dict[int, Seen]:
+        """One (H, W, 3) uint8 RGB frame -> {track id: its detection}."""
+        c = self.config
+        live = [t for t in self.tracks if t.lost < c.recover_frames]
+        find = not live or self.frame % c.find_every == 0 or any(t.stream.region is None for t in live)
+        found: dict[int, Seen] = {}
+        taken: list[np.ndarray] = []
+        if find:
+            pairs = self._assign(frame, self._candidates(frame))
+            for track_id, (candidate, look) in pairs.items():
+                track = self.tracks[track_id]
+                found[track_id] = seen = self._landmarks(track, frame, candidate)
+                self._update(track, seen, look)
+            taken = [cand.box for cand, _ in pairs.values()]
+        for track in self.tracks:
+            if track.id in found:
+                continue
+            seen = self._follow(track, frame, taken)
+            if seen is not None:
+                found[track.id] = seen
+                box = person_box(seen.keypoints)
+                if box is not None:
+                    taken.append(np.asarray(box))
+                self._update(track, seen, appearance(frame, seen.keypoints))
+            else:
+                track.lost += 1
+        self.frame += 1
+        return found
+
+
+def detect_subject(
+    video: Video, person: str | int = "main", config: PeopleConfig | None = None, progress: bool = True
+) -> tuple[Tracks, Detections]:
+    """Every person (:func:`detect_people`) and the :class:`Detections` of the one ``person`` names
+    (:func:`person_id`): what ``monocap detect``, ``run`` and the benchmarks use."""
+    tracks = detect_people(video, config, progress)
+    chosen = person_id(tracks, person)
+    log.info("person %d of %d chosen (%s)", chosen, len(tracks.track_ids), person)
+    return tracks, tracks.person(chosen)
+
+
+def detect_people(video: Video, config: PeopleConfig | None = None, progress: bool = True) -> Tracks:
+    """Every person in the selected frames of ``video`` (see the module docstring). Raises
+    :class:`~monocap.detect.mediapipe_pose.DetectionError` if nobody is found in any frame."""
+    from tqdm import tqdm
+
+    from monocap.video import iter_frames
+
+    config = config or PeopleConfig()
+    frames = tqdm(
+        iter_frames(video), total=video.num_frames, desc="detect", unit="frame", disable=None if progress else True
+    )
+    tracks = track_frames(frames, video.image_size, video.fps, video.num_frames, config)
+    if tracks is None:
+        raise DetectionError(f"{video.source}: no person detected in any of its {video.num_frames} frames")
+    return tracks_record(tracks, video.image_size, video.fps, video.frame_indices, config)
+
+
+@dataclass
+class Accumulated:
+    """What :func:`track_frames` gathered: per track (T, 23, 3) keypoints and 3D keypoints, and the label image
+    (T, H, W) uint8 (0 nobody, ``track id + 1``; where masks overlap, the more confident one) or None."""
+
+    keypoints: list[np.ndarray]
+    keypoints3d: list[np.ndarray]
+    labels: np.ndarray | None
+
+
+def track_frames(
+    frames: Iterable[np.ndarray], size: tuple[int, int], fps: float, num_frames: int, config: PeopleConfig
+):
+    """Run the tracker over ``frames`` (RGB uint8) -> :class:`Accumulated`, or None when nobody was found."""
+    width, height = size
+    tracker = PeopleTracker(config, width, height, fps)
+    keypoints: list[np.ndarray] = []
+    world: list[np.ndarray] = []
+    labels = np.zeros((num_frames, height, width), np.uint8) if config.masks else None
+    for t, frame in enumerate(frames):
+        if t >= num_frames:
+            raise DetectionError(f"more frames than the {num_frames} expected")
+        found = tracker.step(frame)
+        while len(keypoints) < len(tracker.tracks):
+            keypoints.append(np.zeros((num_frames, _K, 3), np.float32))
+            world.append(np.full((num_frames, _K, 3), np.nan, np.float32))
+        best = None
+        for track_id, seen in found.items():
+            keypoints[track_id][t] = seen.keypoints
+            world[track_id][t] = seen.world
+            if labels is not None and seen.mask is not None and track_id < 255:
+                if best is None:
+                    best = np.full((height, width), config.mask_threshold, np.float32)
+                better = seen.mask > best
+                labels[t][better] = track_id + 1
+                best[better] = seen.mask[better]
+    if not keypoints:
+        return None
+    return Accumulated(keypoints, world, labels)
+
+
+def tracks_record(acc: Accumulated, size, fps: float, frame_indices: np.ndarray, config: PeopleConfig) -> Tracks:
+    """Drop the short tracks, number the rest in order of appearance and score the main subject."""
+    from monocap.detect.subject import main_scores
+
+    counts = [int((k[..., 2] > 0).any(axis=1).sum()) for k in acc.keypoints]
+    keep = [i for i, c in enumerate(counts) if c >= config.min_track_frames] or [int(np.argmax(counts))]
+    first = [int(np.argmax((acc.keypoints[i][..., 2] > 0).any(axis=1))) for i in keep]
+    keep = [i for _, i in sorted(zip(first, keep, strict=True))][:255]
+    if len(acc.keypoints) > len(keep):
+        log.info("dropped %d brief tracks (under %d frames)", len(acc.keypoints) - len(keep), config.min_track_frames)
+    keypoints = np.stack([acc.keypoints[i] for i in keep])
+    keypoints3d = np.stack([acc.keypoints3d[i] for i in keep])
+    labels = None
+    if acc.labels is not None:
+        lut = np.zeros(256, np.uint8)
+        for new, old in enumerate(keep):
+            if old < 255:
+                lut[old + 1] = new + 1
+        labels = lut[acc.labels]
+    boxes = np.full(keypoints.shape[:2] + (4,), np.nan, np.float32)
+    for n in range(len(keep)):
+        for t in range(keypoints.shape[1]):
+            box = person_box(keypoints[n, t])
+            if box is not None:
+                boxes[n, t] = box
+    scores = main_scores(keypoints, boxes, size, fps)
+    return Tracks(
+        track_ids=np.arange(len(keep)),
+        keypoints=keypoints,
+        boxes=boxes,
+        main_score=scores,
+        main=int(np.argmax(scores)),
+        layout=LAYOUT_COCO23,
+        image_size=size,
+        fps=fps,
+        frame_indices=frame_indices,
+        labels=labels,
+        keypoints3d=keypoints3d,
+    )
+
+
+def person_id(tracks: Tracks, person: str | int) -> int:
+    """The track id ``person`` names: ``"main"`` (the main subject) or an id; raises
+    :class:`~monocap.errors.ValueRangeError` listing the ids found when there is no such person."""
+    if person == "main":
+        return tracks.main
+    try:
+        wanted = int(person)
+    except (TypeError, ValueError) as err:
+        raise ValueRangeError(f"person must be 'main' or a track id, got {person!r}") from err
+    tracks.index(wanted)  # raises, listing the ids found
+    return wanted
