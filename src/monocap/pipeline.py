@@ -187,10 +187,9 @@ def track_video(video: Path, out: Path, options: FitOptions | None = None, detec
         if det.num_frames != v.num_frames:
             raise MonocapError(f"{detections}: {det.num_frames} frames, the video's selection {v.num_frames}")
     else:
-        from monocap.detect.mediapipe_pose import require_mediapipe
-        from monocap.detect.people import detect_subject
+        from monocap.detect.people import detect_subject, require_detector
 
-        require_mediapipe()
+        require_detector()
         tracks, det = detect_subject(v)
         tracks.save(out / "tracks")
         det.save(out / "detections")
@@ -220,13 +219,12 @@ def write_track_record(path: Path, track, camera=None) -> Path:
 
 def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunResult:
     """Detect, fit and export ``video`` (a file, an image folder or one image) into the folder ``out``."""
-    from monocap.detect.mediapipe_pose import require_mediapipe
-    from monocap.detect.people import detect_people, person_id
+    from monocap.detect.people import detect_people, person_id, require_detector
     from monocap.export.report import people_summary
     from monocap.video import open_video
 
     config = config or RunConfig()
-    require_mediapipe()
+    require_detector()
     if config.refine is not None and config.refine.depth is not None and not Path(config.refine.depth).is_dir():
         from monocap.errors import FormatError
 

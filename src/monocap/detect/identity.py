@@ -51,19 +51,20 @@ def box_jump(previous: tuple[float, float, float, float], box: tuple[float, floa
 
 
 def _region_histogram(frame: np.ndarray, top: np.ndarray, bottom: np.ndarray) -> np.ndarray | None:
-    """Hue-saturation-value histogram (prod(BINS),) of the box of an RGB frame spanned by two pairs of points
-    (2, 2) (shrunk by a quarter of its width on each side, to stay on the person); None if it is under 4
+    """Hue-saturation-value histogram (prod(BINS),) of an RGB frame's box between two pairs of points (2, 2):
+    from the top pair's mean height to the bottom pair's, centred on the four points' mean x, as wide as 0.4 x
+    its height (on the body whether the person faces the camera or is seen in profile); None if it is under 4
     pixels. Only the box is converted to HSV."""
     import cv2
 
     pts = np.concatenate([top, bottom])
-    x0, x1 = pts[:, 0].min(), pts[:, 0].max()
     y0, y1 = top[:, 1].mean(), bottom[:, 1].mean()
     if y1 < y0:
         y0, y1 = y1, y0
-    inset = (x1 - x0) / 4
+    half = 0.2 * (y1 - y0)
+    cx = pts[:, 0].mean()
     h, w = frame.shape[:2]
-    xa, xb = int(np.clip(x0 + inset, 0, w)), int(np.clip(x1 - inset, 0, w))
+    xa, xb = int(np.clip(cx - half, 0, w)), int(np.clip(cx + half, 0, w))
     ya, yb = int(np.clip(y0, 0, h)), int(np.clip(y1, 0, h))
     if (xb - xa) * (yb - ya) < 4:
         return None

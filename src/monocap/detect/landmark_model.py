@@ -155,9 +155,33 @@ class LandmarkModel:
 
 
 def refine_from_heatmap(landmarks: np.ndarray, heatmap: np.ndarray, kernel: int = 7, min_confidence: float = 0.5):
-    """(39, 2) landmarks in normalised input coordinates and the (64, 64, 39) heatmap logits -> refined (39, 2)
-    (MediaPipe's ``RefineLandmarksFromHeatmapCalculator``: the sigmoid-weighted mean of the cells' indices
-    over a ``kernel`` window, divided by the heatmap's size, where the window's peak reaches ``min_confidence``)."""
+    """(L, 2) landmarks in normalised input coordinates and the (h, w, L) heatmap logits -> refined (L, 2)
+    (MediaPipe's ``RefineLandmarksFromHeatmapCalculator``: the sigmoid-weighted mean of the cells' indices over
+    a ``kernel`` window, divided by the heatmap's size, where the window's peak reaches ``min_confidence``;
+    cells beyond the heatmap's edge weigh 0). See :func:`refine_from_heatmap_reference` for the loop."""
+    h, w, n = heatmap.shape
+    off = (kernel - 1) // 2
+    col = (landmarks[:, 0] * w).astype(int)  # C++'s int(): truncation towards zero
+    row = (landmarks[:, 1] * h).astype(int)
+    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    steps = np.arange(-off, off + 1)
+    rows = row[:, None, None] + steps[None, :, None]  # (L, k, 1)
+    cols = col[:, None, None] + steps[None, None, :]  # (L, 1, k)
+    valid = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w) & inside[:, None, None]
+    logits = heatmap[np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1), np.arange(n)[:, None, None]]
+    conf = np.where(valid, _sigmoid(logits), 0.0)
+    total = conf.sum(axis=(1, 2))
+    refine = inside & (conf.max(axis=(1, 2)) >= min_confidence) & (total > 0)
+    safe = np.where(total > 0, total, 1.0)
+    out = landmarks.copy()
+    out[refine, 0] = ((conf * cols).sum(axis=(1, 2)) / w / safe)[refine]
+    out[refine, 1] = ((conf * rows).sum(axis=(1, 2)) / h / safe)[refine]
+    return out
+
+
+def refine_from_heatmap_reference(landmarks: np.ndarray, heatmap: np.ndarray, kernel: int = 7,
+                                  min_confidence: float = 0.5):  # fmt: skip
+    """The obviously-correct loop that :func:`refine_from_heatmap` vectorises (for the tests)."""
     h, w, _ = heatmap.shape
     out = landmarks.copy()
     off = (kernel - 1) // 2

@@ -10,8 +10,10 @@ Per frame:
    on a cost of box overlap with the track's predicted box (its last box moved by its velocity), the jump of the
    box centre in box heights and the clothes' similarity (the torso and leg colour histograms of
    :mod:`monocap.detect.identity`). A pair is allowed only within reach (``max_jump`` box heights, plus
-   ``jump_per_lost_frame`` for every frame the track has missed its person, up to ``max_reach``) and when the
-   clothes do not clearly differ. A person left over is first offered to the tracks that lost theirs
+   ``jump_per_lost_frame`` for every frame the track has missed its person, up to ``max_reach``), with a box
+   height within ``max_growth`` of the track's (more after missed frames), and when the clothes do not clearly
+   differ (similarity under ``different_clothes``; on the crowd suite the same person's frames score 0.75 or
+   more in 95% of frames, other people 0.54 or less). A person left over is first offered to the tracks that lost theirs
    (re-identification by clothes, ``same_clothes``, at any distance), else starts a new track.
 3. **Landmarks per track**: each track runs its own stream of BlazePose's landmark model
    (:mod:`monocap.detect.landmark_model`: MediaPipe's model and steps, run directly), so that every person gets
@@ -26,8 +28,8 @@ Per frame:
 
 MoveNet runs every ``find_every`` frames and whenever a stream has lost its person; in between (and for
 ``recover_frames`` frames after MoveNet last saw a person), each stream follows its person from its own last
-landmarks, as long as the result stays within reach, is not someone another track has, and does not wear other
-clothes. At
+landmarks, as long as the result stays within reach, its torso does not jump (``torso_shift``), it is not
+someone another track has, and it does not wear other clothes. At
 the end, tracks with fewer than ``min_track_frames`` detections are dropped, the rest numbered 0, 1, ... in
 order of appearance, and the main subject chosen (:mod:`monocap.detect.subject`).
 """
@@ -65,11 +67,16 @@ class PeopleConfig:
     find_every: MoveNet runs every this many frames (and whenever a track's stream has lost its person); in
     between, the streams follow their people alone;
     movenet_size, search_size, search_every, small_fraction: MoveNet's input sides, how often the larger
-    runs, and the box height (over the image height) of a tracked person under which it runs every frame;
+    runs, and the box height (over the image height, a running mean) of a tracked person under which it runs at
+    every find;
     min_score: MoveNet's person score to consider a person; new_track_score: to start a track;
     recover_frames: frames a stream keeps following a person MoveNet misses; rotate: retry rotated regions;
-    agree: the stream's keypoints must lie within this many box heights (median) of MoveNet's;
-    max_jump, jump_per_lost_frame, max_reach: the reach of a track (box heights); same_clothes: similarity at
+    agree: the stream's keypoints must lie within this many box heights (median) of MoveNet's; torso_shift: in
+    the frames a stream follows its person alone, their torso may move this many box heights from its last
+    place (and the track's velocity);
+    max_jump, jump_per_lost_frame, max_reach: the reach of a track (box heights); max_growth,
+    growth_per_lost_frame: the box height ratio allowed from one frame to the next, and the more per frame
+    the track has missed its person (up to 2.5; 2.5 when the clothes match); same_clothes: similarity at
     which a person beyond reach is re-identified; different_clothes: similarity under which a person within
     reach is someone else; learn: the clothes reference's update rate; warmup: frames averaged into it first;
     min_track_frames: a track detected in fewer frames is dropped; masks, mask_threshold: the person masks (on
@@ -81,17 +88,20 @@ class PeopleConfig:
     search_size: int = 512
     find_every: int = 2
     search_every: int = 15
-    small_fraction: float = 0.35
+    small_fraction: float = 0.3
     min_score: float = 0.25
     new_track_score: float = 0.35
     recover_frames: int = 5
     rotate: bool = True
-    agree: float = 0.15
+    agree: float = 0.1
+    torso_shift: float = 0.08
     max_jump: float = 0.6
     jump_per_lost_frame: float = 0.05
     max_reach: float = 2.0
+    max_growth: float = 1.4
+    growth_per_lost_frame: float = 0.05
     same_clothes: float = 0.7
-    different_clothes: float = 0.45
+    different_clothes: float = 0.6
     learn: float = 0.05
     warmup: int = 10
     min_track_frames: int = 8
@@ -138,6 +148,17 @@ def agrees(keypoints: np.ndarray, candidate: Candidate, threshold: float, min_co
     return box is not None and box_iou(box, candidate.box) > 0.5
 
 
+def same_person(a: np.ndarray, b: np.ndarray, threshold: float, min_conf: float = 0.3) -> bool:
+    """Whether two (23, 3) detections are of one person: the median distance of the keypoints confident in both
+    (at least 4) is under ``threshold`` x the taller box's height."""
+    both = (a[:, 2] > min_conf) & (b[:, 2] > min_conf)
+    if both.sum() < 4:
+        return False
+    heights = [box[3] - box[1] for box in (person_box(a), person_box(b)) if box is not None]
+    height = max(heights + [10.0])
+    return float(np.median(np.linalg.norm(a[both, :2] - b[both, :2], axis=1))) < threshold * height
+
+
 def _padded(candidate: Candidate) -> np.ndarray:
     """MoveNet's (17, 3) keypoints as (23, 3) ``coco23`` (the feet unseen)."""
     out = np.zeros((_K, 3), np.float32)
@@ -154,6 +175,8 @@ class _Track:
     seen: int = 0
     reference: np.ndarray | None = None
     stream: LandmarkStream | None = None
+    keypoints: np.ndarray | None = None  # (23, 3) the last detection
+    height: float = 0.0  # running mean of the box height (a half-hidden person's box is short for a while)
 
     def predicted(self) -> np.ndarray:
         shift = self.velocity * (self.lost + 1)
@@ -163,11 +186,18 @@ class _Track:
 class PeopleTracker:
     """The state that links frames: the detectors, the tracks and their streams."""
 
-    def __init__(self, config: PeopleConfig, width: int, height: int, fps: float) -> None:
+    def __init__(self, config: PeopleConfig, width: int, height: int, fps: float, movenet=None, search=None,
+                 model=None) -> None:  # fmt: skip
+        """``movenet``, ``search`` (callables: RGB frame -> list of :class:`Candidate`) and ``model`` (a
+        :class:`LandmarkModel`) default to the real detectors; tests pass scripted ones."""
         self.config, self.width, self.height, self.fps = config, width, height, fps
-        self.movenet = MoveNet(config.movenet_size, config.min_score)
-        self.search = MoveNet(config.search_size, config.min_score) if config.search_size else None
-        self.model = LandmarkModel()
+        self.movenet = movenet or MoveNet(config.movenet_size, config.min_score)
+        self.search = (
+            search
+            if search is not None
+            else (MoveNet(config.search_size, config.min_score) if config.search_size else None)
+        )
+        self.model = model or LandmarkModel()
         self.tracks: list[_Track] = []
         self.frame = 0
 
@@ -184,9 +214,7 @@ class PeopleTracker:
         better scored is kept."""
         c = self.config
         found = self.movenet(frame)
-        small = any(
-            t.lost <= c.recover_frames and t.box[3] - t.box[1] < c.small_fraction * self.height for t in self.tracks
-        )
+        small = any(t.lost <= c.recover_frames and t.height < c.small_fraction * self.height for t in self.tracks)
         if self.search is not None and (small or self.frame % c.search_every < c.find_every):
             for extra in self.search(frame):
                 overlap = [i for i, cand in enumerate(found) if box_iou(extra.box, cand.box) >= 0.5]
@@ -201,11 +229,14 @@ class PeopleTracker:
         predicted = track.predicted()
         reach = min(c.max_jump + c.jump_per_lost_frame * track.lost, c.max_reach)
         jump = box_jump(tuple(predicted), tuple(candidate.box))
-        ha, hb = predicted[3] - predicted[1], candidate.box[3] - candidate.box[1]
-        if jump > reach or max(ha, hb) > 2.5 * max(min(ha, hb), 1.0):
-            return _BIG
         match = similarity(look, track.reference) if look is not None and track.reference is not None else None
         if match is not None and match < c.different_clothes:
+            return _BIG
+        ha, hb = predicted[3] - predicted[1], candidate.box[3] - candidate.box[1]
+        growth = min(c.max_growth + c.growth_per_lost_frame * track.lost, 2.5)
+        if match is not None and match >= c.same_clothes:
+            growth = 2.5  # the clothes match: a box of partial keypoints (half hidden) may have been small
+        if jump > reach or max(ha, hb) > growth * max(min(ha, hb), 1.0):
             return _BIG
         clothes = 0.25 if match is None else 0.5 * (1 - match)
         return (1 - box_iou(predicted, candidate.box)) + 0.5 * jump + clothes
@@ -293,12 +324,27 @@ class PeopleTracker:
         if (seen.keypoints[:, 2] > 0.3).sum() < 6 or box is None or box_jump(tuple(track.predicted()), box) > reach:
             track.stream.reset()
             return None
-        if any(box_iou(box, other) > 0.5 for other in taken):
+        if any(box_iou(box, other) > 0.5 for other in taken) or not self._steady(track, seen.keypoints):
             track.stream.reset()
             return None
         look = appearance(frame, seen.keypoints)
         match = similarity(look, track.reference) if look is not None and track.reference is not None else None
         return None if match is not None and match < c.different_clothes else seen
+
+    def _steady(self, track: _Track, keypoints: np.ndarray) -> bool:
+        """Whether the torso (shoulders and hips) of ``keypoints`` is where the track's last one was, moved by
+        the track's velocity, to within ``torso_shift`` box heights per frame since (a stream that slid onto
+        someone overlapping its person jumps)."""
+        last = track.keypoints
+        torso = [5, 6, 11, 12]
+        if last is None or track.lost > 0:
+            return True
+        both = (last[torso, 2] > 0.3) & (keypoints[torso, 2] > 0.3)
+        if both.sum() < 2:
+            return True
+        shift = keypoints[torso][both, :2].mean(0) - last[torso][both, :2].mean(0) - track.velocity
+        height = max(float(track.box[3] - track.box[1]), 10.0)
+        return float(np.linalg.norm(shift)) <= self.config.torso_shift * height
 
     def _update(self, track: _Track, seen: Seen, look: np.ndarray | None) -> None:
         box = person_box(seen.keypoints)
@@ -307,7 +353,10 @@ class PeopleTracker:
             shift = ((box[:2] + box[2:]) - (track.box[:2] + track.box[2:])) / 2 / (track.lost + 1)
             track.velocity = 0.5 * track.velocity + 0.5 * shift if track.seen else np.zeros(2)
             track.box = box
+            h = float(box[3] - box[1])
+            track.height = h if track.seen == 0 else 0.9 * track.height + 0.1 * h
         track.lost = 0
+        track.keypoints = seen.keypoints
         c = self.config
         if look is not None:
             match = similarity(look, track.reference) if track.reference is not None else None
@@ -346,8 +395,34 @@ class PeopleTracker:
                 self._update(track, seen, appearance(frame, seen.keypoints))
             else:
                 track.lost += 1
+        self._drop_duplicates(found)
         self.frame += 1
         return found
+
+    def _drop_duplicates(self, found: dict[int, Seen]) -> None:
+        """Two tracks on one person (their keypoints within ``agree`` box heights, median): the person stays
+        with the track seen longest; the other misses this frame and its stream restarts."""
+        ids = sorted(found, key=lambda i: -self.tracks[i].seen)
+        for a_pos, a in enumerate(ids):
+            if a not in found:
+                continue
+            for b in ids[a_pos + 1 :]:
+                if b in found and same_person(found[a].keypoints, found[b].keypoints, self.config.agree):
+                    del found[b]
+                    self.tracks[b].stream.reset()
+                    self.tracks[b].lost += 1
+
+
+def require_detector() -> None:
+    """Raise :class:`~monocap.errors.DependencyError`, naming the one install command, when MediaPipe, MoveNet's
+    package or LiteRT is missing (checked before a run writes anything)."""
+    from monocap.deps import LITERT, require
+    from monocap.detect.mediapipe_pose import require_mediapipe
+    from monocap.detect.movenet import movenet_bundle
+
+    require_mediapipe()
+    movenet_bundle()
+    require(LITERT)
 
 
 def detect_subject(

@@ -2,7 +2,7 @@
 
 For each track, over the frames it is seen::
 
-    score = coverage * size * centrality * activity
+    score = coverage * size * centrality * activity * staying
 
 - coverage: the fraction of the clip's frames the person is seen in (someone seen briefly is not the subject);
 - size: the median box height over the image height (the subject is filmed close);
@@ -10,7 +10,9 @@ For each track, over the frames it is seen::
   half the image diagonal (1 centred, 0.5 in a corner: framing counts, but less than size);
 - activity: ``0.5 + 0.5 min(1, m / 0.5)``, ``m`` the median speed of the keypoints relative to the person's
   own box centre, in box heights per second (the dancer moves, the bystander stands; a person walking across
-  gets credit only for their limbs, not for the walk).
+  gets credit only for their limbs, not for the walk);
+- staying: ``max(0.3, 1 - r)``, ``r`` the range of the box centre's x over the clip, in image widths (a
+  passer-by crosses the frame; the subject stays in it, or the camera follows them).
 
 The product means a person must do well on every cue; the highest score is the main subject for the whole clip.
 """
@@ -41,7 +43,8 @@ def main_scores(keypoints: np.ndarray, boxes: np.ndarray, image_size: tuple[int,
         size = float(np.median(h)) / height
         centrality = float(np.mean(1 - 0.5 * np.clip(d, 0, 1)))
         activity = 0.5 + 0.5 * min(1.0, _limb_speed(keypoints[i], boxes[i], fps) / 0.5)
-        scores[i] = coverage * size * centrality * activity
+        staying = max(0.3, 1 - float(np.ptp(centre[:, 0])) / width)
+        scores[i] = coverage * size * centrality * activity * staying
     return scores
 
 
