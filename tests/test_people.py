@@ -404,3 +404,13 @@ def test_heatmap_refinement_matches_its_reference_loop():
     landmarks = rng.uniform(-0.1, 1.1, (39, 2))  # some outside the heatmap, some at its edges
     landmarks[:3] = [[0.0, 0.0], [0.999, 0.5], [0.5, 0.01]]
     assert np.allclose(refine_from_heatmap(landmarks, heat), refine_from_heatmap_reference(landmarks, heat))
+
+
+def test_a_video_with_nobody_in_it_is_a_clear_error(tmp_path, capsys):
+    from monocap.cli import main
+    from monocap.video import write_video
+
+    write_video(tmp_path / "empty.mp4", (np.full((120, 160, 3), 90 + i, np.uint8) for i in range(12)), 30.0)
+    assert main(["detect", str(tmp_path / "empty.mp4"), "--out", str(tmp_path / "det")]) == 1
+    assert "no person detected in any of its 12 frames" in capsys.readouterr().err
+    assert not (tmp_path / "det" / "tracks.npz").exists() and not (tmp_path / "det" / "detections.npz").exists()

@@ -397,6 +397,7 @@ def bench_detect(
     speed_video: Path | None = None,
     speed_frames: int = 150,
     people: bool = False,
+    no_fit: bool = False,
     out: Path | None = None,
 ) -> None:
     """Measure 2D detection on a synthetic suite (rendered first if missing) and its speed on a video; prints
@@ -413,13 +414,15 @@ def bench_detect(
         crop_ablation: Also score MediaPipe without the small-person crop.
         speed_video: Video for the speed figure (frames/s including decoding; default: the packaged sample).
         speed_frames: Frames of it to time (0: no speed figure).
-        people: The multi-person benchmark on the crowd suite (--suite is not used).
+        people: The multi-person benchmark on the crowd suite (--suite is not used), with each person's fit
+            (MPJPE, PA-MPJPE against their ground truth).
+        no_fit: With --people: leave the fits out (detection and tracking only).
         out: Also write the JSON report to this file.
     """
     from monocap.evaluate.detect_bench import benchmark_detection, benchmark_people
 
     if people:
-        _print_json(benchmark_people(seed, synth_dir), out)
+        _print_json(benchmark_people(seed, synth_dir, fit=not no_fit), out)
         return
     report = benchmark_detection(suite, seed, synth_dir, crop_ablation, speed_video, speed_frames)
     _print_json(report, out)

@@ -1,5 +1,8 @@
 """Every person in a video, each followed with a stable identity (``monocap detect --people``).
 
+Sizes: a person's size is their box's longer side (:func:`box_size`), so that the gates hold whether they stand
+or lie; "box heights" below are in these units.
+
 Per frame:
 
 1. **Find everyone**: MoveNet MultiPose (:mod:`monocap.detect.movenet`) gives every person's box and 17
@@ -41,7 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from monocap.detect.blazepose import blazepose_to_coco23, blazepose_world_to_coco23
-from monocap.detect.identity import appearance, box_jump, person_box, similarity
+from monocap.detect.identity import appearance, person_box, similarity
 from monocap.detect.landmark_model import LandmarkModel, LandmarkStream, region_from_keypoints
 from monocap.detect.mediapipe_pose import DetectionError
 from monocap.detect.movenet import Candidate, MoveNet
@@ -125,6 +128,20 @@ class Seen:
     mask: np.ndarray | None
 
 
+def box_size(box) -> float:
+    """A box's (x0, y0, x1, y1) longer side, at least 10 pixels: the person's size whether they stand or lie
+    (every "box heights" in this module is in these units)."""
+    return max(float(box[2] - box[0]), float(box[3] - box[1]), 10.0)
+
+
+def box_jump(previous, box) -> float:
+    """The distance between two boxes' centres over the previous box's size (:func:`box_size`)."""
+    shift = np.hypot(
+        (box[0] + box[2] - previous[0] - previous[2]) / 2, (box[1] + box[3] - previous[1] - previous[3]) / 2
+    )
+    return float(shift / box_size(previous))
+
+
 def box_iou(a, b) -> float:
     """Intersection over union of two boxes (x0, y0, x1, y1)."""
     w = min(a[2], b[2]) - max(a[0], b[0])
@@ -140,7 +157,7 @@ def agrees(keypoints: np.ndarray, candidate: Candidate, threshold: float, min_co
     keypoints (those confident in both, at least 4) is under ``threshold`` x the box height; with fewer shared
     keypoints, whether their box overlaps MoveNet's by half."""
     both = (keypoints[:17, 2] > min_conf) & (candidate.keypoints[:, 2] > min_conf)
-    height = max(float(candidate.box[3] - candidate.box[1]), 10.0)
+    height = box_size(candidate.box)
     if both.sum() >= 4:
         d = np.linalg.norm(keypoints[:17][both, :2] - candidate.keypoints[both, :2], axis=1)
         return float(np.median(d)) < threshold * height
@@ -154,8 +171,7 @@ def same_person(a: np.ndarray, b: np.ndarray, threshold: float, min_conf: float 
     both = (a[:, 2] > min_conf) & (b[:, 2] > min_conf)
     if both.sum() < 4:
         return False
-    heights = [box[3] - box[1] for box in (person_box(a), person_box(b)) if box is not None]
-    height = max(heights + [10.0])
+    height = max([box_size(box) for box in (person_box(a), person_box(b)) if box is not None] + [10.0])
     return float(np.median(np.linalg.norm(a[both, :2] - b[both, :2], axis=1))) < threshold * height
 
 
@@ -176,7 +192,7 @@ class _Track:
     reference: np.ndarray | None = None
     stream: LandmarkStream | None = None
     keypoints: np.ndarray | None = None  # (23, 3) the last detection
-    height: float = 0.0  # running mean of the box height (a half-hidden person's box is short for a while)
+    height: float = 0.0  # running mean of the box size (a half-hidden person's box is short for a while)
 
     def predicted(self) -> np.ndarray:
         shift = self.velocity * (self.lost + 1)
@@ -232,7 +248,7 @@ class PeopleTracker:
         match = similarity(look, track.reference) if look is not None and track.reference is not None else None
         if match is not None and match < c.different_clothes:
             return _BIG
-        ha, hb = predicted[3] - predicted[1], candidate.box[3] - candidate.box[1]
+        ha, hb = box_size(predicted), box_size(candidate.box)
         growth = min(c.max_growth + c.growth_per_lost_frame * track.lost, 2.5)
         if match is not None and match >= c.same_clothes:
             growth = 2.5  # the clothes match: a box of partial keypoints (half hidden) may have been small
@@ -343,8 +359,7 @@ class PeopleTracker:
         if both.sum() < 2:
             return True
         shift = keypoints[torso][both, :2].mean(0) - last[torso][both, :2].mean(0) - track.velocity
-        height = max(float(track.box[3] - track.box[1]), 10.0)
-        return float(np.linalg.norm(shift)) <= self.config.torso_shift * height
+        return float(np.linalg.norm(shift)) <= self.config.torso_shift * box_size(track.box)
 
     def _update(self, track: _Track, seen: Seen, look: np.ndarray | None) -> None:
         box = person_box(seen.keypoints)
@@ -353,7 +368,7 @@ class PeopleTracker:
             shift = ((box[:2] + box[2:]) - (track.box[:2] + track.box[2:])) / 2 / (track.lost + 1)
             track.velocity = 0.5 * track.velocity + 0.5 * shift if track.seen else np.zeros(2)
             track.box = box
-            h = float(box[3] - box[1])
+            h = box_size(box)
             track.height = h if track.seen == 0 else 0.9 * track.height + 0.1 * h
         track.lost = 0
         track.keypoints = seen.keypoints

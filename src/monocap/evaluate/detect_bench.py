@@ -104,10 +104,37 @@ def _scaled_frames(path: Path, size: tuple[int, int]) -> list[np.ndarray]:
     return [cv2.resize(f, size, interpolation=cv2.INTER_LINEAR) for f in iter_frames(open_video(path))]
 
 
-def benchmark_people(seed: int, synth_dir: Path, speed_size: tuple[int, int] = (1280, 720)) -> dict:
+def fit_people_errors(tracks, gt, report, model, prior) -> dict[str, dict[str, float]]:
+    """Each ground-truth person's fit from the track they matched most (``report.matched_track``), fitted as
+    ``monocap run`` fits one person (guessed intrinsics, the shipped priors): MPJPE, PA-MPJPE (mm) and the
+    acceleration error over the frames where the person is present (4 visible keypoints) and the track saw
+    them, camera frame, about the hips, on the fitting joints."""
+    from monocap.evaluate.metrics3d import hip_indices, joint_metrics
+    from monocap.pipeline import FitOptions, fit_detections_with
+
+    names = [str(n) for n in gt["joint_names"]]
+    joints = [n for n in names if n.endswith("_joint")]
+    out = {}
+    for person, row in enumerate(report.matched_track):
+        if row < 0:
+            continue
+        motion, _ = fit_detections_with(tracks.person(int(tracks.track_ids[row])), FitOptions(), model, prior)
+        frames = ((gt["keypoints2d"][person, ..., 2] > 0).sum(axis=1) >= 4) & motion.observed
+        if frames.sum() < 3:
+            continue
+        pred = motion.joints_cam[frames][:, [motion.joint_names.index(n) for n in joints]]
+        truth = gt["joints_cam"][person][frames][:, [names.index(n) for n in joints]]
+        m = joint_metrics(pred, truth, hip_indices(joints), motion.fps)
+        out[str(person)] = {k: round(m[k], 2) for k in ("mpjpe_mm", "pa_mpjpe_mm", "accel_error_ms2")}
+        out[str(person)]["frames"] = int(frames.sum())
+    return out
+
+
+def benchmark_people(seed: int, synth_dir: Path, speed_size: tuple[int, int] = (1280, 720), fit: bool = True) -> dict:
     """``monocap bench detect --people``: the multi-person detector on the ``crowd`` suite, against each
-    person's ground truth (:mod:`monocap.evaluate.tracking`), the main-subject choice, and the speed at
-    ``speed_size`` (each sequence's frames scaled to it, the scaling not timed)."""
+    person's ground truth (:mod:`monocap.evaluate.tracking`), the main-subject choice, each person's fit
+    (``fit``: :func:`fit_people_errors`), and the speed at ``speed_size`` (each sequence's frames scaled to it,
+    the scaling not timed)."""
     from monocap.detect.people import PeopleConfig, detect_people, track_frames
     from monocap.evaluate.tracking import tracking_report
     from monocap.synth.suites import ensure_suite
@@ -124,6 +151,11 @@ def benchmark_people(seed: int, synth_dir: Path, speed_size: tuple[int, int] = (
     )
     main_right = 0
     kp_recall = []
+    fitted: list[dict] = []
+    if fit:
+        from monocap.pipeline import BodyChoice
+
+        model, prior = BodyChoice().load()
     for name in info["sequences"]:
         seq = folder / name
         gt = np.load(seq / "gt.npz")
@@ -145,6 +177,10 @@ def benchmark_people(seed: int, synth_dir: Path, speed_size: tuple[int, int] = (
             "main_subject_right": bool(right),
             "frames_per_second": round(video.num_frames / seconds, 2),
         }
+        if fit:
+            errors = fit_people_errors(tracks, gt, report, model, prior)
+            sequences[name]["fit"] = errors
+            fitted += [dict(e, subject=int(p) == subject) for p, e in errors.items()]
     pf = max(totals["person_frames"], 1)
     pooled = {
         **totals,
@@ -154,6 +190,13 @@ def benchmark_people(seed: int, synth_dir: Path, speed_size: tuple[int, int] = (
         "id_switches_per_1000_person_frames": round(1000 * totals["id_switches"] / pf, 3),
         "main_subject_right": f"{main_right} of {len(sequences)}",
     }
+    if fitted:
+        for label, rows in (("fit_all_people", fitted), ("fit_subjects", [f for f in fitted if f["subject"]])):
+            weights = [f["frames"] for f in rows]
+            pooled[label] = {
+                k: round(float(np.average([f[k] for f in rows], weights=weights)), 2)
+                for k in ("mpjpe_mm", "pa_mpjpe_mm", "accel_error_ms2")
+            } | {"people": len(rows), "frames": int(sum(weights))}
     speed = {}
     for name in info["sequences"]:
         frames = _scaled_frames(folder / name / "frames.mp4", speed_size)
@@ -168,6 +211,7 @@ def benchmark_people(seed: int, synth_dir: Path, speed_size: tuple[int, int] = (
         "suite": "crowd",
         "seed": seed,
         "pooled": pooled,
+        "rotation": benchmark_rotation(seed, synth_dir),
         "sequences": sequences,
         "speed": {
             "size": list(speed_size),
@@ -175,3 +219,61 @@ def benchmark_people(seed: int, synth_dir: Path, speed_size: tuple[int, int] = (
             "ms_per_extra_person": None if slope is None else round(slope, 1),
         },
     }
+
+
+def _rotated_keypoints(kp: np.ndarray, size: tuple[int, int], quarter_turns: int) -> np.ndarray:
+    """(..., K, 3) keypoints of a (width, height) frame -> where they are once the frame is turned by
+    ``np.rot90(frame, quarter_turns)`` (counter-clockwise quarter turns)."""
+    out = kp.copy()
+    w, h = size
+    for _ in range(quarter_turns % 4):
+        x, y = out[..., 0].copy(), out[..., 1].copy()
+        out[..., 0], out[..., 1] = y, w - 1 - x
+        w, h = h, w
+    return out
+
+
+def benchmark_rotation(seed: int, synth_dir: Path, sequences: tuple[str, ...] = ("01_wave", "03_jumping_jacks"),
+                       frames: int = 60) -> dict:  # fmt: skip
+    """People the detector sees turned (a phone held sideways, a person upside down): the static suite's
+    ``sequences`` (first ``frames`` frames) turned by 90, 180 and 270 degrees, with and without the rotated
+    retries: the fraction of frames where the person is found (8 keypoints within PCK@0.1 of the truth) and
+    the PCK over COCO's 17 keypoints."""
+    from monocap.detect.people import PeopleConfig, track_frames, tracks_record
+    from monocap.evaluate.keypoints2d import compare_keypoints
+    from monocap.synth.suites import ensure_suite
+    from monocap.video import iter_frames, open_video
+
+    ensure_suite("static", seed, synth_dir)
+    results: dict[str, dict] = {}
+    for turns in (1, 2, 3):
+        for rotate in (True, False):
+            found, pck, weights = [], [], []
+            for name in sequences:
+                seq = synth_dir / "static" / name
+                video = open_video(seq / "frames.mp4", stop=frames)
+                gt = np.load(seq / "gt.npz")["keypoints2d"][: video.num_frames]
+                turned = [np.ascontiguousarray(np.rot90(f, turns)) for f in iter_frames(video)]
+                size = (turned[0].shape[1], turned[0].shape[0])
+                config = PeopleConfig(rotate=rotate)
+                acc = track_frames(iter(turned), size, video.fps, len(turned), config)
+                truth = _rotated_keypoints(gt, video.image_size, turns)
+                if acc is None:
+                    found.append(0.0)
+                    pck.append(0.0)
+                else:
+                    tracks = tracks_record(acc, size, video.fps, video.frame_indices, config)
+                    det = tracks.person(tracks.main)
+                    r = compare_keypoints(det.keypoints, truth)
+                    torso = np.linalg.norm(truth[:, 5, :2] - truth[:, 12, :2], axis=-1)
+                    close = np.linalg.norm(det.keypoints[..., :2] - truth[..., :2], axis=-1) <= 0.1 * torso[:, None]
+                    ok = (close & (det.keypoints[..., 2] > 0.3) & (truth[..., 2] > 0)).sum(axis=1) >= 8
+                    found.append(float(ok.mean()))
+                    pck.append(r.pck_coco17)
+                weights.append(video.num_frames)
+            key = f"{90 * turns}deg_{'with' if rotate else 'without'}_retry"
+            results[key] = {
+                "found": round(float(np.average(found, weights=weights)), 4),
+                "pck_coco17": round(float(np.average(pck, weights=weights)), 4),
+            }
+    return {"sequences": list(sequences), "frames": frames, "results": results}
