@@ -128,13 +128,16 @@ def test_the_run_is_a_library_call(smoke, tmp_path):
     """`monocap.pipeline.run_video` is what `monocap run` composes: records and exports in the output folder,
     every stage timed, in order; bad options are refused before any work."""
     from monocap.pipeline import FitOptions, RunConfig, run_video
+    from monocap.types import Tracks
 
     seq = smoke[0] / "walk_static"
     K = np.load(seq / "gt.npz")["K"]
     config = RunConfig(fit=FitOptions(intrinsics=(K[0, 0], K[1, 1], K[0, 2], K[1, 2])), skip=frozenset({"overlay"}))
     result = run_video(seq / "frames.mp4", tmp_path, config)
     assert list(result.stages) == ["detect", "camera", "fit", "bvh", "glb", "trajectory", "report"]
-    assert len(result.notes) == 1 and result.notes[0].startswith("camera: static (background motion 0.00 px")
+    assert result.notes[0] == "people: 1 found; fitted: person 0 (the main subject)"
+    assert len(result.notes) == 2 and result.notes[1].startswith("camera: static (background motion 0.00 px")
+    assert Tracks.load(tmp_path / "tracks").num_frames == 30
     assert json.loads((tmp_path / "camera_check.json").read_text())["static"] is True
     assert all(r.path.is_file() and r.seconds > 0 for r in result.stages.values())
     assert Motion.load(tmp_path / "motion").num_frames == 30 and Camera.load(tmp_path / "camera").static

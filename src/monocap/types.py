@@ -126,6 +126,16 @@ def _check_frames(name: str, frame_indices: np.ndarray, length: int) -> None:
         raise ValueRangeError(f"{name}: frame indices must be strictly increasing")
 
 
+def _layout_names(layout: str, keypoint_names: tuple[str, ...]) -> tuple[str, ...]:
+    """The keypoint names of ``layout``; raises when it is unknown or ``keypoint_names`` (if given) differ."""
+    if layout not in LAYOUTS:
+        raise ValueRangeError(f"layout: unknown {layout!r}; known: {sorted(LAYOUTS)}")
+    names = LAYOUTS[layout]
+    if keypoint_names and tuple(keypoint_names) != names:
+        raise ValueRangeError(f"keypoint_names do not match layout {layout}")
+    return names
+
+
 def _check_image_size(size: tuple[int, int]) -> tuple[int, int]:
     if len(size) != 2 or min(size) <= 0:
         raise ValueRangeError(f"image_size: expected (width, height) > 0, got {size}")
@@ -317,11 +327,7 @@ class Detections(_Record):
     keypoints3d: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        if self.layout not in LAYOUTS:
-            raise ValueRangeError(f"layout: unknown {self.layout!r}; known: {sorted(LAYOUTS)}")
-        names = LAYOUTS[self.layout]
-        if self.keypoint_names and tuple(self.keypoint_names) != names:
-            raise ValueRangeError(f"keypoint_names do not match layout {self.layout}")
+        names = _layout_names(self.layout, self.keypoint_names)
         object.__setattr__(self, "keypoint_names", names)
         check_shape("keypoints", self.keypoints, (None, len(names), 3))
         check_finite("keypoints", self.keypoints)
@@ -381,11 +387,7 @@ class Tracks(_Record):
     keypoints3d: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        if self.layout not in LAYOUTS:
-            raise ValueRangeError(f"layout: unknown {self.layout!r}; known: {sorted(LAYOUTS)}")
-        names = LAYOUTS[self.layout]
-        if self.keypoint_names and tuple(self.keypoint_names) != names:
-            raise ValueRangeError(f"keypoint_names do not match layout {self.layout}")
+        names = _layout_names(self.layout, self.keypoint_names)
         object.__setattr__(self, "keypoint_names", names)
         check_shape("track_ids", self.track_ids, (None,))
         n = len(self.track_ids)

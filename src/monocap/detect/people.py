@@ -304,7 +304,8 @@ class PeopleTracker:
 
     def _landmarks(self, track: _Track, frame: np.ndarray, candidate: Candidate) -> Seen:
         """The track's stream on its person (on the region its last landmarks give, else on one from MoveNet's
-        keypoints); rotated retries when it finds nobody; MoveNet's keypoints when nothing agrees with them."""
+        keypoints); rotated retries when its result does not agree with MoveNet's; MoveNet's keypoints when nothing
+        agrees."""
         c = self.config
         stream = track.stream
         if stream.region is not None:

@@ -236,8 +236,8 @@ def _rotated_keypoints(kp: np.ndarray, size: tuple[int, int], quarter_turns: int
 def benchmark_rotation(seed: int, synth_dir: Path, sequences: tuple[str, ...] = ("01_wave", "03_jumping_jacks"),
                        frames: int = 60) -> dict:  # fmt: skip
     """People the detector sees turned (a phone held sideways, a person upside down): the static suite's
-    ``sequences`` (first ``frames`` frames) turned by 90, 180 and 270 degrees, with and without the rotated
-    retries: the fraction of frames where the person is found (8 keypoints within PCK@0.1 of the truth) and
+    ``sequences`` (first ``frames`` frames) upright and turned by 90, 180 and 270 degrees, with and without the
+    rotated retries: the fraction of frames where the person is found (8 keypoints within PCK@0.1 of the truth) and
     the PCK over COCO's 17 keypoints."""
     from monocap.detect.people import PeopleConfig, track_frames, tracks_record
     from monocap.evaluate.keypoints2d import compare_keypoints
@@ -246,8 +246,8 @@ def benchmark_rotation(seed: int, synth_dir: Path, sequences: tuple[str, ...] = 
 
     ensure_suite("static", seed, synth_dir)
     results: dict[str, dict] = {}
-    for turns in (1, 2, 3):
-        for rotate in (True, False):
+    for turns in (0, 1, 2, 3):
+        for rotate in (True, False) if turns else (True,):
             found, pck, weights = [], [], []
             for name in sequences:
                 seq = synth_dir / "static" / name
