@@ -49,7 +49,7 @@ from monocap.detect.landmark_model import LandmarkModel, LandmarkStream, region_
 from monocap.detect.mediapipe_pose import DetectionError
 from monocap.detect.movenet import Candidate, MoveNet
 from monocap.errors import ValueRangeError
-from monocap.layout import COCO23_NAMES, LAYOUT_COCO23
+from monocap.layout import COCO17_NAMES, COCO23_NAMES, LAYOUT_COCO23, flip_indices
 from monocap.types import Detections, Tracks, Video
 
 log = logging.getLogger(__name__)
@@ -58,6 +58,7 @@ log = logging.getLogger(__name__)
 DETECTOR_VERSION = "people-1"
 
 _K = len(COCO23_NAMES)
+_FLIP17 = list(flip_indices(COCO17_NAMES))
 _NO_WORLD = np.full((_K, 3), np.nan, np.float32)
 _NO_WORLD.setflags(write=False)
 _BIG = 1e6
@@ -153,16 +154,19 @@ def box_iou(a, b) -> float:
 
 
 def agrees(keypoints: np.ndarray, candidate: Candidate, threshold: float, min_conf: float = 0.3) -> bool:
-    """Whether (23, 3) keypoints are of the person MoveNet found: their median distance to MoveNet's
-    keypoints (those confident in both, at least 4) is under ``threshold`` x the box height; with fewer shared
-    keypoints, whether their box overlaps MoveNet's by half."""
-    both = (keypoints[:17, 2] > min_conf) & (candidate.keypoints[:, 2] > min_conf)
-    height = box_size(candidate.box)
-    if both.sum() >= 4:
-        d = np.linalg.norm(keypoints[:17][both, :2] - candidate.keypoints[both, :2], axis=1)
-        return float(np.median(d)) < threshold * height
-    box = person_box(keypoints)
-    return box is not None and box_iou(box, candidate.box) > 0.5
+    """Whether (23, 3) keypoints are of the person MoveNet found: their median distance to MoveNet's keypoints
+    (those confident in both, at least 4), or to MoveNet's keypoints with left and right exchanged (MoveNet
+    swaps sides more often than BlazePose: its swap must not reject a good stream), is under ``threshold`` x
+    the box's size; with fewer shared keypoints, whether their box overlaps MoveNet's by half."""
+    size = box_size(candidate.box)
+    for theirs in (candidate.keypoints, candidate.keypoints[_FLIP17]):
+        both = (keypoints[:17, 2] > min_conf) & (theirs[:, 2] > min_conf)
+        if both.sum() < 4:
+            box = person_box(keypoints)
+            return box is not None and box_iou(box, candidate.box) > 0.5
+        if float(np.median(np.linalg.norm(keypoints[:17][both, :2] - theirs[both, :2], axis=1))) < threshold * size:
+            return True
+    return False
 
 
 def same_person(a: np.ndarray, b: np.ndarray, threshold: float, min_conf: float = 0.3) -> bool:
