@@ -287,6 +287,19 @@ def test_tracking_metrics_count_switches_fragments_and_misses():
     r = tracking_report(gt, gap)
     assert r.misses == 3 and r.fragmentations == 1 and r.id_switches == 0 and r.person_recall == pytest.approx(37 / 40)
     assert r.matched_track == (0, 1)
+    # person 1 steps behind person 0 (frames 10-19): only 5 of their keypoints are visible, and they fall where
+    # person 0's track (20 px off person 0) has keypoints; the rest of person 1 is lower down, hidden. Person
+    # 1's track is lost. Judged on the visible keypoints alone, the track would pass for person 1; on the whole
+    # skeleton it stays person 0's: no switch, person 1 missed
+    hidden = gt.copy()
+    tracks = np.stack([pred[0], pred[1]])
+    tracks[0, :, :, 0] += 20
+    tracks[1, 10:, :, 2] = 0
+    hidden[1, 10:, :5, :2] = tracks[0, 10:, :5, :2]
+    hidden[1, 10:, 5:, :2] = tracks[0, 10:, 5:, :2] + [0.0, 150.0]
+    hidden[1, 10:, 5:, 2] = 0
+    r = tracking_report(hidden, tracks)
+    assert r.id_switches == 0 and r.misses == 10 and r.matched_track == (0, 1)
 
 
 def test_a_motion_reexpressed_in_another_cameras_world_is_posed_there(anny_body):
@@ -414,3 +427,32 @@ def test_a_video_with_nobody_in_it_is_a_clear_error(tmp_path, capsys):
     assert main(["detect", str(tmp_path / "empty.mp4"), "--out", str(tmp_path / "det")]) == 1
     assert "no person detected in any of its 12 frames" in capsys.readouterr().err
     assert not (tmp_path / "det" / "tracks.npz").exists() and not (tmp_path / "det" / "detections.npz").exists()
+
+
+def test_fragments_of_one_person_are_joined_but_not_two_people():
+    """stitch: a track starting a second after another ended, where it ended, continues it; one starting far
+    away, or in wholly other clothes, does not."""
+    from monocap.detect.people import Accumulated, PeopleConfig, stitch
+
+    t = 60
+    config = PeopleConfig()
+
+    def person(frames, x):
+        kp = np.zeros((t, 23, 3), np.float32)
+        kp[frames, :, 0] = np.linspace(x, x + 60, 23)
+        kp[frames, :, 1] = np.linspace(100, 300, 23)
+        kp[frames, :, 2] = 0.9
+        return kp
+
+    red, also_red, blue = np.zeros(256), np.zeros(256), np.zeros(256)
+    red[3], also_red[3], also_red[4], blue[100] = 1.0, 0.6, 0.4, 1.0
+    acc = Accumulated(
+        [person(slice(0, 20), 100), person(slice(50, 60), 120), person(slice(25, 40), 500), person(slice(45, 55), 100)],
+        [np.full((t, 23, 3), np.nan, np.float32) for _ in range(4)],
+        None,
+        [red, also_red, red, blue],
+    )
+    out = stitch(acc, config, 30.0)
+    seen = [(k[..., 2] > 0).any(axis=1).sum() for k in out.keypoints]
+    # track 1 (near track 0's end, similar clothes) continues track 0; track 2 is far; track 3 wears blue
+    assert seen == [30, 0, 15, 10]

@@ -29,6 +29,9 @@ Per frame:
    cartwheel), the region is retried turned by 90, 180 and 270 degrees; the region then follows the person's
    own orientation from the landmarks.
 
+Once the clip is done, fragments of one person are joined (:func:`stitch`: a track that starts within
+``stitch_seconds`` of another's end, within reach and not in other clothes).
+
 MoveNet runs every ``find_every`` frames and whenever a stream has lost its person; in between (and for
 ``recover_frames`` frames after MoveNet last saw a person), each stream follows its person from its own last
 landmarks, as long as the result stays within reach, its torso does not jump (``torso_shift``), it is not
@@ -82,10 +85,13 @@ class PeopleConfig:
     growth_per_lost_frame: the box height ratio allowed from one frame to the next, and the more per frame
     the track has missed its person (up to 2.5; 2.5 when the clothes match); same_clothes: similarity at
     which a person beyond reach is re-identified; different_clothes: similarity under which a person within
-    reach is someone else; learn: the clothes reference's update rate; warmup: frames averaged into it first;
-    min_track_frames: a track detected in fewer frames is dropped; masks, mask_threshold: the person masks (on
-    the model's soft mask); min_presence: the landmark model's person flag; smooth_landmarks: MediaPipe's
-    filters (:mod:`monocap.detect.landmark_model`).
+    reach is someone else, unless the box overlaps the predicted one by ``sure_overlap`` (a person turning
+    shows other clothes); learn: the clothes reference's update rate (for matches over ``different_clothes``);
+    warmup: frames averaged into it first;
+    min_track_frames: a track detected in fewer frames is dropped; stitch_seconds: the longest gap over which
+    two tracks are joined afterwards, stitch_clothes the clothes' similarity they need (:func:`stitch`);
+    masks, mask_threshold: the person masks (on the model's soft mask); min_presence: the landmark model's
+    person flag; smooth_landmarks: MediaPipe's filters (:mod:`monocap.detect.landmark_model`).
     """
 
     movenet_size: int = 256
@@ -105,10 +111,13 @@ class PeopleConfig:
     max_growth: float = 1.4
     growth_per_lost_frame: float = 0.05
     same_clothes: float = 0.7
+    sure_overlap: float = 0.5
     different_clothes: float = 0.6
     learn: float = 0.05
     warmup: int = 10
     min_track_frames: int = 8
+    stitch_seconds: float = 3.0
+    stitch_clothes: float = 0.3
     masks: bool = True
     mask_threshold: float = 0.5
     min_presence: float = 0.5
@@ -249,8 +258,11 @@ class PeopleTracker:
         predicted = track.predicted()
         reach = min(c.max_jump + c.jump_per_lost_frame * track.lost, c.max_reach)
         jump = box_jump(tuple(predicted), tuple(candidate.box))
+        overlap = box_iou(predicted, candidate.box)
         match = similarity(look, track.reference) if look is not None and track.reference is not None else None
-        if match is not None and match < c.different_clothes:
+        # right where the person is, and nobody else's track near: the clothes may have changed (turning)
+        where = overlap >= c.sure_overlap and jump <= c.max_jump and not self._crowded(track, candidate)
+        if match is not None and match < c.different_clothes and not where:
             return _BIG
         ha, hb = box_size(predicted), box_size(candidate.box)
         growth = min(c.max_growth + c.growth_per_lost_frame * track.lost, 2.5)
@@ -259,7 +271,14 @@ class PeopleTracker:
         if jump > reach or max(ha, hb) > growth * max(min(ha, hb), 1.0):
             return _BIG
         clothes = 0.25 if match is None else 0.5 * (1 - match)
-        return (1 - box_iou(predicted, candidate.box)) + 0.5 * jump + clothes
+        return (1 - overlap) + 0.5 * jump + clothes
+
+    def _crowded(self, track: _Track, candidate: Candidate) -> bool:
+        """Whether another live track's predicted box overlaps ``candidate``'s (by a fifth)."""
+        return any(
+            t is not track and t.lost <= self.config.recover_frames and box_iou(t.predicted(), candidate.box) > 0.2
+            for t in self.tracks
+        )
 
     def _assign(self, frame, candidates: list[Candidate]) -> dict[int, tuple[Candidate, np.ndarray | None]]:
         """{track id: (its person, their clothes)}, new tracks included."""
@@ -384,7 +403,7 @@ class PeopleTracker:
                 track.reference = look
             elif track.seen < c.warmup:
                 track.reference = track.reference + (look - track.reference) / (track.seen + 1)
-            elif match is not None and match >= c.same_clothes:  # only clear matches teach it: it cannot drift
+            elif match is not None and match >= c.different_clothes:  # only matches teach it: it cannot drift far
                 track.reference = (1 - c.learn) * track.reference + c.learn * look
         track.seen += 1
 
@@ -481,6 +500,7 @@ class Accumulated:
     keypoints: list[np.ndarray]
     keypoints3d: list[np.ndarray]
     labels: np.ndarray | None
+    references: list[np.ndarray | None] = field(default_factory=list)  # each track's clothes at the end
 
 
 def track_frames(
@@ -511,13 +531,66 @@ def track_frames(
                 best[better] = seen.mask[better]
     if not keypoints:
         return None
-    return Accumulated(keypoints, world, labels)
+    return Accumulated(keypoints, world, labels, [t.reference for t in tracker.tracks])
+
+
+def stitch(acc: Accumulated, config: PeopleConfig, fps: float) -> Accumulated:
+    """Join the fragments of one person: a track that starts after another ended (within ``stitch_seconds``),
+    its first box within reach of the other's last (``max_jump`` plus ``jump_per_lost_frame`` per frame between,
+    up to ``max_reach`` box sizes) and its clothes not wholly different (``stitch_clothes``: after a long gap
+    light and posture change the histograms more than between frames), continues that track (the best matching
+    clothes first). The online tracker cannot wait: a person lost for long (a jump
+    against the sun, a long occlusion) and found again in other light starts a track afresh."""
+    seen = [(k[..., 2] > 0).any(axis=1) for k in acc.keypoints]
+    alive = [s.any() for s in seen]
+    first = [int(np.argmax(s)) if s.any() else -1 for s in seen]
+    last = [int(len(s) - 1 - np.argmax(s[::-1])) if s.any() else -1 for s in seen]
+    order = sorted((i for i in range(len(seen)) if alive[i]), key=lambda i: first[i])
+    merged = list(range(len(seen)))  # merged[b] = the track b continues
+    for b in order:
+        best, best_match = None, config.stitch_clothes
+        for a in order:
+            if a == b or merged[a] != a or not alive[a] or last[a] >= first[b]:
+                continue
+            gap = first[b] - last[a]
+            if gap > config.stitch_seconds * fps:
+                continue
+            box_a = person_box(acc.keypoints[a][last[a]])
+            box_b = person_box(acc.keypoints[b][first[b]])
+            if box_a is None or box_b is None:
+                continue
+            reach = min(config.max_jump + config.jump_per_lost_frame * gap, config.max_reach)
+            ra, rb = (
+                acc.references[a] if a < len(acc.references) else None,
+                acc.references[b] if b < len(acc.references) else None,
+            )
+            match = similarity(ra, rb) if ra is not None and rb is not None else None
+            if box_jump(box_a, box_b) > reach or (match is not None and match < config.stitch_clothes):
+                continue
+            score = 0.5 if match is None else match
+            if score >= best_match or best is None:
+                best, best_match = a, score
+        if best is None:
+            continue
+        log.info("track %d continues track %d after %d frames", b, best, first[b] - last[best])
+        acc.keypoints[best][seen[b]] = acc.keypoints[b][seen[b]]
+        acc.keypoints3d[best][seen[b]] = acc.keypoints3d[b][seen[b]]
+        acc.keypoints[b][:] = 0
+        if acc.labels is not None and b < 255 and best < 255:
+            acc.labels[acc.labels == b + 1] = best + 1
+        seen[best] |= seen[b]
+        last[best], alive[b], merged[b] = last[b], False, best
+        if b < len(acc.references) and acc.references[b] is not None:
+            acc.references[best] = acc.references[b]
+    return acc
 
 
 def tracks_record(acc: Accumulated, size, fps: float, frame_indices: np.ndarray, config: PeopleConfig) -> Tracks:
-    """Drop the short tracks, number the rest in order of appearance and score the main subject."""
+    """Join fragments (:func:`stitch`), drop the short tracks, number the rest in order of appearance and score
+    the main subject."""
     from monocap.detect.subject import main_scores
 
+    acc = stitch(acc, config, fps)
     counts = [int((k[..., 2] > 0).any(axis=1).sum()) for k in acc.keypoints]
     keep = [i for i, c in enumerate(counts) if c >= config.min_track_frames] or [int(np.argmax(counts))]
     first = [int(np.argmax((acc.keypoints[i][..., 2] > 0).any(axis=1))) for i in keep]

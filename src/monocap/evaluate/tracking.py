@@ -2,9 +2,11 @@
 
 A ground-truth person is **present** in a frame when at least ``min_visible`` of their keypoints are visible;
 a track is present when it has a confident keypoint. Per frame, present people and tracks are matched by the
-Hungarian assignment on the median distance of the keypoints visible in the truth and confident in the track,
-over the person's box height (the box of their visible keypoints); a pair farther than ``max_distance`` is no
-match. From the matches:
+Hungarian assignment on the median distance of the track's confident keypoints to the person's true ones,
+hidden or not, over the height of the person's whole (amodal) skeleton: identity is judged on the whole
+person, as MOT benchmarks match amodal boxes (on a person mostly hidden behind another, their few visible
+keypoints lie where the nearer person is, and a track on the nearer person would pass for them). A pair farther
+than ``max_distance`` is no match. From the matches:
 
 - ``misses`` (present people unmatched), ``false_positives`` (present tracks unmatched), ``id_switches`` (a
   person matched to another track than the one they were last matched to), MOTA ``1 - (misses + false
@@ -45,13 +47,13 @@ class TrackingReport:
 
 
 def _box_height(keypoints: np.ndarray) -> float:
-    vis = keypoints[keypoints[:, 2] > 0]
-    return max(float(np.ptp(vis[:, 1])) if len(vis) else 0.0, 10.0)
+    """The height of a (K, 3) true skeleton, every keypoint counted (hidden ones too), at least 10 px."""
+    return max(float(np.ptp(keypoints[:, 1])), 10.0)
 
 
 def match_frame(gt: np.ndarray, pred: np.ndarray, max_distance: float, min_visible: int, min_conf: float):
-    """One frame: (N, K, 3) truth (visibility in the last column) and (M, K, 3) predictions -> list of
-    (person, track) matches, the present people and the present tracks."""
+    """One frame: (N, K, 3) truth (every keypoint's position, visibility in the last column) and (M, K, 3)
+    predictions -> list of (person, track) matches, the present people and the present tracks."""
     from scipy.optimize import linear_sum_assignment
 
     people = [i for i in range(len(gt)) if (gt[i, :, 2] > 0).sum() >= min_visible]
@@ -62,7 +64,7 @@ def match_frame(gt: np.ndarray, pred: np.ndarray, max_distance: float, min_visib
     for a, i in enumerate(people):
         h = _box_height(gt[i])
         for b, j in enumerate(tracks):
-            both = (gt[i, :, 2] > 0) & (pred[j, :, 2] > min_conf)
+            both = pred[j, :, 2] > min_conf
             if both.sum() >= 2:
                 cost[a, b] = float(np.median(np.linalg.norm(gt[i, both, :2] - pred[j, both, :2], axis=1))) / h
     finite = np.where(np.isfinite(cost), cost, 1e6)
