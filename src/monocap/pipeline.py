@@ -241,20 +241,20 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         return path
 
     v.save(out / "video")
-    det = tracks = scene_det = None
+    det = tracks = scene_det = main_id = None
 
     def detect() -> Path:
-        nonlocal det, tracks, scene_det
+        nonlocal det, tracks, scene_det, main_id
         tracks = detect_people(v)
         tracks.save(out / "tracks")  # before choosing: a wrong --person ID can be looked up (`monocap tracks`)
-        det = tracks.person(person_id(tracks, "main" if config.person == "all" else config.person))
+        main_id = person_id(tracks, "main" if config.person == "all" else config.person)
+        det = tracks.person(main_id)
         scene_det = det  # what the camera stages mask out: every person
         if len(tracks.track_ids) > 1 and tracks.labels is not None:
             scene_det = dataclasses.replace(det, masks=tracks.labels > 0)
         return det.save(out / "detections")
 
     stage("detect", detect)
-    main_id = person_id(tracks, "main" if config.person == "all" else config.person)
     notes.append(
         f"people: {len(tracks.track_ids)} found; fitted: "
         + (

@@ -27,8 +27,6 @@ from pathlib import Path
 
 import numpy as np
 
-from monocap.deps import LITERT, require
-
 INPUT = 256
 HEATMAP = 64
 #: BlazePose's landmark indices of the hips and shoulders (left, right).
@@ -136,11 +134,9 @@ class LandmarkModel:
     """The landmark model through LiteRT, shared by every stream of a video."""
 
     def __init__(self) -> None:
-        interpreter_class = require(LITERT).Interpreter
-        import os
+        from monocap.detect.movenet import litert_interpreter
 
-        threads = max(1, min(4, os.cpu_count() or 1))
-        self._it = interpreter_class(model_path=str(landmark_model_path()), num_threads=threads)
+        self._it = litert_interpreter(model_path=str(landmark_model_path()))
         self._it.allocate_tensors()
         self._input = self._it.get_input_details()[0]["index"]
         self._outputs = [o["index"] for o in self._it.get_output_details()]

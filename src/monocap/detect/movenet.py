@@ -51,6 +51,12 @@ def movenet_model() -> bytes:
         raise DependencyError(f"{bundle}: cannot read {_MEMBER} ({err}); reinstall with `{MOVENET.install}`") from err
 
 
+def litert_interpreter(**model):
+    """A LiteRT interpreter (``model_path=`` or ``model_content=``) on up to 4 of this machine's cores, tensors
+    not yet allocated; raises :class:`~monocap.errors.DependencyError` when LiteRT is missing."""
+    return require(LITERT).Interpreter(**model, num_threads=max(1, min(4, os.cpu_count() or 1)))
+
+
 @dataclass(frozen=True)
 class Candidate:
     """One person found by MoveNet. box: (4,) x0 y0 x1 y1 pixels; keypoints: (17, 3) ``coco17`` pixels and
@@ -67,11 +73,8 @@ class MoveNet:
     def __init__(self, size: int = 256, min_score: float = 0.2, model: bytes | None = None) -> None:
         if size < 32 or size % 32:
             raise ValueError(f"MoveNet's input side must be a positive multiple of 32, got {size}")
-        Interpreter = require(LITERT).Interpreter
-
         self.size, self.min_score = size, min_score
-        threads = max(1, min(4, os.cpu_count() or 1))
-        self._interpreter = Interpreter(model_content=model or movenet_model(), num_threads=threads)
+        self._interpreter = litert_interpreter(model_content=model or movenet_model())
         index = self._interpreter.get_input_details()[0]["index"]
         self._interpreter.resize_tensor_input(index, (1, size, size, 3))
         self._interpreter.allocate_tensors()

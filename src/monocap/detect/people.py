@@ -580,7 +580,7 @@ def stitch(acc: Accumulated, config: PeopleConfig, fps: float) -> Accumulated:
             acc.labels[acc.labels == b + 1] = best + 1
         seen[best] |= seen[b]
         last[best], alive[b], merged[b] = last[b], False, best
-        if b < len(acc.references) and acc.references[b] is not None:
+        if acc.references[b] is not None:
             acc.references[best] = acc.references[b]
     return acc
 

@@ -31,9 +31,9 @@ from monocap.layout import COCO23_NAMES, LAYOUT_COCO23
 from monocap.synth.cameras import camera_trajectory, intrinsics_from_fov
 from monocap.synth.motions import GENERATORS, place_on_ground
 from monocap.synth.person import sample_person
-from monocap.synth.render import Mesh, add_sensor_noise, concat_meshes, pack_textures, render, vertex_normals
+from monocap.synth.render import add_sensor_noise, concat_meshes, pack_textures, render
 from monocap.synth.scene import make_room
-from monocap.synth.sequence import GRAVITY, GROUND_PLANE, _to_uint8, motion_for, noisy_detections
+from monocap.synth.sequence import GRAVITY, GROUND_PLANE, _person_mesh, _to_uint8, motion_for, noisy_detections
 from monocap.types import Camera, Detections, write_npz
 from monocap.video import write_video
 
@@ -150,7 +150,9 @@ def render_crowd(spec: CrowdSpec, body: AnnyBody, out_dir: Path, progress=None) 
 
     def frames():
         for i in range(t):
-            meshes = [scene.mesh] + [_mesh(meshes_v[k][i], body.faces, people[k].colors, k + 1) for k in range(n)]
+            meshes = [scene.mesh] + [
+                _person_mesh(meshes_v[k][i], body.faces, people[k].colors, k + 1) for k in range(n)
+            ]
             frame = render(concat_meshes(meshes), textures, K, w2c[i], size, scene.light, supersample=2)
             labels[i] = np.maximum(frame.label, 0)
             for k in range(n):
@@ -206,11 +208,3 @@ def render_crowd(spec: CrowdSpec, body: AnnyBody, out_dir: Path, progress=None) 
         shutil.rmtree(final)
     tmp.rename(final)
     return summary
-
-
-def _mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, label: int) -> Mesh:
-    return Mesh(
-        vertices=vertices, faces=faces, colors=colors, normals=vertex_normals(vertices, faces),
-        uv=np.zeros((len(vertices), 2)), face_texture=np.full(len(faces), -1, dtype=np.int64),
-        face_label=np.full(len(faces), label, dtype=np.int8),
-    )  # fmt: skip

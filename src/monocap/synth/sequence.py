@@ -66,7 +66,8 @@ class SequenceSpec:
     reground: bool = False
 
 
-def _person_mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> Mesh:
+def _person_mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, label: int = 1) -> Mesh:
+    """A person's mesh for the renderer, its faces labelled ``label`` (1; person ``i`` of a crowd: ``i + 1``)."""
     return Mesh(
         vertices=vertices,
         faces=faces,
@@ -74,7 +75,7 @@ def _person_mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) ->
         normals=vertex_normals(vertices, faces),
         uv=np.zeros((len(vertices), 2)),
         face_texture=np.full(len(faces), -1, dtype=np.int64),
-        face_label=np.ones(len(faces), dtype=np.int8),
+        face_label=np.full(len(faces), label, dtype=np.int8),
     )
 
 
