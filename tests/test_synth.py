@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from monocap.synth.cameras import intrinsics_from_fov, look_at
-from monocap.synth.raster import rasterize, rasterize_reference
 from monocap.synth.render import render
 from monocap.synth.scene import box, make_room, quad
 from monocap.synth.suites import SUITES, render_suite, suite_specs
@@ -16,22 +15,6 @@ def _load(folder):
     gt = np.load(folder / "gt.npz")
     masks = np.load(folder / "masks.npz")
     return gt, masks
-
-
-def test_rasterizer_matches_reference_including_hard_cases():
-    rng = np.random.default_rng(0)
-    verts = np.c_[rng.uniform(-1.5, 1.5, (40, 2)), rng.uniform(-0.5, 3, 40)]  # some behind the camera
-    faces = rng.integers(0, 40, (40, 3))
-    faces[0] = [1, 1, 2]  # degenerate
-    faces[1] = [3, 4, 5]
-    verts[[3, 4, 5]] = [[10, 10, 2], [11, 10, 2], [10, 11, 2]]  # off screen
-    K = np.array([[20.0, 0, 16], [0, 20, 12], [0, 0, 1]])
-    fast = rasterize(verts, faces, K, 24, 32)
-    slow = rasterize_reference(verts, faces, K, 24, 32)
-    np.testing.assert_array_equal(fast[1], slow[1])
-    np.testing.assert_allclose(np.where(np.isfinite(fast[0]), fast[0], -1), np.where(np.isfinite(slow[0]), slow[0], -1))
-    np.testing.assert_allclose(fast[2], slow[2], atol=1e-12)
-    assert (fast[1] >= 0).any()
 
 
 def test_render_of_a_known_plane():

@@ -94,3 +94,32 @@ def test_truncated_video_fails_clearly(clip, tmp_path):
 
     with pytest.raises(VideoError, match="cut.mp4"):
         decode_all()
+
+
+def test_prefetched_keeps_order_raises_the_producers_error_and_stops_when_closed():
+    import threading
+
+    from monocap.video import prefetched
+
+    assert list(prefetched(iter(range(50)), depth=3)) == list(range(50))
+
+    def failing():
+        yield 1
+        raise ValueError("frame 2 is corrupt")
+
+    it = prefetched(failing())
+    assert next(it) == 1
+    with pytest.raises(ValueError, match="frame 2 is corrupt"):
+        next(it)
+    produced = []
+
+    def endless():
+        while True:
+            produced.append(1)
+            yield len(produced)
+
+    it = prefetched(endless(), depth=2)
+    assert next(it) == 1
+    it.close()
+    count = len(produced)
+    assert count <= 5 and not any(t.name == "monocap-prefetch" for t in threading.enumerate())

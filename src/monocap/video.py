@@ -160,9 +160,58 @@ def iter_frames(video: Video) -> Iterator[np.ndarray]:
         raise VideoError(f"{path}: decoding failed: {err}") from err
 
 
-def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf: int = 20) -> int:
+def prefetched(items: Iterable, depth: int = 4) -> Iterator:
+    """``items`` produced in a background thread, at most ``depth`` ahead of the consumer, so that producing
+    (decoding, drawing: numba, OpenCV and PyAV release the GIL) overlaps consuming (encoding) on two cores.
+    The producer's exception is raised in the consumer; closing the iterator early stops the producer."""
+    import queue
+    import threading
+
+    done = object()
+    buffer: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def produce() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        buffer.put((item, None), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            buffer.put((done, None))
+        except BaseException as err:  # handed to the consumer, which raises it
+            buffer.put((done, err))
+
+    worker = threading.Thread(target=produce, name="monocap-prefetch", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item, err = buffer.get()
+            if item is done:
+                if err is not None:
+                    raise err
+                return
+            yield item
+    finally:
+        stop.set()
+        while worker.is_alive():
+            try:
+                buffer.get_nowait()
+            except queue.Empty:
+                worker.join(timeout=0.05)
+
+
+def write_video(
+    path: str | Path, frames: Iterable[np.ndarray], fps: float, crf: int = 20, preset: str = "veryfast"
+) -> int:
     """Encode (H, W, 3) uint8 RGB frames to an H.264 mp4 (yuv420p; odd sizes are padded by one pixel).
-    Written atomically: the file appears only when complete. Returns the number of frames written."""
+    Written atomically: the file appears only when complete. Returns the number of frames written.
+    preset: x264's speed preset (``superfast`` encodes 720p in 9 ms a frame here against 14 ms, the file 1.6
+    times larger at the same quality)."""
     import av
     import cv2
 
@@ -185,7 +234,7 @@ def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf:
                     # One encoder thread: multi-threaded x264 is not bit-exact between runs here.
                     stream.options = {
                         "crf": str(crf),
-                        "preset": "veryfast",
+                        "preset": preset,
                         "x264-params": "threads=1:lookahead-threads=1:sliced-threads=0",
                     }
                     stream.codec_context.thread_count = 1

@@ -168,6 +168,7 @@ class AnnyBody(BodyModel):
             raise BodyModelError("unsupported Anny build: expected cached bone orientations without refiner")
         self._model = model.to(dtype)
         self._dtype = dtype
+        self._faces: np.ndarray | None = None
         self.joint_names = tuple(j.name for j in ANNY_FITTING_SKELETON)
         self.joint_parents = tuple(j.parent for j in ANNY_FITTING_SKELETON)
         self.shape_names = tuple(model.phenotype_labels)
@@ -215,7 +216,12 @@ class AnnyBody(BodyModel):
 
     @property
     def faces(self) -> np.ndarray:
-        return self._model.get_triangular_faces().cpu().numpy().astype(np.int64)
+        """(F, 3) int64, read-only; Anny splits its quads into triangles on every call (55 ms), so once here."""
+        if self._faces is None:
+            faces = self._model.get_triangular_faces().cpu().numpy().astype(np.int64)
+            faces.setflags(write=False)
+            self._faces = faces
+        return self._faces
 
     @property
     def dtype(self) -> torch.dtype:

@@ -98,14 +98,14 @@ def evaluate_motion(motion: Motion, gt_path: Path, body=None) -> dict[str, float
 def silhouette_metrics(motion: Motion, gt, masks_file: Path) -> dict[str, float]:
     """Render ``motion.vertices_cam`` as silhouettes; IoU and out-of-mask rate against ``masks_file``'s
     visible person, its ``occlusion`` pixels (person hidden by the scene) excluded."""
-    from monocap.synth.raster import rasterize
+    from monocap.render.raster import silhouette
 
     if not masks_file.is_file():
         return {}
     masks = np.load(masks_file)
     width, height = (int(v) for v in gt["image_size"])
     K = motion.K if motion.K is not None else gt["K"]
-    pred = np.stack([np.isfinite(rasterize(v, motion.faces, K, height, width)[0]) for v in motion.vertices_cam])
+    pred = np.stack([silhouette(v, motion.faces, K, height, width) for v in motion.vertices_cam])
     return {
         "mask_iou": mask_iou(pred, masks["visible"], masks["occlusion"]),
         "out_of_mask_rate": out_of_mask_rate(pred, masks["visible"], masks["occlusion"]),

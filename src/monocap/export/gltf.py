@@ -73,7 +73,7 @@ def top_influences(weights: np.ndarray, k: int = _INFLUENCES) -> tuple[np.ndarra
 def _add_person(b: _Builder, motion: Motion, model: BodyModel, times: int, first_node: int, prefix: str) -> dict:
     """One person's skinned mesh, skeleton nodes (numbered from ``first_node``, names after ``prefix``) and
     animation channels, into ``b``: {"nodes", "roots", "mesh", "skin", "samplers", "channels"}."""
-    from monocap.synth.render import vertex_normals
+    from monocap.render.raster import vertex_normals
 
     check_motion_model(motion, model)
     shape = motion.shape[0]

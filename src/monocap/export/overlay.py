@@ -54,25 +54,20 @@ def draw_mesh(frame: np.ndarray, vertices_cam: np.ndarray, faces: np.ndarray, K:
     """A copy of ``frame`` with the mesh (V, 3 camera-frame metres) blended over it, shaded by its normals
     facing the camera. ``color``: one RGB colour, or (F, 3) one per face (several people in one mesh, so that
     the nearer hides the farther)."""
-    from monocap.synth.raster import rasterize
+    from monocap.render.raster import projected_window, rasterize
+    from monocap.render.shade import blend_shaded
 
     h, w = frame.shape[:2]
-    _, face_id, _ = rasterize(vertices_cam, faces, K, h, w)
-    hit = face_id >= 0
-    if not hit.any():
-        return frame.copy()
-    tri = vertices_cam[faces]
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    centre = tri.mean(axis=1)
-    cos = np.abs((normal * centre).sum(1)) / np.maximum(
-        np.linalg.norm(normal, axis=1) * np.linalg.norm(centre, axis=1), 1e-12
-    )
-    shade = 0.35 + 0.65 * cos[face_id[hit]]
-    color = np.asarray(color, dtype=np.float32)
-    tint = color[face_id[hit]] if color.ndim == 2 else color
-    out = frame.astype(np.float32)
-    out[hit] = (1 - opacity) * out[hit] + opacity * shade[:, None] * tint
-    return out.clip(0, 255).astype(np.uint8)
+    out = frame.copy()
+    window = projected_window(vertices_cam, K, h, w)
+    if window is None:
+        return out
+    x0, y0, x1, y1 = window
+    _, face_id, _ = rasterize(vertices_cam, faces, K, h, w, window=window, barycentrics=False)
+    patch = np.ascontiguousarray(out[y0:y1, x0:x1])
+    blend_shaded(patch, face_id, vertices_cam, faces, color, opacity)
+    out[y0:y1, x0:x1] = patch
+    return out
 
 
 def mesh_vertices_cam(
@@ -119,7 +114,7 @@ def write_overlay(video: Video, motion: Motion | Sequence[Motion], camera, out: 
     from tqdm import tqdm
 
     from monocap.errors import MonocapError
-    from monocap.video import iter_frames, write_video
+    from monocap.video import iter_frames, prefetched, write_video
 
     if mode not in ("mesh", "skeleton"):
         raise MonocapError(f"overlay mode must be mesh or skeleton, got {mode!r}")
@@ -179,7 +174,7 @@ def write_overlay(video: Video, motion: Motion | Sequence[Motion], camera, out: 
             yield img
         bar.close()
 
-    return write_video(out, frames(), video.fps)
+    return write_video(out, prefetched(frames()), video.fps, preset="superfast")
 
 
 def _tag(img: np.ndarray, skeleton: np.ndarray, text: str, color) -> np.ndarray:

@@ -44,9 +44,9 @@ from monocap.refine.depth import DepthEvidence, GeometricDepthConfig, calibrate_
 from monocap.refine.human import HumanGaussians
 from monocap.refine.merge import merge_gradients
 from monocap.refine.scene import SceneConfig, fit_scene
+from monocap.render.raster import rasterize
 from monocap.splat.project import project_gaussians
 from monocap.splat.raster import composite, gaussian_colors
-from monocap.synth.raster import rasterize
 
 #: The largest share of the image the background may leave unseen (the person always there) for a refinement.
 MAX_UNSEEN = 0.5

@@ -75,7 +75,7 @@ def mask_overlap(motion, model, camera, masks: np.ndarray) -> np.ndarray:
     """(T,) IoU of the body's silhouette (rendered with the camera) with the person mask, NaN where the mask is
     empty."""
     from monocap.body.base import posed_vertices
-    from monocap.synth.raster import rasterize
+    from monocap.render.raster import silhouette
 
     rot, t = camera.rotation[0], camera.translation[0]
     h, w = masks.shape[1:]
@@ -83,7 +83,7 @@ def mask_overlap(motion, model, camera, masks: np.ndarray) -> np.ndarray:
     for i, v in enumerate(posed_vertices(model, motion.pose, motion.shape[0], motion.translation)):
         if not masks[i].any():
             continue
-        sil = np.isfinite(rasterize(v @ rot.T + t, model.faces, camera.K, h, w)[0])
+        sil = silhouette(v @ rot.T + t, model.faces, camera.K, h, w)
         out[i] = (sil & masks[i]).sum() / (sil | masks[i]).sum()
     return out
 

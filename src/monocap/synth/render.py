@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from monocap.synth.raster import rasterize
+from monocap.render.raster import rasterize
 
 
 @dataclass(frozen=True)
@@ -43,17 +43,6 @@ def concat_meshes(meshes: list[Mesh]) -> Mesh:
         face_texture=np.concatenate([m.face_texture for m in meshes]),
         face_label=np.concatenate([m.face_label for m in meshes]),
     )
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(N, 3) area-weighted unit vertex normals of a triangle mesh."""
-    tri = vertices[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n = np.zeros_like(vertices)
-    for k in range(3):
-        for d in range(3):
-            n[:, d] += np.bincount(faces[:, k], weights=fn[:, d], minlength=len(vertices))
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
 @numba.njit(cache=True, parallel=True)

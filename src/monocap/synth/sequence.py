@@ -18,6 +18,7 @@ import torch
 from monocap.body.anny_body import AnnyBody
 from monocap.geometry import project_points as project
 from monocap.layout import COCO23_NAMES, LAYOUT_COCO23
+from monocap.render.raster import vertex_normals
 from monocap.synth.cameras import camera_trajectory, intrinsics_from_fov
 from monocap.synth.noise import NoiseConfig, simulate_detections
 from monocap.synth.person import sample_person
@@ -29,7 +30,6 @@ from monocap.synth.render import (
     pack_textures,
     render,
     render_depth_label,
-    vertex_normals,
 )
 from monocap.synth.scene import make_room
 from monocap.types import Camera, Detections, write_npz
