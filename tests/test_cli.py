@@ -151,6 +151,46 @@ def test_a_missing_optional_package_names_its_install_command(tmp_path, monkeypa
         require(broken)
 
 
+def test_a_package_file_is_found_without_importing_the_package(tmp_path, monkeypatch):
+    from monocap.deps import OptionalPackage, package_file
+    from monocap.errors import DependencyError
+
+    pkg = tmp_path / "monocap_pkg_with_model"
+    (pkg / "models").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("raise RuntimeError('importing me is not needed')\n")
+    (pkg / "models" / "m.tflite").write_bytes(b"model")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    package = OptionalPackage("monocap_pkg_with_model", "the test feature", "pip install it")
+    assert package_file(package, "models", "m.tflite").read_bytes() == b"model"
+    with pytest.raises(DependencyError, match="m2.tflite: missing .*reinstall with `pip install it`"):
+        package_file(package, "models", "m2.tflite")
+    with pytest.raises(DependencyError, match="monocap_nothing is not installed"):
+        package_file(OptionalPackage("monocap_nothing", "x", "pip install x"), "a")
+
+
+def test_native_start_up_notices_are_dropped_and_anything_else_kept(capfd):
+    import logging
+    import os
+
+    from monocap.deps import NativeNotices
+
+    with NativeNotices():
+        os.write(2, b"INFO: Created TensorFlow Lite XNNPACK delegate for CPU.\n")
+        os.write(2, b"Warp CUDA warning: Could not find or load the NVIDIA CUDA driver. GPU execution will not be\n")
+        os.write(2, b"E0000 something really failed\n")
+    err = capfd.readouterr().err
+    assert err == "E0000 something really failed\n"
+    logger = logging.getLogger("monocap")
+    level = logger.level
+    logger.setLevel(logging.INFO)  # -v: everything shows
+    try:
+        with NativeNotices():
+            os.write(2, b"INFO: Created TensorFlow Lite XNNPACK delegate for CPU.\n")
+    finally:
+        logger.setLevel(level)
+    assert "XNNPACK" in capfd.readouterr().err
+
+
 def test_run_without_the_detector_stops_before_any_work(tmp_path, clip, monkeypatch, capsys):
     """With MediaPipe, or MoveNet's package, missing, `monocap run` ends at once with the one install command and
     writes nothing."""

@@ -85,7 +85,12 @@ def test_movenet_and_the_direct_landmark_model_agree_with_mediapipes_solution_on
     both = seen & (ours[:, 2] > 0.5)
     assert both.sum() > 15
     assert np.median(np.linalg.norm(ours[both, :2] - legacy[both, :2], axis=1)) < 6.0
-    assert landmarks.mask is not None and landmarks.mask.shape == (720, 1280)
+    x0, y0, x1, y1 = landmarks.mask_box  # the mask covers the region the model saw, the person inside it
+    assert landmarks.mask is not None and landmarks.mask.shape == (y1 - y0, x1 - x0)
+    full = landmarks.full_mask(video.image_size)
+    assert full.shape == (720, 1280) and (full > 0.5).sum() > 5000
+    inside = full[int(legacy[seen, 1].mean()), int(legacy[seen, 0].mean())]  # the body's centre is in the mask
+    assert inside > 0.5
     assert stream.region is not None  # the next frame's region, from the auxiliary landmarks
 
 
@@ -247,8 +252,13 @@ def test_tracks_record_round_trip_person_and_summary(tmp_path):
     meta = json.loads((tmp_path / "tracks.json").read_text())
     assert meta["format"] == "monocap.tracks" and meta["main"] == 0 and meta["keypoint_names"] == list(COCO23_NAMES)
     assert meta["arrays"]["keypoints"]["shape"] == [2, 5, 23, 3] and meta["arrays"]["boxes"]["shape"] == [2, 5, 4]
+    assert meta["arrays"]["labels_data"]["dtype"] == "uint8" and meta["labels_dtype"] == "uint8"
+    np.testing.assert_array_equal(np.asarray(back.labels), tracks.labels)  # stored compressed, read back exactly
     person = back.person(1)
-    assert person.num_frames == 5 and person.masks.sum() == 3 * 100 and (person.keypoints[:2, :, 2] == 0).all()
+    masks = np.asarray(person.masks)
+    assert person.num_frames == 5 and masks.dtype == bool and masks.sum() == 3 * 100
+    assert (person.keypoints[:2, :, 2] == 0).all()
+    np.testing.assert_array_equal(np.asarray(back.everyone_masks()), tracks.labels > 0)
     rows = back.summary()
     assert [r["frames"] for r in rows] == [5, 3] and rows[1]["first"] == 2 and rows[0]["main"]
     assert person_id(back, "main") == 0 and person_id(back, "1") == 1

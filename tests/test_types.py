@@ -149,3 +149,56 @@ def test_motion_observed_flags_are_checked():
     again = Motion("anny", 30.0, m.frame_indices, m.pose, m.shape, m.translation, m.joint_names, m.joints_world,
                    observed=np.array([0, 1, 1]))  # fmt: skip
     assert again.observed.dtype == bool and again.observed.tolist() == [False, True, True]
+
+
+def test_mask_frames_hold_frames_exactly_and_index_like_an_array(tmp_path):
+    from monocap.types import MaskFrames, MaskFramesBuilder
+
+    rng = np.random.default_rng(3)
+    labels = np.zeros((6, 30, 40), np.uint8)
+    labels[1, 5:12, 7:20] = 1
+    labels[2] = rng.integers(0, 4, (30, 40))  # a frame that is not zero anywhere near the border
+    labels[4, 29, 39] = 3  # one pixel in the last corner
+    frames = MaskFrames.from_array(labels)
+    assert frames.shape == (6, 30, 40) and frames.dtype == np.uint8 and len(frames) == 6 and frames.lut.max() == 3
+    np.testing.assert_array_equal(np.asarray(frames), labels)
+    np.testing.assert_array_equal(frames[4], labels[4])
+    np.testing.assert_array_equal(frames[-2], labels[-2])
+    np.testing.assert_array_equal(frames[1:5:2], labels[1:5:2])
+    np.testing.assert_array_equal(frames[[5, 2]], labels[[5, 2]])
+    np.testing.assert_array_equal(frames[labels.any(axis=(1, 2))], labels[labels.any(axis=(1, 2))])
+    assert list(frames.boxes[0]) == [0, 0, 0, 0] and list(frames.boxes[1]) == [7, 5, 20, 12]
+    person = frames.equal_to(3)
+    assert person.dtype == bool and person.data is frames.data  # a view: nothing copied or decoded
+    np.testing.assert_array_equal(np.asarray(person), labels == 3)
+    np.testing.assert_array_equal(np.asarray(frames.nonzero_masks()), labels > 0)
+    swapped = frames.mapped(np.r_[0, 2, 1, 3, np.zeros(252)], np.uint8)
+    np.testing.assert_array_equal(swapped[2], np.choose(labels[2], [0, 2, 1, 3]))
+    with pytest.raises(IndexError, match="out of range"):
+        frames[6]
+    builder = MaskFramesBuilder((40, 30), np.uint8)
+    builder.add(labels[1], within=(5, 3, 25, 15))  # the caller knows the frame is zero outside the box
+    np.testing.assert_array_equal(builder.build()[0], labels[1])
+    with pytest.raises(ShapeError, match="mask frame"):
+        builder.add(np.zeros((30, 41), bool))
+    with pytest.raises(ValueRangeError, match="masks index"):
+        MaskFrames(frames.data, frames.index[::-1], frames.boxes, (40, 30))
+
+
+def test_detections_store_masks_compressed_and_read_older_dense_records(tmp_path):
+    from monocap.types import MaskFrames, save_record
+
+    d = _detections()
+    d.save(tmp_path / "det")
+    meta = json.loads((tmp_path / "det.json").read_text())
+    assert "masks" not in meta["arrays"] and meta["masks_dtype"] == "bool"
+    assert set(meta["arrays"]) >= {"masks_data", "masks_index", "masks_boxes", "masks_lut"}
+    back = Detections.load(tmp_path / "det")
+    assert isinstance(back.masks, MaskFrames)
+    np.testing.assert_array_equal(np.asarray(back.masks), d.masks)
+    arrays = {"keypoints": d.keypoints, "frame_indices": d.frame_indices, "masks": d.masks}
+    save_record(tmp_path / "old", "detections", arrays, {"layout": "coco23", "image_size": [64, 48], "fps": 25.0})
+    old = Detections.load(tmp_path / "old")  # as monocap wrote masks before: one dense array
+    np.testing.assert_array_equal(np.asarray(old.masks), d.masks)
+    with pytest.raises(ValueRangeError, match="bool mask frames"):
+        Detections(d.keypoints, "coco23", (64, 48), 25.0, np.arange(4), masks=MaskFrames.from_array(d.masks * 2))

@@ -547,6 +547,34 @@ def bench_raster(repeats: int = 7) -> None:
     _print_json(benchmark_raster(repeats=repeats))
 
 
+def bench_run(
+    video: Pos[Annotated[Path | None, tyro.conf.arg(metavar="[VIDEO]")]] = None,
+    out: Path = Path("out/bench_run"),
+    repeat: int = 3,
+    compare: Path | None = None,
+    run_args: tuple[str, ...] = (),
+) -> None:
+    """Time the whole `monocap run` command, each run a fresh process: wall time, every stage's (from its
+    timings.json), frames per second, peak memory, start-up and one decoding pass; prints JSON and writes
+    OUT/report.json.
+
+    Args:
+        video: Video file, image folder or image (default: the packaged sample).
+        out: Output folder (the runs' outputs under OUT/this and OUT/compare, then report.json).
+        repeat: Runs of each code, alternated.
+        compare: Another monocap checkout (its src is run with this interpreter), e.g. an older commit
+            checked out with `git worktree add`, timed run for run beside this one.
+        run_args: Options passed to each `monocap run`, e.g. --run-args --skip overlay.
+    """
+    from monocap.evaluate.run_bench import benchmark_run
+
+    if video is None:
+        from monocap.paths import sample_video
+
+        video = sample_video()
+    _print_json(benchmark_run(video, out, repeat, run_args, compare), out / "report.json")
+
+
 def bench_fit_speed(frames: int = 300, synth_dir: Path = Path("out/synth"), seed: int = 0) -> None:
     """Time the temporal fit (all stages, temporal terms, windows of 300 frames) of a clip of FRAMES frames,
     detection excluded; prints JSON with seconds, frames/s and peak resident memory.
@@ -1004,6 +1032,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
         "detect": bench_detect,
         "fit": bench_fit,
         "fit-speed": bench_fit_speed,
+        "run": bench_run,
         "prior": bench_prior,
         "refine": bench_refine,
     },

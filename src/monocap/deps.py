@@ -15,6 +15,7 @@ installs each. Features import them through :func:`require`, so a missing one en
 
 import importlib
 from dataclasses import dataclass
+from pathlib import Path
 from types import ModuleType
 
 from monocap.errors import DependencyError
@@ -62,3 +63,83 @@ def require(package: OptionalPackage) -> ModuleType:
             f"{package.feature}: {root} is installed but cannot be imported, the module {err.name!r} is missing "
             f"(reinstall monocap, then `{package.install}`)"
         ) from err
+
+
+def package_file(package: OptionalPackage, *parts: str) -> Path:
+    """The file ``parts`` inside the installed ``package`` (found without importing it: MediaPipe's import
+    takes a second); raises :class:`DependencyError` naming the install command when the package or the file
+    is missing."""
+    import importlib.util
+
+    root = package.module.split(".")[0]
+    spec = importlib.util.find_spec(root)
+    if spec is None or not spec.submodule_search_locations:
+        raise DependencyError(f"{root} is not installed (needed for {package.feature}): run `{package.install}`")
+    path = Path(next(iter(spec.submodule_search_locations))).joinpath(*parts)
+    if not path.is_file():
+        raise DependencyError(f"{path}: missing (needed for {package.feature}); reinstall with `{package.install}`")
+    return path
+
+
+#: Lines our dependencies' native code writes to stderr on every start, and what says they are only that:
+#: Warp's notice that this machine has no CUDA driver, LiteRT's delegate line, MediaPipe's absl preamble and
+#: its graph's notices about features it does not use here.
+START_UP_NOTICES = (
+    "Warp CUDA warning: Could not find or load the NVIDIA CUDA driver",
+    "GPU execution will not be available",
+    "INFO: Created TensorFlow Lite XNNPACK delegate for CPU.",
+    "WARNING: All log messages before absl::InitializeLog() is called are written to STDERR",
+    "inference_feedback_manager.cc",
+    "landmark_projection_calculator.cc",
+    "gl_context.cc",
+)
+
+
+class NativeNotices:
+    """``with NativeNotices():`` runs a library's start-up (an import, a model's creation) with the process's
+    stderr (file descriptor 2, where C and C++ code writes) caught, then writes back every line that is not one
+    of ``notices``: what is known to be noise goes, anything else (a real error, a new warning) still shows.
+    Does nothing when the ``monocap`` logger is verbose (``-v``: INFO), or when stderr cannot be duplicated."""
+
+    def __init__(self, notices: tuple[str, ...] = START_UP_NOTICES) -> None:
+        self.notices = notices
+        self._saved: int | None = None
+        self._file = None
+
+    def __enter__(self) -> "NativeNotices":
+        import logging
+        import os
+        import sys
+        import tempfile
+
+        if logging.getLogger("monocap").isEnabledFor(logging.INFO):
+            return self
+        try:
+            sys.stderr.flush()
+            self._file = tempfile.TemporaryFile(mode="w+b")
+            self._saved = os.dup(2)
+            os.dup2(self._file.fileno(), 2)
+        except OSError:
+            self._saved = None
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import os
+        import sys
+
+        if self._saved is None:
+            return
+        sys.stderr.flush()
+        os.dup2(self._saved, 2)
+        os.close(self._saved)
+        self._saved = None
+        self._file.seek(0)
+        text = self._file.read().decode("utf-8", "replace")
+        self._file.close()
+        kept = [line for line in text.splitlines(keepends=True) if line.strip() and not self._known(line)]
+        if kept:
+            sys.stderr.write("".join(kept))
+            sys.stderr.flush()
+
+    def _known(self, line: str) -> bool:
+        return any(n in line for n in self.notices)

@@ -4,7 +4,8 @@ commands that wrap it (batch, refine, reconstruct), stage by stage.
 ``run_video(video, out, RunConfig(...))`` decodes the video's frame selection, detects (MediaPipe), fits and
 writes every output into ``out`` (the records ``video``, ``detections``, ``motion``, ``camera``, then
 ``motion.bvh``, ``motion.glb``, ``overlay.mp4``, ``trajectory.png``, ``report.html`` and, with a ground-truth
-sequence, ``metrics.json``), and returns what each stage wrote and how long it took. A missing detector, body
+sequence, ``metrics.json``; last ``timings.json``, what each stage cost), and returns what each stage wrote
+and how long it took. A missing detector, body
 model or prior fails before any work is done, and before anything is written.
 """
 
@@ -121,10 +122,42 @@ class StageResult:
 class RunResult:
     """stages: {stage: :class:`StageResult`} in the order they ran (``detect``, ``camera``, ``fit``, then the
     exports); notes: lines for the user: the camera check's decision (and a warning when the camera moves),
-    exports left out for a reason other than ``skip``."""
+    exports left out for a reason other than ``skip``; load_seconds: loading the body model, its priors and
+    the video's header before the first stage."""
 
     stages: dict[str, StageResult]
     notes: tuple[str, ...] = ()
+    load_seconds: float = 0.0
+
+
+def process_age() -> float | None:
+    """Seconds since this process started (Linux: ``/proc/self/stat``, 10 ms steps), or None where unknown:
+    what a run spends starting up (the interpreter, imports, arguments) before :func:`run_video` is called."""
+    import os
+
+    try:
+        fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+        started = int(fields[19]) / os.sysconf("SC_CLK_TCK")  # starttime: clock ticks after boot
+        return max(0.0, time.clock_gettime(time.CLOCK_BOOTTIME) - started)
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None
+
+
+def write_timings(out: Path, result: RunResult, frames: int, start_up: float | None, total: float) -> Path:
+    """``timings.json``: what the run cost: ``start_up_s`` (process start to the run, null where unknown),
+    ``load_s``, ``stages_s`` (each stage, in order), ``total_s`` (the run, from the call), ``frames`` and
+    ``frames_per_s`` (frames over ``total_s``). `monocap bench run` reads it."""
+    record = {
+        "start_up_s": None if start_up is None else round(start_up, 3),
+        "load_s": round(result.load_seconds, 3),
+        "stages_s": {name: round(r.seconds, 3) for name, r in result.stages.items()},
+        "total_s": round(total, 3),
+        "frames": frames,
+        "frames_per_s": round(frames / total, 2) if total > 0 else None,
+    }
+    path = out / "timings.json"
+    path.write_text(json.dumps(record, indent=2) + "\n")
+    return path
 
 
 def fit_detections_with(detections, options: FitOptions, model, prior, track=None):
@@ -194,7 +227,7 @@ def track_video(video: Path, out: Path, options: FitOptions | None = None, detec
         tracks.save(out / "tracks")
         det.save(out / "detections")
         if len(tracks.track_ids) > 1 and tracks.labels is not None:
-            det = dataclasses.replace(det, masks=tracks.labels > 0)  # every person masked out
+            det = dataclasses.replace(det, masks=tracks.everyone_masks())  # every person masked out
     track = track_camera_with(v, det, options)
     v.save(out / "video")
     write_track_record(out / "camera_track.json", track)
@@ -223,6 +256,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
     from monocap.export.report import people_summary
     from monocap.video import open_video
 
+    start_up, started = process_age(), time.perf_counter()
     config = config or RunConfig()
     require_detector()
     if config.refine is not None and config.refine.depth is not None and not Path(config.refine.depth).is_dir():
@@ -231,6 +265,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         raise FormatError(f"{config.refine.depth}: depth folder not found")
     model, prior = config.body.load()
     v = open_video(video, fps=config.fps)  # a missing or unreadable video fails here, before anything is written
+    load_seconds = time.perf_counter() - started
     written: dict[str, StageResult] = {}
     notes: list[str] = []
 
@@ -251,7 +286,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         det = tracks.person(main_id)
         scene_det = det  # what the camera stages mask out: every person
         if len(tracks.track_ids) > 1 and tracks.labels is not None:
-            scene_det = dataclasses.replace(det, masks=tracks.labels > 0)
+            scene_det = dataclasses.replace(det, masks=tracks.everyone_masks())
         return det.save(out / "detections")
 
     stage("detect", detect)
@@ -417,4 +452,6 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         from monocap.refine.run import refine_run
 
         stage("refine", lambda: (refine_run(out, out, config.refine), out / "motion.npz")[1])
-    return RunResult(written, tuple(notes))
+    result = RunResult(written, tuple(notes), load_seconds)
+    write_timings(out, result, v.num_frames, start_up, time.perf_counter() - started)
+    return result

@@ -142,17 +142,196 @@ def _check_image_size(size: tuple[int, int]) -> tuple[int, int]:
     return int(size[0]), int(size[1])
 
 
+class MaskFrames:
+    """Per-frame masks or label images, (T, H, W), held compressed and decoded a frame at a time, so that a
+    long video's masks fit in memory and on disk (a 720p person mask: about 9 KB a frame, against 900 KB).
+
+    Each frame is stored as the box ``boxes[t]`` = x0 y0 x1 y1 (pixels, end exclusive; empty where the frame
+    is all zeros) of its non-zero pixels and the zlib-deflated (level 1) uint8 values of that box, row-major:
+    the bytes ``data[index[t]:index[t + 1]]``. A frame reads as ``lut[values]`` (``lut`` (256,) uint8) cast to
+    ``dtype`` (``bool`` masks, ``uint8`` label images); values that never occur map to 0, so ``lut.max()`` is
+    the largest value a frame can read as. :meth:`mapped` gives another view of the same bytes
+    through another table (one person's mask out of a label image), without copying or decoding anything.
+
+    Indexing: ``m[t]`` one frame (H, W); ``m[slice]``, ``m[[t0, t1, ...]]`` or a bool (T,) array a stacked
+    ndarray; ``np.asarray(m)`` every frame; ``len(m)``, ``m.shape``, ``m.dtype`` as an array's.
+    """
+
+    def __init__(self, data: np.ndarray, index: np.ndarray, boxes: np.ndarray, size: tuple[int, int],
+                 dtype=bool, lut: np.ndarray | None = None) -> None:  # fmt: skip
+        self.data = np.asarray(data, dtype=np.uint8)
+        self.index = np.asarray(index, dtype=np.int64)
+        self.boxes = np.asarray(boxes, dtype=np.int32)
+        t = len(self.boxes)
+        check_shape("masks index", self.index, (t + 1,))
+        check_shape("masks boxes", self.boxes, (t, 4))
+        if t and (self.index[0] != 0 or self.index[-1] != len(self.data) or np.any(np.diff(self.index) < 0)):
+            raise ValueRangeError("masks index: expected offsets from 0 to the data's length, increasing")
+        width, height = (int(v) for v in size)
+        self.size = (width, height)
+        self.dtype = np.dtype(dtype)
+        if self.dtype not in (np.dtype(bool), np.dtype(np.uint8)):
+            raise ValueRangeError(f"masks dtype: expected bool or uint8, got {self.dtype}")
+        self.lut = np.arange(256, dtype=np.uint8) if lut is None else np.asarray(lut, dtype=np.uint8)
+        check_shape("masks lut", self.lut, (256,))
+
+    @classmethod
+    def from_frames(cls, frames, size: tuple[int, int], dtype=bool) -> "MaskFrames":
+        """Encode (H, W) frames (bool or uint8, H, W = size's height, width) from any iterable."""
+        builder = MaskFramesBuilder(size, dtype)
+        for frame in frames:
+            builder.add(frame)
+        return builder.build()
+
+    @classmethod
+    def from_array(cls, masks: np.ndarray) -> "MaskFrames":
+        """Encode a (T, H, W) bool or uint8 array."""
+        masks = np.asarray(masks)
+        if masks.ndim != 3:
+            raise ShapeError(f"masks: expected (T, H, W), got {masks.shape}")
+        return cls.from_frames(masks, (masks.shape[2], masks.shape[1]), bool if masks.dtype == bool else np.uint8)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (len(self.boxes), self.size[1], self.size[0])
+
+    @property
+    def ndim(self) -> int:
+        return 3
+
+    def __len__(self) -> int:
+        return len(self.boxes)
+
+    def values(self, t: int) -> np.ndarray:
+        """Frame ``t``'s stored values (H, W) uint8, before the table."""
+        import zlib
+
+        width, height = self.size
+        out = np.zeros((height, width), np.uint8)
+        x0, y0, x1, y1 = (int(v) for v in self.boxes[t])
+        if x1 > x0 and y1 > y0:
+            raw = zlib.decompress(self.data[self.index[t] : self.index[t + 1]].tobytes())
+            out[y0:y1, x0:x1] = np.frombuffer(raw, np.uint8).reshape(y1 - y0, x1 - x0)
+        return out
+
+    def frame(self, t: int) -> np.ndarray:
+        """Frame ``t`` (H, W) of ``dtype``, through the table."""
+        t = int(t)
+        if not -len(self) <= t < len(self):
+            raise IndexError(f"mask frame {t} out of range for {len(self)} frames")
+        values = self.values(t % len(self))
+        return (self.lut[values] > 0) if self.dtype == bool else self.lut[values]
+
+    def __getitem__(self, key):
+        if isinstance(key, (int, np.integer)):
+            return self.frame(int(key))
+        if isinstance(key, slice):
+            rows = range(*key.indices(len(self)))
+        else:
+            key = np.asarray(key)
+            rows = np.nonzero(key)[0] if key.dtype == bool else key.reshape(-1)
+        return self._stack(rows)
+
+    def _stack(self, rows) -> np.ndarray:
+        out = np.zeros((len(rows), self.size[1], self.size[0]), self.dtype)
+        for k, t in enumerate(rows):
+            out[k] = self.frame(int(t))
+        return out
+
+    def __iter__(self):
+        return (self.frame(t) for t in range(len(self)))
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        out = self._stack(range(len(self)))
+        return out if dtype is None else out.astype(dtype)
+
+    def mapped(self, lut: np.ndarray, dtype=bool) -> "MaskFrames":
+        """The same frames read through ``lut`` after this one's table (``lut[self.lut[values]]``)."""
+        lut = np.asarray(lut, dtype=np.uint8)
+        return MaskFrames(self.data, self.index, self.boxes, self.size, dtype, lut[self.lut])
+
+    def equal_to(self, value: int) -> "MaskFrames":
+        """Bool masks where a label image equals ``value`` (one person's mask)."""
+        return self.mapped((np.arange(256) == value).astype(np.uint8), bool)
+
+    def nonzero_masks(self) -> "MaskFrames":
+        """Bool masks where a label image is not 0 (everyone's mask)."""
+        return self.mapped((np.arange(256) > 0).astype(np.uint8), bool)
+
+    def max_value(self) -> int:
+        """The largest value any frame reads as (decodes every frame)."""
+        return max((int(self.lut[self.values(t)].max()) for t in range(len(self))), default=0)
+
+    def arrays(self, name: str) -> dict[str, np.ndarray]:
+        """The arrays a record stores for this field ``name``: ``NAME_data``, ``NAME_index``, ``NAME_boxes``,
+        ``NAME_lut``."""
+        return {f"{name}_data": self.data, f"{name}_index": self.index, f"{name}_boxes": self.boxes,
+                f"{name}_lut": self.lut}  # fmt: skip
+
+
+class MaskFramesBuilder:
+    """Encodes frames one at a time into a :class:`MaskFrames` (what the detector uses, so the video's masks
+    are never held uncompressed)."""
+
+    def __init__(self, size: tuple[int, int], dtype=bool) -> None:
+        self.size = (int(size[0]), int(size[1]))
+        self.dtype = dtype
+        self._chunks: list[bytes] = []
+        self._boxes: list[tuple[int, int, int, int]] = []
+        self._max = 0
+
+    def add(self, frame: np.ndarray, within: tuple[int, int, int, int] | None = None) -> None:
+        """Append one (H, W) bool or uint8 frame. within: x0 y0 x1 y1, a box outside which the caller knows
+        the frame is all zeros (only it is searched)."""
+        import zlib
+
+        frame = np.asarray(frame)
+        if frame.shape != (self.size[1], self.size[0]):
+            raise ShapeError(f"mask frame: expected {(self.size[1], self.size[0])}, got {frame.shape}")
+        wx0, wy0, wx1, wy1 = (0, 0, self.size[0], self.size[1]) if within is None else (int(v) for v in within)
+        region = frame[max(wy0, 0) : wy1, max(wx0, 0) : wx1]
+        rows = np.flatnonzero(region.any(axis=1)) if region.size else np.zeros(0, int)
+        if len(rows) == 0:
+            self._boxes.append((0, 0, 0, 0))
+            self._chunks.append(b"")
+            return
+        cols = np.flatnonzero(region[rows[0] : rows[-1] + 1].any(axis=0))
+        ox, oy = max(wx0, 0), max(wy0, 0)
+        x0, y0, x1, y1 = ox + int(cols[0]), oy + int(rows[0]), ox + int(cols[-1]) + 1, oy + int(rows[-1]) + 1
+        crop = np.ascontiguousarray(frame[y0:y1, x0:x1], dtype=np.uint8)
+        self._max = max(self._max, int(crop.max()))
+        self._boxes.append((x0, y0, x1, y1))
+        self._chunks.append(zlib.compress(crop.tobytes(), 1))
+
+    def build(self) -> MaskFrames:
+        index = np.zeros(len(self._chunks) + 1, np.int64)
+        index[1:] = np.cumsum([len(c) for c in self._chunks])
+        data = np.frombuffer(b"".join(self._chunks), np.uint8).copy()
+        boxes = np.array(self._boxes, np.int32).reshape(-1, 4)
+        values = np.arange(256)
+        lut = np.where(values <= self._max, values, 0).astype(np.uint8)  # so lut.max() is the largest value
+        return MaskFrames(data, index, boxes, self.size, self.dtype, lut)
+
+
 class _Record:
     """Shared save/load for the record types: subclasses list their array fields in ``ARRAYS``."""
 
     KIND: ClassVar[str]
     ARRAYS: ClassVar[tuple[str, ...]]
+    #: Fields held as :class:`MaskFrames`, stored as their four arrays (``NAME_data`` ...).
+    MASKS: ClassVar[tuple[str, ...]] = ()
 
     def save(self, path: str | Path) -> Path:
         """Write ``<path>.npz`` and ``<path>.json``; returns the ``.npz`` path."""
         values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         arrays = {k: values[k] for k in self.ARRAYS}
-        meta = {k: _jsonable(v) for k, v in values.items() if k not in self.ARRAYS}
+        meta = {k: _jsonable(v) for k, v in values.items() if k not in self.ARRAYS + self.MASKS}
+        for name in self.MASKS:
+            masks = values[name]
+            if masks is not None:
+                masks = masks if isinstance(masks, MaskFrames) else MaskFrames.from_array(masks)
+                arrays.update(masks.arrays(name))
+                meta[f"{name}_dtype"] = str(masks.dtype)
         return save_record(path, self.KIND, arrays, meta)
 
     @classmethod
@@ -161,7 +340,9 @@ class _Record:
         source = str(_paths(path)[0])
         kwargs: dict[str, Any] = {}
         for f in dataclasses.fields(cls):
-            if f.name in cls.ARRAYS:
+            if f.name in cls.MASKS:
+                kwargs[f.name] = _load_masks(arrays, meta, f.name, source)
+            elif f.name in cls.ARRAYS:
                 if f.default is None:
                     kwargs[f.name] = arrays.get(f.name)
                 else:
@@ -174,6 +355,23 @@ class _Record:
             raise FormatError(f"{source}: {err}") from err
         except (ShapeError, ValueRangeError) as err:
             raise FormatError(f"{source}: {err}") from err
+
+
+def _load_masks(arrays: dict[str, np.ndarray], meta: dict[str, Any], name: str, source: str):
+    """A record's :class:`MaskFrames` field ``name`` (None when absent); a dense (T, H, W) array as records
+    before the compressed form stored it is read as it is."""
+    if name in arrays:
+        return arrays[name]
+    if f"{name}_data" not in arrays:
+        return None
+    parts = [arrays.get(f"{name}_{k}") for k in ("data", "index", "boxes", "lut")]
+    if any(p is None for p in parts):
+        raise FormatError(f"{source}: {name}: expected arrays {name}_data, _index, _boxes and _lut")
+    size = meta.get("image_size")
+    try:
+        return MaskFrames(*parts[:3], tuple(size), meta.get(f"{name}_dtype", "bool"), parts[3])
+    except (ShapeError, ValueRangeError, TypeError) as err:
+        raise FormatError(f"{source}: {name}: {err}") from err
 
 
 def _jsonable(v: Any) -> Any:
@@ -308,14 +506,18 @@ class Detections(_Record):
     image_size: (width, height) in pixels of the frames the keypoints refer to.
     fps: frame rate of the frames, frames per second.
     frame_indices: (T,) int64 source frame index of each row.
-    masks: optional (T, H, W) bool person mask (H, W = image height, width); absent when not computed.
+    masks: optional (T, H, W) bool person mask (H, W = image height, width): a :class:`MaskFrames` (how the
+        detector gives them and a record stores and loads them: ``masks_data``, ``masks_index``,
+        ``masks_boxes``, ``masks_lut`` and ``masks_dtype`` in the sidecar) or a bool array; absent when not
+        computed.
     keypoints3d: optional (T, K, 3) float32 the detector's own 3D keypoints, metres, in axes of the camera
         (x right, y down, z forward) about an origin of the detector's (MediaPipe: between the hips); NaN
         where the keypoint is missing. The fit uses them as a depth cue; absent for 2D-only detectors.
     """
 
     KIND: ClassVar[str] = "detections"
-    ARRAYS: ClassVar[tuple[str, ...]] = ("keypoints", "frame_indices", "masks", "keypoints3d")
+    ARRAYS: ClassVar[tuple[str, ...]] = ("keypoints", "frame_indices", "keypoints3d")
+    MASKS: ClassVar[tuple[str, ...]] = ("masks",)
 
     keypoints: np.ndarray
     layout: str
@@ -323,7 +525,7 @@ class Detections(_Record):
     fps: float
     frame_indices: np.ndarray
     keypoint_names: tuple[str, ...] = ()
-    masks: np.ndarray | None = None
+    masks: "MaskFrames | np.ndarray | None" = None
     keypoints3d: np.ndarray | None = None
 
     def __post_init__(self) -> None:
@@ -339,7 +541,11 @@ class Detections(_Record):
         _check_frames("frame_indices", self.frame_indices, len(self.keypoints))
         if self.masks is not None:
             check_shape("masks", self.masks, (len(self.keypoints), size[1], size[0]))
-            object.__setattr__(self, "masks", self.masks.astype(bool))
+            if isinstance(self.masks, MaskFrames):
+                if self.masks.dtype != bool:
+                    raise ValueRangeError(f"masks: expected bool mask frames, got {self.masks.dtype}")
+            else:
+                object.__setattr__(self, "masks", np.asarray(self.masks).astype(bool))
         if self.keypoints3d is not None:
             check_shape("keypoints3d", self.keypoints3d, (len(self.keypoints), len(names), 3))
             if np.isinf(self.keypoints3d).any():
@@ -349,6 +555,11 @@ class Detections(_Record):
     @property
     def num_frames(self) -> int:
         return len(self.keypoints)
+
+
+def _person_masks(labels, value: int):
+    """Bool masks where a label image (MaskFrames or array) equals ``value``."""
+    return labels.equal_to(value) if isinstance(labels, MaskFrames) else labels == value
 
 
 @dataclass(frozen=True)
@@ -364,14 +575,16 @@ class Tracks(_Record):
     main: the id of the main subject (the highest score).
     layout, keypoint_names, image_size, fps, frame_indices: as :class:`Detections`.
     labels: optional (T, H, W) uint8 person masks as one label image: 0 nobody, ``i + 1`` the person of row
-        ``i`` (where two people's masks overlap, the more confident one).
+        ``i`` (where two people's masks overlap, the more confident one); a :class:`MaskFrames` (stored as
+        ``labels_data`` ... like :class:`Detections`' masks) or a uint8 array.
     keypoints3d: optional (N, T, K, 3) float32 each person's 3D keypoints as in :class:`Detections`.
     """
 
     KIND: ClassVar[str] = "tracks"
     ARRAYS: ClassVar[tuple[str, ...]] = (
-        "track_ids", "keypoints", "boxes", "main_score", "frame_indices", "labels", "keypoints3d",
+        "track_ids", "keypoints", "boxes", "main_score", "frame_indices", "keypoints3d",
     )  # fmt: skip
+    MASKS: ClassVar[tuple[str, ...]] = ("labels",)
 
     track_ids: np.ndarray
     keypoints: np.ndarray
@@ -383,7 +596,7 @@ class Tracks(_Record):
     fps: float
     frame_indices: np.ndarray
     keypoint_names: tuple[str, ...] = ()
-    labels: np.ndarray | None = None
+    labels: "MaskFrames | np.ndarray | None" = None
     keypoints3d: np.ndarray | None = None
 
     def __post_init__(self) -> None:
@@ -411,7 +624,11 @@ class Tracks(_Record):
         _check_frames("frame_indices", self.frame_indices, t)
         if self.labels is not None:
             check_shape("labels", self.labels, (t, size[1], size[0]))
-            if self.labels.dtype != np.uint8 or int(self.labels.max(initial=0)) > n:
+            if isinstance(self.labels, MaskFrames):
+                top = int(self.labels.lut.max())  # checked without decoding (see MaskFrames)
+            else:
+                top = int(self.labels.max(initial=0))
+            if self.labels.dtype != np.uint8 or top > n:
                 raise ValueRangeError(f"labels: expected uint8 values 0..{n}")
         if self.keypoints3d is not None:
             check_shape("keypoints3d", self.keypoints3d, (n, t, len(names), 3))
@@ -437,9 +654,15 @@ class Tracks(_Record):
             image_size=self.image_size,
             fps=self.fps,
             frame_indices=self.frame_indices,
-            masks=None if self.labels is None else self.labels == i + 1,
+            masks=None if self.labels is None else _person_masks(self.labels, i + 1),
             keypoints3d=None if self.keypoints3d is None else self.keypoints3d[i],
         )
+
+    def everyone_masks(self):
+        """(T, H, W) bool masks of every person (where ``labels`` is not 0), or None without labels."""
+        if self.labels is None:
+            return None
+        return self.labels.nonzero_masks() if isinstance(self.labels, MaskFrames) else self.labels > 0
 
     def summary(self) -> list[dict[str, Any]]:
         """Per person: id, frames seen, first and last frame seen, mean box height (pixels), main score."""

@@ -124,11 +124,14 @@ def build_anny_model(dtype: torch.dtype = torch.float32):
     """Build (or load from the cache) the raw ``anny.Anny`` model: default rig and topology, the 6 default
     phenotypes, local-ref pose parameterization. The first build takes about a minute and writes ~800 MB.
     Returns ``(model, AnnyBuildInfo)``."""
-    import warp
+    from monocap.deps import NativeNotices
 
-    warp.config.log_level = warp.LOG_ERROR  # keep Warp's start-up banner off the terminal
-    import anny
-    import anny.paths
+    with NativeNotices():  # Warp's native notice that there is no CUDA driver
+        import warp
+
+        warp.config.log_level = warp.LOG_ERROR  # keep Warp's start-up banner off the terminal
+        import anny
+        import anny.paths
 
     target = anny_cache_dir()
     target.mkdir(parents=True, exist_ok=True)
@@ -142,7 +145,8 @@ def build_anny_model(dtype: torch.dtype = torch.float32):
         )
     start = time.perf_counter()
     try:
-        model = anny.Anny(pose_parameterization="local-ref")
+        with NativeNotices():
+            model = anny.Anny(pose_parameterization="local-ref")
     except OSError as err:
         raise BodyModelError(f"cannot build the Anny model in {target}: {err}") from err
     model = model.to(dtype)

@@ -34,10 +34,11 @@ _HIPS, _SHOULDERS = (23, 24), (11, 12)
 
 
 def landmark_model_path() -> Path:
-    """The landmark model of the installed MediaPipe (``mediapipe/modules/pose_landmark/pose_landmark_full.tflite``)."""
-    from monocap.detect.mediapipe_pose import require_mediapipe
+    """The landmark model of the installed MediaPipe (``mediapipe/modules/pose_landmark/pose_landmark_full.tflite``),
+    found without importing MediaPipe; raises :class:`~monocap.errors.DependencyError` when it is missing."""
+    from monocap.deps import MEDIAPIPE, package_file
 
-    return Path(require_mediapipe().__file__).parent / "modules" / "pose_landmark" / "pose_landmark_full.tflite"
+    return package_file(MEDIAPIPE, "modules", "pose_landmark", "pose_landmark_full.tflite")
 
 
 def _sigmoid(x):
@@ -121,13 +122,24 @@ class OneEuro:
 @dataclass(frozen=True)
 class Landmarks:
     """One person's landmarks in a frame. image: (33, 3) x, y pixels and visibility; world: (33, 3) metres
-    (MediaPipe's world landmarks, camera-like axes about the hips); mask: (H, W) float32 in [0, 1] or None;
-    presence: the person flag's score."""
+    (MediaPipe's world landmarks, camera-like axes about the hips); mask: (h, w) float32 in [0, 1], the
+    person's segmentation over the frame's pixels ``mask_box`` = x0 y0 x1 y1 (end exclusive: the region the
+    model saw, clipped to the frame; zero outside it), or None; presence: the person flag's score."""
 
     image: np.ndarray
     world: np.ndarray
     mask: np.ndarray | None
     presence: float
+    mask_box: tuple[int, int, int, int] = (0, 0, 0, 0)
+
+    def full_mask(self, size: tuple[int, int]) -> np.ndarray | None:
+        """The mask over the whole (width, height) frame, (H, W) float32."""
+        if self.mask is None:
+            return None
+        out = np.zeros((size[1], size[0]), np.float32)
+        x0, y0, x1, y1 = self.mask_box
+        out[y0:y1, x0:x1] = self.mask
+        return out
 
 
 class LandmarkModel:
@@ -232,12 +244,22 @@ class LandmarkStream:
         world_xy = world[:, :2] @ rot  # back to the frame's axes (rot is orthonormal: inverse = transpose)
         world_full = np.c_[world_xy, world[:, 2]]
         vis = _sigmoid(raw[:, 3])
-        mask = None
+        mask, box = None, (0, 0, 0, 0)
         if self.masks:
-            mask = cv2.warpAffine(
-                _sigmoid(seg).astype(np.float32), inv, self.size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+            # only over the frame's pixels the region covers: its corners' box, clipped
+            corners = np.array([[0, 0, 1], [INPUT, 0, 1], [0, INPUT, 1], [INPUT, INPUT, 1]], float) @ inv.T
+            width, height = self.size
+            x0, y0 = (max(0, int(np.floor(c))) for c in corners.min(axis=0))
+            x1, y1 = (
+                min(width, int(np.ceil(corners[:, 0].max())) + 1),
+                min(height, int(np.ceil(corners[:, 1].max())) + 1),
             )
-        return Landmarks(np.c_[xy, vis], world_full, mask, presence)
+            if x1 > x0 and y1 > y0:
+                shifted = inv - np.array([[0, 0, x0], [0, 0, y0]], float)  # the frame's pixel (x0, y0) at 0, 0
+                mask = cv2.warpAffine(_sigmoid(seg).astype(np.float32), shifted, (x1 - x0, y1 - y0),
+                                      flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)  # fmt: skip
+                box = (x0, y0, x1, y1)
+        return Landmarks(np.c_[xy, vis], world_full, mask, presence, box)
 
     def step(self, frame: np.ndarray, region: Region | None = None) -> Landmarks | None:
         """The next frame: on ``region`` when given (a new or re-found person), else on the region the previous
@@ -254,7 +276,7 @@ class LandmarkStream:
         if self.smooth:
             image, world = self._smoothed(image, world)
         self.region = self._next_region(image[33:35, :2])
-        return Landmarks(image[:33], world[:33], found.mask, found.presence)
+        return Landmarks(image[:33], world[:33], found.mask, found.presence, found.mask_box)
 
     def _filter(self, name: str, min_cutoff: float, beta: float) -> OneEuro:
         if name not in self._filters:

@@ -53,7 +53,7 @@ from monocap.detect.mediapipe_pose import DetectionError
 from monocap.detect.movenet import Candidate, MoveNet
 from monocap.errors import ValueRangeError
 from monocap.layout import COCO17_NAMES, COCO23_NAMES, LAYOUT_COCO23, flip_indices
-from monocap.types import Detections, Tracks, Video
+from monocap.types import Detections, MaskFrames, MaskFramesBuilder, Tracks, Video
 
 log = logging.getLogger(__name__)
 
@@ -130,12 +130,13 @@ class PeopleConfig:
 
 @dataclass(frozen=True)
 class Seen:
-    """One track's detection in one frame: keypoints (23, 3), world (23, 3) (NaN where none), soft mask (H, W)
-    float32 or None."""
+    """One track's detection in one frame: keypoints (23, 3), world (23, 3) (NaN where none), soft mask (h, w)
+    float32 over the frame's pixels ``mask_box`` (x0 y0 x1 y1) or None."""
 
     keypoints: np.ndarray
     world: np.ndarray
     mask: np.ndarray | None
+    mask_box: tuple[int, int, int, int] = (0, 0, 0, 0)
 
 
 def box_size(box) -> float:
@@ -323,7 +324,8 @@ class PeopleTracker:
     def _seen(self, landmarks) -> Seen:
         size = (self.width, self.height)
         keypoints = blazepose_to_coco23(landmarks.image, size)
-        return Seen(keypoints, blazepose_world_to_coco23(landmarks.world, keypoints), landmarks.mask)
+        world = blazepose_world_to_coco23(landmarks.world, keypoints)
+        return Seen(keypoints, world, landmarks.mask, landmarks.mask_box)
 
     def _landmarks(self, track: _Track, frame: np.ndarray, candidate: Candidate) -> Seen:
         """The track's stream on its person (on the region its last landmarks give, else on one from MoveNet's
@@ -456,10 +458,10 @@ def require_detector() -> None:
     """Raise :class:`~monocap.errors.DependencyError`, naming the one install command, when MediaPipe, MoveNet's
     package or LiteRT is missing (checked before a run writes anything)."""
     from monocap.deps import LITERT, require
-    from monocap.detect.mediapipe_pose import require_mediapipe
+    from monocap.detect.landmark_model import landmark_model_path
     from monocap.detect.movenet import movenet_bundle
 
-    require_mediapipe()
+    landmark_model_path()
     movenet_bundle()
     require(LITERT)
 
@@ -494,12 +496,13 @@ def detect_people(video: Video, config: PeopleConfig | None = None, progress: bo
 
 @dataclass
 class Accumulated:
-    """What :func:`track_frames` gathered: per track (T, 23, 3) keypoints and 3D keypoints, and the label image
-    (T, H, W) uint8 (0 nobody, ``track id + 1``; where masks overlap, the more confident one) or None."""
+    """What :func:`track_frames` gathered: per track (T, 23, 3) keypoints and 3D keypoints, and the label images
+    (T, H, W) uint8 :class:`~monocap.types.MaskFrames` (0 nobody, ``track id + 1``; where masks overlap, the
+    more confident one) or None."""
 
     keypoints: list[np.ndarray]
     keypoints3d: list[np.ndarray]
-    labels: np.ndarray | None
+    labels: MaskFrames | None
     references: list[np.ndarray | None] = field(default_factory=list)  # each track's clothes at the end
 
 
@@ -511,7 +514,9 @@ def track_frames(
     tracker = PeopleTracker(config, width, height, fps)
     keypoints: list[np.ndarray] = []
     world: list[np.ndarray] = []
-    labels = np.zeros((num_frames, height, width), np.uint8) if config.masks else None
+    labels = MaskFramesBuilder(size, np.uint8) if config.masks else None
+    label = np.zeros((height, width), np.uint8)  # this frame's label image, cleared where written
+    best = np.full((height, width), config.mask_threshold, np.float32)  # and its most confident mask value
     for t, frame in enumerate(frames):
         if t >= num_frames:
             raise DetectionError(f"more frames than the {num_frames} expected")
@@ -519,19 +524,27 @@ def track_frames(
         while len(keypoints) < len(tracker.tracks):
             keypoints.append(np.zeros((num_frames, _K, 3), np.float32))
             world.append(np.full((num_frames, _K, 3), np.nan, np.float32))
-        best = None
+        boxes = []
         for track_id, seen in found.items():
             keypoints[track_id][t] = seen.keypoints
             world[track_id][t] = seen.world
             if labels is not None and seen.mask is not None and track_id < 255:
-                if best is None:
-                    best = np.full((height, width), config.mask_threshold, np.float32)
-                better = seen.mask > best
-                labels[t][better] = track_id + 1
-                best[better] = seen.mask[better]
+                x0, y0, x1, y1 = seen.mask_box
+                window, top = label[y0:y1, x0:x1], best[y0:y1, x0:x1]
+                better = seen.mask > top
+                window[better] = track_id + 1
+                top[better] = seen.mask[better]
+                boxes.append(seen.mask_box)
+        if labels is not None:
+            within = (0, 0, 0, 0) if not boxes else (*np.min(boxes, axis=0)[:2], *np.max(boxes, axis=0)[2:])
+            labels.add(label, within)
+            for x0, y0, x1, y1 in boxes:
+                label[y0:y1, x0:x1] = 0
+                best[y0:y1, x0:x1] = config.mask_threshold
     if not keypoints:
         return None
-    return Accumulated(keypoints, world, labels, [t.reference for t in tracker.tracks])
+    built = None if labels is None else labels.build()
+    return Accumulated(keypoints, world, built, [t.reference for t in tracker.tracks])
 
 
 def stitch(acc: Accumulated, config: PeopleConfig, fps: float) -> Accumulated:
@@ -577,7 +590,9 @@ def stitch(acc: Accumulated, config: PeopleConfig, fps: float) -> Accumulated:
         acc.keypoints3d[best][seen[b]] = acc.keypoints3d[b][seen[b]]
         acc.keypoints[b][:] = 0
         if acc.labels is not None and b < 255 and best < 255:
-            acc.labels[acc.labels == b + 1] = best + 1
+            relabel = np.arange(256)
+            relabel[b + 1] = best + 1
+            acc.labels = acc.labels.mapped(relabel, np.uint8)
         seen[best] |= seen[b]
         last[best], alive[b], merged[b] = last[b], False, best
         if acc.references[b] is not None:
@@ -605,7 +620,7 @@ def tracks_record(acc: Accumulated, size, fps: float, frame_indices: np.ndarray,
         for new, old in enumerate(keep):
             if old < 255:
                 lut[old + 1] = new + 1
-        labels = lut[acc.labels]
+        labels = acc.labels.mapped(lut, np.uint8)
     boxes = np.full(keypoints.shape[:2] + (4,), np.nan, np.float32)
     for n in range(len(keep)):
         for t in range(keypoints.shape[1]):

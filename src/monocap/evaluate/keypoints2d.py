@@ -83,7 +83,7 @@ def compare_keypoints(
         pairs += int(ok.sum())
     iou = None
     if pred_masks is not None and gt_masks is not None:
-        value = mask_iou(pred_masks, gt_masks)
+        value = mask_iou(np.asarray(pred_masks), gt_masks)
         iou = None if np.isnan(value) else value
     return Keypoint2DReport(
         mean_error_px=float(err[both].mean()) if both.any() else float("nan"),
