@@ -159,7 +159,9 @@ def test_run_writes_every_output_and_the_report_loads_in_chromium(smoke, tmp_pat
     metrics = json.loads((out / "metrics.json").read_text())  # measured: 104 / 61 mm with the guessed focal length
     assert 30 < metrics["mpjpe_mm"] < 130 and metrics["pa_mpjpe_mm"] < 80, metrics
     page = (out / "report.html").read_text()
-    assert page.count("<svg") == 4 and 'id="metrics"' in page and "http" not in page.split("<svg")[0]
+    # three plots drawn as SVG, the trajectory the run had drawn embedded as its PNG
+    assert page.count("<svg") == 3 and page.count('src="data:image/png;base64,') == 1 and 'id="metrics"' in page
+    assert "http" not in page.split("<svg")[0]
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     assert chromium, "run `make tools` (headless Chromium from Debian's packages)"
     base = [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr", "--v=0",

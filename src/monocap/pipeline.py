@@ -253,7 +253,6 @@ def write_track_record(path: Path, track, camera=None) -> Path:
 def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunResult:
     """Detect, fit and export ``video`` (a file, an image folder or one image) into the folder ``out``."""
     from monocap.detect.people import detect_people, person_id, require_detector
-    from monocap.export.report import people_summary
     from monocap.video import open_video
 
     start_up, started = process_age(), time.perf_counter()
@@ -263,8 +262,8 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         from monocap.errors import FormatError
 
         raise FormatError(f"{config.refine.depth}: depth folder not found")
-    model, prior = config.body.load()
     v = open_video(video, fps=config.fps)  # a missing or unreadable video fails here, before anything is written
+    model, prior = config.body.load()  # and a missing body model or prior here
     load_seconds = time.perf_counter() - started
     written: dict[str, StageResult] = {}
     notes: list[str] = []
@@ -423,7 +422,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         metrics = evaluate_motion(motion, config.gt, model if motion.vertices_cam is not None else None)
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     if "report" not in skip:
-        from monocap.export.report import write_report
+        from monocap.export.report import people_summary, write_report
 
         summary = {
             "video": f"{v.source} ({v.kind}, {v.width}x{v.height}, {v.num_frames} frames at {v.fps:.3f} fps)",
@@ -446,6 +445,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
                 camera,
                 track,
                 people=people_summary(v, tracks, set(people) or {main_id}),
+                trajectory_png=out / "trajectory.png" if "trajectory" not in skip else None,
             ),
         )
     if config.refine is not None:

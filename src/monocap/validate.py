@@ -1,13 +1,28 @@
-"""Input checks for public boundaries: they raise typed errors that name the offending argument."""
+"""Input checks for public boundaries: they raise typed errors that name the offending argument.
 
+They take NumPy arrays and PyTorch tensors alike without importing PyTorch (1.4 s): a tensor can only exist
+once the caller has imported it.
+"""
+
+import sys
 from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from monocap.errors import ShapeError, ValueRangeError
 
-ArrayLike = np.ndarray | torch.Tensor
+if TYPE_CHECKING:
+    import torch
+
+    ArrayLike = np.ndarray | torch.Tensor
+else:
+    ArrayLike = Any
+
+
+def _is_tensor(x) -> bool:
+    torch = sys.modules.get("torch")
+    return torch is not None and isinstance(x, torch.Tensor)
 
 
 def check_shape(name: str, x: ArrayLike, shape: Sequence[int | None]) -> None:
@@ -22,7 +37,7 @@ def check_shape(name: str, x: ArrayLike, shape: Sequence[int | None]) -> None:
 
 def check_finite(name: str, x: ArrayLike) -> None:
     """Raise :class:`ValueRangeError` if ``x`` holds NaN or infinite values."""
-    finite = torch.isfinite(x).all().item() if isinstance(x, torch.Tensor) else np.isfinite(x).all()
+    finite = x.isfinite().all().item() if _is_tensor(x) else np.isfinite(x).all()
     if not finite:
         raise ValueRangeError(f"{name}: contains NaN or infinite values")
 
@@ -30,10 +45,11 @@ def check_finite(name: str, x: ArrayLike) -> None:
 def check_range(name: str, x: ArrayLike, low: float, high: float) -> None:
     """Raise :class:`ValueRangeError` unless every value of ``x`` lies in ``[low, high]``."""
     check_finite(name, x)
-    size = x.numel() if isinstance(x, torch.Tensor) else x.size
+    tensor = _is_tensor(x)
+    size = x.numel() if tensor else x.size
     if size == 0:
         return
-    if isinstance(x, torch.Tensor):
+    if tensor:
         x = x.detach()
     lo, hi = float(x.min()), float(x.max())
     if lo < low or hi > high:

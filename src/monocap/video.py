@@ -133,29 +133,45 @@ def open_video(
 
 def iter_frames(video: Video) -> Iterator[np.ndarray]:
     """Decode the selected frames of ``video`` in order, as (H, W, 3) uint8 RGB arrays."""
+    for _, frame in read_frames(video):
+        yield frame
+
+
+def read_frames(video: Video, wanted: set[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """(t, frame) for the selected frames ``t`` of ``video`` in ``wanted`` (default all), in order, as (H, W, 3)
+    uint8 RGB; a file is decoded (with FFmpeg's frame threads) only up to the last frame wanted, and only the
+    wanted frames are converted to RGB."""
     path = Path(video.source)
-    wanted = set(int(i) for i in video.frame_indices)
-    last = int(video.frame_indices[-1])
+    selected = [int(i) for i in video.frame_indices]
+    rows = range(len(selected)) if wanted is None else sorted(t for t in wanted if 0 <= t < len(selected))
+    if not rows:
+        return
     if video.kind == "image":
-        yield _read_image(path)
+        yield 0, _read_image(path)
         return
     if video.kind == "images":
         images = list_images(path)
-        for i in video.frame_indices:
-            frame = _read_image(images[int(i)])
+        for t in rows:
+            frame = _read_image(images[selected[t]])
             if frame.shape[:2] != (video.height, video.width):
-                raise VideoError(f"{images[int(i)]}: size {frame.shape[1]}x{frame.shape[0]} differs from the first")
-            yield frame
+                raise VideoError(
+                    f"{images[selected[t]]}: size {frame.shape[1]}x{frame.shape[0]} differs from the first"
+                )
+            yield t, frame
         return
     import av
 
+    row_of = {selected[t]: t for t in rows}  # source frame index -> row
+    last = max(row_of)
     try:
         with av.open(str(path)) as container:
-            for index, frame in enumerate(container.decode(video=0)):
+            stream = container.streams.video[0]
+            stream.thread_type = "AUTO"  # frame threads: the decoded pixels are the same
+            for index, frame in enumerate(container.decode(stream)):
                 if index > last:
                     break
-                if index in wanted:
-                    yield frame.to_ndarray(format="rgb24")
+                if index in row_of:
+                    yield row_of[index], frame.to_ndarray(format="rgb24")
     except av.error.FFmpegError as err:
         raise VideoError(f"{path}: decoding failed: {err}") from err
 

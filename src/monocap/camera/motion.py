@@ -1,15 +1,18 @@
 """Does the camera move? A check on the background, the person masked out, before a static-camera fit.
 
-Each pair of frames ``gap`` apart (downscaled to at most ``width`` pixels wide, grey; a gap of a few frames
+Each pair of frames ``gap`` apart, one pair every ``gap`` frames (0 -> gap, gap -> 2 gap, ...: only those
+frames are converted and measured; downscaled to at most ``width`` pixels wide, grey; a gap of a few frames
 makes a slow pan stand out of the noise): corners are found on the earlier frame away from the person (their
 mask from the detections, dilated by ``margin`` pixels, and the box of their keypoints), tracked into the
 later frame (pyramidal Lucas-Kanade, checked forward and backward), and a similarity transform is fitted to
 the tracks (RANSAC). The pair's camera motion is how far that transform moves the image's corners, in pixels
-at the ``width`` scale (median of the four); chaining the pairs 0 -> gap -> 2 gap ... gives the drift from the
-first frame. The camera counts as static when the median pair's motion is under ``still_px`` and the drift
-stays under ``drift_share`` of the width: a slow pan drifts, a shaking hand moves every pair, while a
+at the ``width`` scale (median of the four); chaining the pairs gives the drift from the first frame. The
+camera counts as static when the median pair's motion is under ``still_px`` and the drift stays under
+``drift_share`` of the width: a slow pan drifts, a shaking hand moves every pair, while a
 tripod's few pixels of vibration or creep over a long clip (the sample video: 0.45 px per 5 frames, 1.7% of
-the width in 17 s) do neither. Pairs with too few background corners are not counted.
+the width in 17 s) do neither. Pairs with too few background corners are not counted. (Measuring every
+overlapping pair t -> t + gap instead, as before, gave the same decisions and drifts on the sample and the
+static, occlusion and moving suites at 3 to 5 times the cost.)
 """
 
 from dataclasses import dataclass
@@ -39,7 +42,7 @@ class CameraMotionConfig:
 
 @dataclass(frozen=True)
 class CameraMotion:
-    """static: the decision; motion_px: (T - gap,) each pair's camera motion (frame t against frame t + gap),
+    """static: the decision; motion_px: (P,) each pair's camera motion (frame k gap against frame (k + 1) gap),
     pixels at the check's width (NaN where it could not be measured); drift_share: the largest drift from the
     first frame over the width; measured: how many pairs were measured; gap: the frames between a pair's two."""
 
@@ -100,7 +103,7 @@ def detect_camera_motion(
     frames) mask the person out; without them the whole frame is tracked."""
     import cv2
 
-    from monocap.video import iter_frames
+    from monocap.video import read_frames
 
     config = config or CameraMotionConfig()
     if detections is not None and detections.num_frames != video.num_frames:
@@ -113,17 +116,17 @@ def detect_camera_motion(
     motion = []
     chain = np.eye(3)  # frame 0 -> the latest frame of the chained pairs 0 -> gap -> 2 gap ...
     drift = 0.0
-    earlier: list[np.ndarray] = []  # the last ``gap`` grey frames
-    for t, frame in enumerate(iter_frames(video)):
+    earlier = None  # the previous measured frame, grey
+    for t, frame in read_frames(video, set(range(0, video.num_frames, gap))):
         grey = cv2.cvtColor(cv2.resize(frame, size, interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
-        if len(earlier) == gap:
+        if earlier is not None:
             allowed = _person_mask(detections, t - gap, (h, w), scale, config.margin)
-            transform = _pair_transform(earlier.pop(0), grey, allowed, config)
+            transform = _pair_transform(earlier, grey, allowed, config)
             motion.append(float("nan") if transform is None else _corner_motion(transform, corners_px))
-            if t % gap == 0 and transform is not None:
+            if transform is not None:
                 chain = np.vstack([transform, [0, 0, 1]]) @ chain
                 drift = max(drift, _corner_motion(chain[:2], corners_px))
-        earlier.append(grey)
+        earlier = grey
     motion_px = np.array(motion, dtype=np.float64)
     measured = int(np.isfinite(motion_px).sum())
     median = float(np.nanmedian(motion_px)) if measured else 0.0

@@ -146,10 +146,12 @@ class LandmarkModel:
     """The landmark model through LiteRT, shared by every stream of a video."""
 
     def __init__(self) -> None:
+        from monocap.deps import NativeNotices
         from monocap.detect.movenet import litert_interpreter
 
         self._it = litert_interpreter(model_path=str(landmark_model_path()))
-        self._it.allocate_tensors()
+        with NativeNotices():  # LiteRT's delegate line comes here
+            self._it.allocate_tensors()
         self._input = self._it.get_input_details()[0]["index"]
         self._outputs = [o["index"] for o in self._it.get_output_details()]
 

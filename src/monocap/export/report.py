@@ -46,8 +46,9 @@ def _svg(fig) -> str:
 
 
 def _figures(
-    motion: Motion, detections: Detections, timings: dict[str, float], camera=None, track=None
-) -> list[tuple[str, str]]:
+    motion: Motion, detections: Detections, timings: dict[str, float], camera=None, track=None,
+    trajectory_png: Path | None = None,
+) -> list[tuple[str, str]]:  # fmt: skip
     import matplotlib
 
     matplotlib.use("Agg")
@@ -55,7 +56,11 @@ def _figures(
 
     moving = camera is not None and not camera.static
     title = "World trajectory: the person and the camera" if moving else "World trajectory"
-    out = [(title, _svg(trajectory_figure(motion, camera=camera)))]
+    if trajectory_png is not None and Path(trajectory_png).is_file():  # the run drew it already: embedded
+        data = base64.b64encode(Path(trajectory_png).read_bytes()).decode("ascii")
+        out = [(title, f'<img alt="world trajectory" style="max-width:100%" src="data:image/png;base64,{data}">')]
+    else:
+        out = [(title, _svg(trajectory_figure(motion, camera=camera)))]
     t = detections.frame_indices / detections.fps if detections.fps else np.arange(detections.num_frames)
     if track is not None:
         fig, ax = plt.subplots(figsize=(11, 3.4))
@@ -130,18 +135,18 @@ def _refine_section(refine: dict, detections: Detections) -> list[str]:
 def people_summary(video, tracks, fitted: set[int], size: int = 96) -> list[dict]:
     """Per person found (a :class:`~monocap.types.Tracks`' rows): the :meth:`~monocap.types.Tracks.summary`
     row, whether they were ``fitted``, and ``thumbnail``, a JPEG (bytes) of their box in the frame where it is
-    tallest, ``size`` pixels high (the video decoded once, only those frames kept)."""
+    tallest, ``size`` pixels high (the video decoded up to the last of those frames, only they converted)."""
     import cv2
 
-    from monocap.video import iter_frames
+    from monocap.video import read_frames
 
     rows = tracks.summary()
     heights = tracks.boxes[..., 3] - tracks.boxes[..., 1]
     best = {i: int(np.nanargmax(heights[i])) for i in range(len(rows)) if np.isfinite(heights[i]).any()}
     wanted = {f: [i for i, g in best.items() if g == f] for f in set(best.values())}
     thumbs: dict[int, bytes] = {}
-    for t, frame in enumerate(iter_frames(video)):
-        for i in wanted.get(t, ()):
+    for t, frame in read_frames(video, set(wanted)):
+        for i in wanted[t]:
             x0, y0, x1, y1 = tracks.boxes[i, t]
             pad = 0.1 * (y1 - y0)
             h, w = frame.shape[:2]
@@ -179,12 +184,15 @@ def _people_section(people: list[dict], fps: float) -> list[str]:
 
 def write_report(out: Path, motion: Motion, detections: Detections, timings: dict[str, float],
                  summary: dict[str, str], metrics: dict[str, float] | None = None, camera=None,
-                 track=None, refine: dict | None = None, people: list[dict] | None = None) -> Path:  # fmt: skip
+                 track=None, refine: dict | None = None, people: list[dict] | None = None,
+                 trajectory_png: Path | None = None) -> Path:  # fmt: skip
     """Write the report to ``out`` (atomically). ``camera``: the fit's Camera record (a moving one's path is
     drawn beside the person's); ``track``: the camera tracking (:class:`monocap.camera.track.CameraTrack`), a
     figure of its points and errors per frame; ``refine``: the refinement's before/after (``iou_fit``,
     ``iou_refined`` (T,) the body's overlap with the person mask per frame, ``sheet`` the side-by-side PNG,
-    embedded); ``people``: the people found (:func:`people_summary`), a table with a thumbnail each."""
+    embedded); ``people``: the people found (:func:`people_summary`), a table with a thumbnail each;
+    ``trajectory_png``: the trajectory plot already drawn (``trajectory.png``), embedded rather than drawn
+    again."""
     rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>" for k, v in summary.items())
     parts = [
         "<!DOCTYPE html>",
@@ -197,7 +205,7 @@ def write_report(out: Path, motion: Motion, detections: Detections, timings: dic
     ]
     if people:
         parts.extend(_people_section(people, motion.fps))
-    for title, svg in _figures(motion, detections, timings, camera, track):
+    for title, svg in _figures(motion, detections, timings, camera, track, trajectory_png):
         parts.append(f'<figure class="plot"><h2>{html.escape(title)}</h2>{svg}</figure>')
     if refine is not None:
         parts.extend(_refine_section(refine, detections))
@@ -205,8 +213,8 @@ def write_report(out: Path, motion: Motion, detections: Detections, timings: dic
         mrows = "".join(f"<tr><th>{html.escape(k)}</th><td>{v:.4g}</td></tr>" for k, v in metrics.items())
         parts.append(f'<h2>Metrics against ground truth</h2><table id="metrics">{mrows}</table>')
     parts.append(
-        "<script>document.body.dataset.plots = String(document.querySelectorAll('figure.plot svg').length);"
-        "</script></body></html>"
+        "<script>document.body.dataset.plots = "
+        "String(document.querySelectorAll('figure.plot svg, figure.plot img').length);</script></body></html>"
     )
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
