@@ -190,3 +190,25 @@ def test_frames_without_the_person_are_marked_in_the_overlay():
     assert changed[40:].any() and not changed[:20].any()  # the text at the bottom only
     assert (labelled[changed][:, 0] > labelled[changed][:, 2]).all()  # in red
     assert (grey != _greyed(frame)).sum() == 0 and not np.shares_memory(labelled, grey)
+
+
+def test_bench_run_times_the_whole_command_in_a_fresh_process(smoke, tmp_path):
+    """`monocap bench run`: each run a child process, its wall time, peak memory and its own timings.json."""
+    from monocap.errors import MonocapError
+    from monocap.evaluate.run_bench import benchmark_run
+
+    video = smoke[0] / "walk_static" / "frames.mp4"
+    report = benchmark_run(video, tmp_path / "bench", repeat=1, args=("--skip", "overlay", "report"))
+    this = report["this"]
+    assert report["frames"] == 30 and this["runs"] == 1 and report["decode_s"] > 0
+    sample = report["samples"][0]
+    timings = sample["timings"]
+    assert list(timings["stages_s"])[:3] == ["detect", "camera", "fit"] and "overlay" not in timings["stages_s"]
+    assert 0 < timings["start_up_s"] < sample["wall_s"] and timings["total_s"] < sample["wall_s"]
+    assert 200 < sample["peak_mib"] < 8000  # the child's peak resident memory, not this process's
+    assert this["frames_per_s"] == round(30 / this["wall_s_median"], 2)
+    assert (tmp_path / "bench" / "this" / "motion.npz").is_file()
+    with pytest.raises(MonocapError, match="not a monocap checkout"):
+        benchmark_run(video, tmp_path / "bench", compare=tmp_path)
+    with pytest.raises(MonocapError, match="failed"):  # a run that fails says so, with its error
+        benchmark_run(video, tmp_path / "bench2", args=("--camera", "sideways"))

@@ -401,7 +401,7 @@ def test_a_long_clip_is_fitted_as_one(anny_body):
 
     keypoints, K, _, joints_cam, _ = _walk_seen_exactly(anny_body, frames=700)
     prior = GMMPrior.load(default_prior_path("anny"))
-    config = FitConfig(progress=False)
+    config = FitConfig(progress=False, window=300)
 
     def joints(r):
         with torch.no_grad():

@@ -1,7 +1,5 @@
 """``python -m monocap``: the same command line as ``monocap``."""
 
-import sys
+from monocap.cli import entry
 
-from monocap.cli import main
-
-sys.exit(main())
+entry()

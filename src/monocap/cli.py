@@ -1094,5 +1094,18 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def entry() -> None:
+    """The ``monocap`` command: :func:`main`, then, its output flushed, the process ends at once
+    (``os._exit``): PyTorch's, Warp's and Numba's teardown at interpreter exit costs 0.4 to 0.9 s and writes
+    nothing of ours (every output is written and closed, atomically, before ``main`` returns)."""
+    import os
+
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    logging.shutdown()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

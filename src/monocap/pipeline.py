@@ -130,6 +130,36 @@ class RunResult:
     load_seconds: float = 0.0
 
 
+class BodyLoad:
+    """The body model and its pose prior for a run (``BodyChoice.load``). The user's files (SMPL, SMPL-X, a
+    prior file) load at once, so that a missing one fails before any work; the embedded Anny (with PyTorch's
+    import, about 3 s of one core) loads in a thread from :meth:`start` on, beside a stage that leaves a core
+    free. :meth:`result` gives (model, prior), raising the loader's error."""
+
+    def __init__(self, body: BodyChoice) -> None:
+        from concurrent.futures import Future
+
+        self.body = body
+        self._future: Future | None = None
+        if body.name != "anny" or body.prior is not None:
+            self._future = Future()
+            self._future.set_result(body.load())
+
+    def start(self) -> None:
+        """Begin loading (in a thread) unless done or begun."""
+        if self._future is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            pool = ThreadPoolExecutor(1, thread_name_prefix="monocap-load")
+            self._future = pool.submit(self.body.load)
+            pool.shutdown(wait=False)
+
+    def result(self):
+        """(body model, pose prior), loading now if :meth:`start` was not called."""
+        self.start()
+        return self._future.result()
+
+
 def process_age() -> float | None:
     """Seconds since this process started (Linux: ``/proc/self/stat``, 10 ms steps), or None where unknown:
     what a run spends starting up (the interpreter, imports, arguments) before :func:`run_video` is called."""
@@ -263,7 +293,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
 
         raise FormatError(f"{config.refine.depth}: depth folder not found")
     v = open_video(video, fps=config.fps)  # a missing or unreadable video fails here, before anything is written
-    model, prior = config.body.load()  # and a missing body model or prior here
+    body = BodyLoad(config.body)  # and the user's missing model files here; Anny loads after the detector
     load_seconds = time.perf_counter() - started
     written: dict[str, StageResult] = {}
     notes: list[str] = []
@@ -289,6 +319,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         return det.save(out / "detections")
 
     stage("detect", detect)
+    body.start()  # PyTorch's import and Anny's load (3 s) beside the camera check, which uses one core
     notes.append(
         f"people: {len(tracks.track_ids)} found; fitted: "
         + (
@@ -344,6 +375,9 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
             return path
 
         stage("track", follow)
+    waited = time.perf_counter()
+    model, prior = body.result()
+    load_seconds += time.perf_counter() - waited  # what the load still took once the stages before it were done
     motion = camera = None
 
     def fit() -> Path:

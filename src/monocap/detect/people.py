@@ -41,7 +41,9 @@ order of appearance, and the main subject chosen (:mod:`monocap.detect.subject`)
 """
 
 import logging
+from collections import deque
 from collections.abc import Iterable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -230,6 +232,33 @@ class PeopleTracker:
         self.model = model or LandmarkModel()
         self.tracks: list[_Track] = []
         self.frame = 0
+        # MoveNet runs in a worker thread (both detectors release the GIL): every call goes through it, so its
+        # interpreters are only ever used by that thread, and the next frame's scheduled finds start there while
+        # this frame's landmarks run here (:meth:`prefetch`). Same calls, same results, in less time.
+        self._worker = ThreadPoolExecutor(1, thread_name_prefix="monocap-movenet")
+        self._ahead: dict[tuple[str, int], Future] = {}
+
+    def close(self) -> None:
+        """Stop the MoveNet worker (the tracker cannot step after this)."""
+        self._worker.shutdown(wait=True, cancel_futures=True)
+        self._ahead.clear()
+
+    def prefetch(self, frame: np.ndarray, index: int) -> None:
+        """Start MoveNet's finds on frame ``index`` (one :meth:`step` will get later; once per frame) when the
+        schedule (``find_every``, ``search_every``) has them there; :meth:`step` takes them, or runs its own."""
+        c = self.config
+        if index % c.find_every or ("movenet", index) in self._ahead or index <= self.frame - 1:
+            return
+        self._ahead[("movenet", index)] = self._worker.submit(self.movenet, frame)
+        if self.search is not None and index % c.search_every < c.find_every:
+            self._ahead[("search", index)] = self._worker.submit(self.search, frame)
+
+    def _run(self, name: str, detector, frame: np.ndarray) -> list[Candidate]:
+        """``detector(frame)`` for this frame: the prefetched result, else run now (in the worker)."""
+        future = self._ahead.pop((name, self.frame), None)
+        if future is None:
+            future = self._worker.submit(detector, frame)
+        return future.result()
 
     def _stream(self) -> LandmarkStream:
         c = self.config
@@ -243,10 +272,10 @@ class PeopleTracker:
         person is small (under ``small_fraction`` of the image height), where of two overlapping finds the
         better scored is kept."""
         c = self.config
-        found = self.movenet(frame)
+        found = self._run("movenet", self.movenet, frame)
         small = any(t.lost <= c.recover_frames and t.height < c.small_fraction * self.height for t in self.tracks)
         if self.search is not None and (small or self.frame % c.search_every < c.find_every):
-            for extra in self.search(frame):
+            for extra in self._run("search", self.search, frame):
                 overlap = [i for i, cand in enumerate(found) if box_iou(extra.box, cand.box) >= 0.5]
                 if not overlap:
                     found.append(extra)
@@ -437,6 +466,8 @@ class PeopleTracker:
             else:
                 track.lost += 1
         self._drop_duplicates(found)
+        for key in [k for k in self._ahead if k[1] <= self.frame]:  # scheduled finds this frame did not need
+            self._ahead.pop(key).cancel()
         self.frame += 1
         return found
 
@@ -512,39 +543,79 @@ def track_frames(
     """Run the tracker over ``frames`` (RGB uint8) -> :class:`Accumulated`, or None when nobody was found."""
     width, height = size
     tracker = PeopleTracker(config, width, height, fps)
-    keypoints: list[np.ndarray] = []
-    world: list[np.ndarray] = []
-    labels = MaskFramesBuilder(size, np.uint8) if config.masks else None
-    label = np.zeros((height, width), np.uint8)  # this frame's label image, cleared where written
-    best = np.full((height, width), config.mask_threshold, np.float32)  # and its most confident mask value
-    for t, frame in enumerate(frames):
-        if t >= num_frames:
-            raise DetectionError(f"more frames than the {num_frames} expected")
-        found = tracker.step(frame)
-        while len(keypoints) < len(tracker.tracks):
-            keypoints.append(np.zeros((num_frames, _K, 3), np.float32))
-            world.append(np.full((num_frames, _K, 3), np.nan, np.float32))
+    try:
+        return _accumulate(tracker, frames, size, num_frames, config)
+    finally:
+        tracker.close()
+
+
+class _Gathered:
+    """What the tracker found, frame by frame: per track (T, 23, 3) keypoints and 3D keypoints, and the label
+    images, encoded as they come (only the masks' boxes of a frame are written and cleared)."""
+
+    def __init__(self, size: tuple[int, int], num_frames: int, config: PeopleConfig) -> None:
+        width, height = size
+        self.num_frames, self.threshold = num_frames, config.mask_threshold
+        self.keypoints: list[np.ndarray] = []
+        self.world: list[np.ndarray] = []
+        self.labels = MaskFramesBuilder(size, np.uint8) if config.masks else None
+        self._label = np.zeros((height, width), np.uint8)  # this frame's label image
+        self._best = np.full((height, width), config.mask_threshold, np.float32)  # its most confident mask value
+
+    def add(self, t: int, found: dict[int, Seen], num_tracks: int) -> None:
+        while len(self.keypoints) < num_tracks:
+            self.keypoints.append(np.zeros((self.num_frames, _K, 3), np.float32))
+            self.world.append(np.full((self.num_frames, _K, 3), np.nan, np.float32))
         boxes = []
         for track_id, seen in found.items():
-            keypoints[track_id][t] = seen.keypoints
-            world[track_id][t] = seen.world
-            if labels is not None and seen.mask is not None and track_id < 255:
+            self.keypoints[track_id][t] = seen.keypoints
+            self.world[track_id][t] = seen.world
+            if self.labels is not None and seen.mask is not None and track_id < 255:
                 x0, y0, x1, y1 = seen.mask_box
-                window, top = label[y0:y1, x0:x1], best[y0:y1, x0:x1]
+                window, top = self._label[y0:y1, x0:x1], self._best[y0:y1, x0:x1]
                 better = seen.mask > top
                 window[better] = track_id + 1
                 top[better] = seen.mask[better]
                 boxes.append(seen.mask_box)
-        if labels is not None:
+        if self.labels is not None:
             within = (0, 0, 0, 0) if not boxes else (*np.min(boxes, axis=0)[:2], *np.max(boxes, axis=0)[2:])
-            labels.add(label, within)
+            self.labels.add(self._label, within)
             for x0, y0, x1, y1 in boxes:
-                label[y0:y1, x0:x1] = 0
-                best[y0:y1, x0:x1] = config.mask_threshold
-    if not keypoints:
+                self._label[y0:y1, x0:x1] = 0
+                self._best[y0:y1, x0:x1] = self.threshold
+
+
+def _accumulate(tracker: PeopleTracker, frames: Iterable[np.ndarray], size, num_frames: int, config: PeopleConfig):
+    """The tracker over ``frames`` (decoded in a thread; the ``find_every`` frames after each handed to
+    :meth:`PeopleTracker.prefetch` before it is stepped, so that the next scheduled find is always among them
+    and runs in MoveNet's worker while this frame's landmarks run) -> :class:`Accumulated`, or None."""
+    from monocap.video import prefetched
+
+    gathered = _Gathered(size, num_frames, config)
+    upcoming: deque = deque()  # (index, frame) from the one to step on
+
+    def step_first() -> None:
+        t, frame = upcoming.popleft()
+        for index, later in upcoming:
+            tracker.prefetch(later, index)
+        gathered.add(t, tracker.step(frame), len(tracker.tracks))
+
+    source = prefetched(frames, depth=3)
+    try:
+        for t, frame in enumerate(source):
+            if t >= num_frames:
+                raise DetectionError(f"more frames than the {num_frames} expected")
+            upcoming.append((t, frame))
+            if len(upcoming) > config.find_every:
+                step_first()
+        while upcoming:
+            step_first()
+    finally:
+        source.close()
+    if not gathered.keypoints:
         return None
-    built = None if labels is None else labels.build()
-    return Accumulated(keypoints, world, built, [t.reference for t in tracker.tracks])
+    labels = None if gathered.labels is None else gathered.labels.build()
+    return Accumulated(gathered.keypoints, gathered.world, labels, [t.reference for t in tracker.tracks])
 
 
 def stitch(acc: Accumulated, config: PeopleConfig, fps: float) -> Accumulated:

@@ -212,6 +212,7 @@ def trajectory_figure(motion: Motion, every_seconds: float = 1.0, camera: Camera
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
 
     idx = {n: i for i, n in enumerate(motion.joint_names)}
     root = motion.joints_world[:, idx["pelvis_joint"]] if "pelvis_joint" in idx else motion.translation
@@ -220,11 +221,14 @@ def trajectory_figure(motion: Motion, every_seconds: float = 1.0, camera: Camera
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
     for ax, (h, v, title) in zip(axes, ((0, 1, "side view (x, y up)"), (0, 2, "top view (x, z)")), strict=True):
         ax.plot(root[:, h], root[:, v], color="0.3", lw=1.5, label="pelvis path")
+        segments, colors = [], []  # every stick figure's limbs, drawn as one collection
         for t in range(0, motion.num_frames, step):
             j = motion.joints_world[t]
             shade = plt.cm.viridis(t / max(1, motion.num_frames - 1))
             for a, b in limbs:
-                ax.plot([j[a, h], j[b, h]], [j[a, v], j[b, v]], color=shade, lw=1)
+                segments.append([(j[a, h], j[a, v]), (j[b, h], j[b, v])])
+                colors.append(shade)
+        ax.add_collection(LineCollection(segments, colors=colors, linewidths=1))
         if camera is not None and not camera.static:
             centres = np.einsum("tji,tj->ti", camera.rotation, -camera.translation)
             ax.plot(centres[:, h], centres[:, v], color="tab:red", lw=1.5, label="camera path")

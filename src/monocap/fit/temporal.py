@@ -149,7 +149,10 @@ class FitConfig:
     lift_limbs: bool = True
     init_iterations: int = 20
     stage_iterations: int = 30
-    window: int = 300
+    #: Frames per window of a long clip: L-BFGS's cost per evaluation is mostly fixed, so longer windows are
+    #: cheaper (450-frame walk, wave and crouch with simulated-noisy 2D: 600 against 300 frames, 25-30% less
+    #: time, MPJPE 84 / 125 / 111 mm against 84 / 128 / 116).
+    window: int = 600
     overlap: int = 30
     #: The learned motion prior's energy (``monocap.priors.motion``: the distance of the motion's features from
     #: their denoised version, recomputed at the start of each stage with the joints seen, so that occluded
