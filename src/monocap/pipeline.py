@@ -134,7 +134,7 @@ class BodyLoad:
     """The body model and its pose prior for a run (``BodyChoice.load``). The user's files (SMPL, SMPL-X, a
     prior file) load at once, so that a missing one fails before any work; the embedded Anny (with PyTorch's
     import, about 3 s of one core) loads in a thread from :meth:`start` on, beside a stage that leaves a core
-    free. :meth:`result` gives (model, prior), raising the loader's error."""
+    free (a moving camera's tracking). :meth:`result` gives (model, prior), raising the loader's error."""
 
     def __init__(self, body: BodyChoice) -> None:
         from concurrent.futures import Future
@@ -306,10 +306,21 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
 
     v.save(out / "video")
     det = tracks = scene_det = main_id = None
+    check = None  # with --camera auto the camera check runs on the frames the detector decodes
+    if config.camera == "auto":
+        from monocap.camera.motion import CameraMotionCheck
+
+        check = CameraMotionCheck(v.image_size, v.num_frames)
+
+    def observe(t: int, frame, found) -> None:
+        if check is not None and check.wants(t):
+            from monocap.detect.people import people_in_frame
+
+            check.add(frame, *people_in_frame(found, v.image_size))
 
     def detect() -> Path:
         nonlocal det, tracks, scene_det, main_id
-        tracks = detect_people(v)
+        tracks = detect_people(v, observe=observe)
         tracks.save(out / "tracks")  # before choosing: a wrong --person ID can be looked up (`monocap tracks`)
         main_id = person_id(tracks, "main" if config.person == "all" else config.person)
         det = tracks.person(main_id)
@@ -319,7 +330,9 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         return det.save(out / "detections")
 
     stage("detect", detect)
-    body.start()  # PyTorch's import and Anny's load (3 s) beside the camera check, which uses one core
+    # PyTorch's import and Anny's load (3 s of one core) from here, beside a moving camera's tracking; beside
+    # the detector, which keeps both cores busy, it cost the detector more than it saved (31.6 s against 30.5 s)
+    body.start()
     notes.append(
         f"people: {len(tracks.track_ids)} found; fitted: "
         + (
@@ -332,12 +345,11 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         config.camera, ""
     )
     moving = config.camera == "moving"
-    if config.camera == "auto":
-        from monocap.camera.motion import detect_camera_motion
+    if check is not None:
 
-        def check() -> Path:
+        def decide() -> Path:
             nonlocal camera_decision, moving
-            result = detect_camera_motion(v, scene_det)
+            result = check.result()  # measured on the detector's frames, as they came
             path = out / "camera_check.json"
             path.write_text(json.dumps(result.as_dict(), indent=2) + "\n")
             camera_decision = result.describe()
@@ -345,7 +357,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
             notes.append(f"camera: {camera_decision}")
             return path
 
-        stage("camera", check)
+        stage("camera", decide)
     track = None
     if moving:
         from monocap.camera.track import TrackingError

@@ -75,25 +75,82 @@ class CameraMotion:
         )
 
 
-def _person_mask(detections: Detections | None, t: int, shape: tuple[int, int], scale: float, margin: int):
-    """(h, w) uint8: 255 where corners may be sought (the background), 0 on the person (dilated)."""
+def _allowed(mask: np.ndarray | None, keypoints: np.ndarray | None, shape: tuple[int, int], scale: float,
+             margin: int) -> np.ndarray:  # fmt: skip
+    """(h, w) uint8: 255 where corners may be sought (the background), 0 on the people: ``mask`` (H, W) bool
+    (dilated by ``margin``) and the box of each person's ``keypoints`` (P, K, 3) (a mask can miss a limb)."""
     import cv2
 
     h, w = shape
     allowed = np.full((h, w), 255, np.uint8)
-    if detections is None:
-        return allowed
-    if detections.masks is not None:
-        person = cv2.resize(detections.masks[t].astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
+    if mask is not None:
+        person = cv2.resize(np.asarray(mask).astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
         kernel = np.ones((2 * margin + 1, 2 * margin + 1), np.uint8)
         allowed[cv2.dilate(person, kernel) > 0] = 0
-    kp = detections.keypoints[t]
-    seen = kp[:, 2] > 0
-    if seen.any():  # the keypoints' box too: a mask can miss a limb
-        x0, y0 = np.floor(kp[seen, :2].min(0) * scale).astype(int) - 2 * margin
-        x1, y1 = np.ceil(kp[seen, :2].max(0) * scale).astype(int) + 2 * margin
-        allowed[max(y0, 0) : max(y1, 0), max(x0, 0) : max(x1, 0)] = 0
+    for kp in () if keypoints is None else keypoints:
+        seen = kp[:, 2] > 0
+        if seen.any():
+            x0, y0 = np.floor(kp[seen, :2].min(0) * scale).astype(int) - 2 * margin
+            x1, y1 = np.ceil(kp[seen, :2].max(0) * scale).astype(int) + 2 * margin
+            allowed[max(y0, 0) : max(y1, 0), max(x0, 0) : max(x1, 0)] = 0
     return allowed
+
+
+def _person_mask(detections: Detections | None, t: int, shape: tuple[int, int], scale: float, margin: int):
+    """(h, w) uint8: 255 where corners may be sought in frame ``t`` of ``detections``' video (the background), 0
+    on the person (their mask, dilated, and their keypoints' box); all 255 without detections."""
+    if detections is None:
+        return np.full(shape, 255, np.uint8)
+    mask = None if detections.masks is None else detections.masks[t]
+    return _allowed(mask, detections.keypoints[t][None], shape, scale, margin)
+
+
+class CameraMotionCheck:
+    """The check fed one frame at a time: :func:`detect_camera_motion` over a video, or a run's detector,
+    which decodes every frame anyway, feeding it the frames it wants (:meth:`wants`) with the people it found
+    there (so the video is decoded once)."""
+
+    def __init__(self, image_size: tuple[int, int], num_frames: int, config: CameraMotionConfig | None = None):
+        self.config = config or CameraMotionConfig()
+        width, height = image_size
+        self.scale = min(1.0, self.config.width / width)
+        self.size = (max(1, round(width * self.scale)), max(1, round(height * self.scale)))
+        w, h = self.size
+        self._corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], np.float32)
+        self.gap = max(1, min(self.config.gap, num_frames - 1))
+        self._motion: list[float] = []
+        self._chain = np.eye(3)  # frame 0 -> the latest frame of the chained pairs 0 -> gap -> 2 gap ...
+        self._drift = 0.0
+        self._earlier: tuple[np.ndarray, np.ndarray] | None = None  # the last frame measured, grey, and its mask
+
+    def wants(self, t: int) -> bool:
+        """Whether frame ``t`` is one of the check's (every ``gap``-th)."""
+        return t % self.gap == 0
+
+    def add(self, frame: np.ndarray, mask: np.ndarray | None = None, keypoints: np.ndarray | None = None) -> None:
+        """The next wanted frame (H, W, 3) uint8 RGB, with every person's ``mask`` (H, W) bool and keypoints
+        (P, K, 3) there, or None."""
+        import cv2
+
+        c = self.config
+        grey = cv2.cvtColor(cv2.resize(frame, self.size, interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
+        if self._earlier is not None:
+            transform = _pair_transform(self._earlier[0], grey, self._earlier[1], c)
+            self._motion.append(float("nan") if transform is None else _corner_motion(transform, self._corners))
+            if transform is not None:
+                self._chain = np.vstack([transform, [0, 0, 1]]) @ self._chain
+                self._drift = max(self._drift, _corner_motion(self._chain[:2], self._corners))
+        w, h = self.size
+        self._earlier = grey, _allowed(mask, keypoints, (h, w), self.scale, c.margin)
+
+    def result(self) -> CameraMotion:
+        """The decision on the frames added so far."""
+        motion_px = np.array(self._motion, dtype=np.float64)
+        measured = int(np.isfinite(motion_px).sum())
+        median = float(np.nanmedian(motion_px)) if measured else 0.0
+        w = self.size[0]
+        static = median < self.config.still_px and self._drift < self.config.drift_share * w
+        return CameraMotion(static, motion_px, self._drift / w, measured, self.gap)
 
 
 def detect_camera_motion(
@@ -101,37 +158,18 @@ def detect_camera_motion(
 ) -> CameraMotion:
     """Measure the camera's motion over ``video``'s frames (see the module docstring). ``detections`` (the same
     frames) mask the person out; without them the whole frame is tracked."""
-    import cv2
-
     from monocap.video import read_frames
 
-    config = config or CameraMotionConfig()
     if detections is not None and detections.num_frames != video.num_frames:
         raise MonocapError(f"detections have {detections.num_frames} frames, the video {video.num_frames}")
-    scale = min(1.0, config.width / video.width)
-    size = (max(1, round(video.width * scale)), max(1, round(video.height * scale)))
-    w, h = size
-    corners_px = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], np.float32)
-    gap = max(1, min(config.gap, video.num_frames - 1))
-    motion = []
-    chain = np.eye(3)  # frame 0 -> the latest frame of the chained pairs 0 -> gap -> 2 gap ...
-    drift = 0.0
-    earlier = None  # the previous measured frame, grey
-    for t, frame in read_frames(video, set(range(0, video.num_frames, gap))):
-        grey = cv2.cvtColor(cv2.resize(frame, size, interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
-        if earlier is not None:
-            allowed = _person_mask(detections, t - gap, (h, w), scale, config.margin)
-            transform = _pair_transform(earlier, grey, allowed, config)
-            motion.append(float("nan") if transform is None else _corner_motion(transform, corners_px))
-            if transform is not None:
-                chain = np.vstack([transform, [0, 0, 1]]) @ chain
-                drift = max(drift, _corner_motion(chain[:2], corners_px))
-        earlier = grey
-    motion_px = np.array(motion, dtype=np.float64)
-    measured = int(np.isfinite(motion_px).sum())
-    median = float(np.nanmedian(motion_px)) if measured else 0.0
-    static = median < config.still_px and drift < config.drift_share * w
-    return CameraMotion(static, motion_px, drift / w, measured, gap)
+    check = CameraMotionCheck(video.image_size, video.num_frames, config)
+    for t, frame in read_frames(video, {t for t in range(video.num_frames) if check.wants(t)}):
+        if detections is None:
+            check.add(frame)
+        else:
+            mask = None if detections.masks is None else detections.masks[t]
+            check.add(frame, mask, detections.keypoints[t][None])
+    return check.result()
 
 
 def _corner_motion(transform: np.ndarray, corners_px: np.ndarray) -> float:

@@ -508,9 +508,11 @@ def detect_subject(
     return tracks, tracks.person(chosen)
 
 
-def detect_people(video: Video, config: PeopleConfig | None = None, progress: bool = True) -> Tracks:
+def detect_people(video: Video, config: PeopleConfig | None = None, progress: bool = True, observe=None) -> Tracks:
     """Every person in the selected frames of ``video`` (see the module docstring). Raises
-    :class:`~monocap.detect.mediapipe_pose.DetectionError` if nobody is found in any frame."""
+    :class:`~monocap.detect.mediapipe_pose.DetectionError` if nobody is found in any frame. ``observe(t, frame,
+    found)``, when given, is called after each frame is tracked (``found``: {track id: :class:`Seen`}), so that
+    another stage can use the decoded frames (the run's camera check)."""
     from tqdm import tqdm
 
     from monocap.video import iter_frames
@@ -519,7 +521,7 @@ def detect_people(video: Video, config: PeopleConfig | None = None, progress: bo
     frames = tqdm(
         iter_frames(video), total=video.num_frames, desc="detect", unit="frame", disable=None if progress else True
     )
-    tracks = track_frames(frames, video.image_size, video.fps, video.num_frames, config)
+    tracks = track_frames(frames, video.image_size, video.fps, video.num_frames, config, observe)
     if tracks is None:
         raise DetectionError(f"{video.source}: no person detected in any of its {video.num_frames} frames")
     return tracks_record(tracks, video.image_size, video.fps, video.frame_indices, config)
@@ -538,13 +540,15 @@ class Accumulated:
 
 
 def track_frames(
-    frames: Iterable[np.ndarray], size: tuple[int, int], fps: float, num_frames: int, config: PeopleConfig
-):
-    """Run the tracker over ``frames`` (RGB uint8) -> :class:`Accumulated`, or None when nobody was found."""
+    frames: Iterable[np.ndarray], size: tuple[int, int], fps: float, num_frames: int, config: PeopleConfig,
+    observe=None,
+):  # fmt: skip
+    """Run the tracker over ``frames`` (RGB uint8) -> :class:`Accumulated`, or None when nobody was found;
+    ``observe`` as in :func:`detect_people`."""
     width, height = size
     tracker = PeopleTracker(config, width, height, fps)
     try:
-        return _accumulate(tracker, frames, size, num_frames, config)
+        return _accumulate(tracker, frames, size, num_frames, config, observe)
     finally:
         tracker.close()
 
@@ -585,7 +589,8 @@ class _Gathered:
                 self._best[y0:y1, x0:x1] = self.threshold
 
 
-def _accumulate(tracker: PeopleTracker, frames: Iterable[np.ndarray], size, num_frames: int, config: PeopleConfig):
+def _accumulate(tracker: PeopleTracker, frames: Iterable[np.ndarray], size, num_frames: int, config: PeopleConfig,
+                observe=None):  # fmt: skip
     """The tracker over ``frames`` (decoded in a thread; the ``find_every`` frames after each handed to
     :meth:`PeopleTracker.prefetch` before it is stepped, so that the next scheduled find is always among them
     and runs in MoveNet's worker while this frame's landmarks run) -> :class:`Accumulated`, or None."""
@@ -598,7 +603,10 @@ def _accumulate(tracker: PeopleTracker, frames: Iterable[np.ndarray], size, num_
         t, frame = upcoming.popleft()
         for index, later in upcoming:
             tracker.prefetch(later, index)
-        gathered.add(t, tracker.step(frame), len(tracker.tracks))
+        found = tracker.step(frame)
+        gathered.add(t, found, len(tracker.tracks))
+        if observe is not None:
+            observe(t, frame, found)
 
     source = prefetched(frames, depth=3)
     try:
@@ -616,6 +624,20 @@ def _accumulate(tracker: PeopleTracker, frames: Iterable[np.ndarray], size, num_
         return None
     labels = None if gathered.labels is None else gathered.labels.build()
     return Accumulated(gathered.keypoints, gathered.world, labels, [t.reference for t in tracker.tracks])
+
+
+def people_in_frame(found: dict[int, Seen], size: tuple[int, int], threshold: float = 0.5):
+    """Everyone :meth:`PeopleTracker.step` found in a frame: their masks as one (H, W) bool (None when none has
+    a mask) and their keypoints (P, 23, 3) (None when nobody was found)."""
+    width, height = size
+    mask = None
+    for seen in found.values():
+        if seen.mask is not None:
+            mask = np.zeros((height, width), bool) if mask is None else mask
+            x0, y0, x1, y1 = seen.mask_box
+            mask[y0:y1, x0:x1] |= seen.mask > threshold
+    keypoints = np.stack([seen.keypoints for seen in found.values()]) if found else None
+    return mask, keypoints
 
 
 def stitch(acc: Accumulated, config: PeopleConfig, fps: float) -> Accumulated:
