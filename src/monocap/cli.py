@@ -685,18 +685,22 @@ def fit(
             Anny's, trained on the train clips).
         no_motion_prior: Leave the learned motion prior out of the temporal fit (an ablation).
     """
-    from monocap.pipeline import BodyChoice, FitOptions, fit_detections_with
+    from monocap.pipeline import BodyChoice, FitOptions, fit_detections_with, process_age
     from monocap.types import Detections
 
-    t0 = time.perf_counter()
+    start_up, t0 = process_age(), time.perf_counter()
+    record = Detections.load(detections)
     model, pose_prior = BodyChoice(body_model, model_path, prior).load()
+    t1 = time.perf_counter()
     options = FitOptions(per_frame, intrinsics, fov, save_vertices, not no_motion_prior)
-    motion, camera = fit_detections_with(Detections.load(detections), options, model, pose_prior)
+    motion, camera = fit_detections_with(record, options, model, pose_prior)
     path = motion.save(out / "motion")
     camera.save(out / "camera")
+    t2 = time.perf_counter()
     mode = "per-frame" if per_frame else "temporal"
-    print(f"wrote {path} and {out / 'camera.npz'}: {motion.num_frames} frames, {mode} fit in "
-          f"{time.perf_counter() - t0:.1f} s")  # fmt: skip
+    up = "" if start_up is None else f"start-up {start_up:.2f} s, "
+    print(f"wrote {path} and {out / 'camera.npz'}: {motion.num_frames} frames, {mode} fit in {t2 - t1:.1f} s "
+          f"({up}body model and priors {t1 - t0:.2f} s)")  # fmt: skip
 
 
 def run(

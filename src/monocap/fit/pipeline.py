@@ -46,6 +46,27 @@ def intrinsics_for(
     return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
 
 
+def _posed(model, result, with_vertices: bool):
+    """The fitted body, chunk by chunk of frames (its intermediates are about 140 KB a frame, 13 GB for an hour at
+    once): keypoints (T, 23, 3) and joints (T, J, 3) float64, vertices (T, V, 3) float32 or None."""
+    from monocap.fit.temporal import CHUNK
+
+    keypoints, joints, vertices = [], [], []
+    with torch.no_grad():
+        for a in range(0, len(result.pose), CHUNK):
+            out = model(
+                torch.as_tensor(result.pose[a : a + CHUNK], dtype=model.dtype),
+                torch.as_tensor(result.shape[a : a + CHUNK], dtype=model.dtype),
+                torch.as_tensor(result.translation[a : a + CHUNK], dtype=model.dtype),
+                with_vertices=with_vertices,
+            )
+            keypoints.append(out.keypoints.double().numpy())
+            joints.append(out.joints.double().numpy())
+            if with_vertices:
+                vertices.append(out.vertices.float().numpy())
+    return np.concatenate(keypoints), np.concatenate(joints), np.concatenate(vertices) if with_vertices else None
+
+
 def fit_detections(
     detections: Detections,
     K: np.ndarray,
@@ -80,16 +101,9 @@ def fit_detections(
     result = fit_sequence(
         detections.keypoints, K, model, prior, config, detections.keypoints3d, cameras, motion_prior, detections.fps
     )
-    with torch.no_grad():
-        out = model(
-            torch.as_tensor(result.pose, dtype=model.dtype),
-            torch.as_tensor(result.shape, dtype=model.dtype),
-            torch.as_tensor(result.translation, dtype=model.dtype),
-            with_vertices=save_vertices,
-        )
+    kp_fit, joints, vertices = _posed(model, result, save_vertices)
     # the fit's frame: the camera's (static) or the tracked cameras' world (moving; camera 0's axes)
-    kp_fit = out.keypoints.double().numpy()
-    joints_fit = np.concatenate([kp_fit, out.joints.double().numpy()], axis=1)
+    joints_fit = np.concatenate([kp_fit, joints], axis=1)
     t_frames = detections.num_frames
     if track is None:
         cam_rot, cam_t = np.repeat(np.eye(3)[None], t_frames, 0), np.zeros((t_frames, 3))
@@ -105,7 +119,6 @@ def fit_detections(
     names = tuple(COCO23_NAMES) + tuple(f"{n}_joint" for n in model.joint_names)
     feet = kp_fit[:, 15:23]
     lowest = feet[np.arange(len(feet)), feet[..., 1].argmax(axis=1)]  # (camera 0's) image-down is roughly down
-    joints = out.joints.double().numpy()
     spine = joints[:, model.joint_names.index("neck")] - joints[:, 0]
     up_hint = (spine / np.linalg.norm(spine, axis=1, keepdims=True)).mean(axis=0)
     normal, offset = fit_ground_plane(lowest, up_hint / np.linalg.norm(up_hint))
@@ -118,7 +131,7 @@ def fit_detections(
     pose_world[:, 0] = (Rotation.from_matrix(rot.T) * Rotation.from_rotvec(result.pose[:, 0])).as_rotvec()
     vertices_cam = None
     if save_vertices:
-        vertices_cam = to_cameras(out.vertices.double().numpy() if moved else out.vertices.numpy()).astype(np.float32)
+        vertices_cam = to_cameras(vertices.astype(np.float64) if moved else vertices).astype(np.float32)
     motion = Motion(
         body_model=model.name,
         fps=detections.fps,

@@ -104,6 +104,9 @@ JOINT_EVIDENCE = {
     "right_wrist": ("right_wrist",),
 }
 TORSO = ("left_shoulder", "right_shoulder", "left_hip", "right_hip")
+#: Frames evaluated at once where a step runs over the whole clip (the initialization's hypotheses, the final
+#: body model pass), so that its memory does not grow with the clip.
+CHUNK = 1024
 
 
 @dataclass(frozen=True)
@@ -302,7 +305,13 @@ def torso_init(
     obs = keypoints[ok][:, idx]  # (N, P, 3)
     w = np.where(obs[..., 2] > 0.2, obs[..., 2], 0.0)  # (N, P)
     uv = (obs[..., :2] - K[:2, 2]) / f  # normalized image coordinates
-    _, _, cost = _weak_perspective(uv, w, points[None, ..., :2])  # (N, H)
+    # (N, H), in chunks of frames: the fits' temporaries are 1.5 KB per frame and hypothesis
+    cost = np.concatenate(
+        [
+            _weak_perspective(uv[a : a + CHUNK], w[a : a + CHUNK], points[None, ..., :2])[2]
+            for a in range(0, len(uv), CHUNK)
+        ]
+    )
     orient_of = np.repeat(np.arange(n_y * n_l), n_p)
     posture_of = np.tile(np.arange(n_p), n_y * n_l)
     lean_of = orient_of % n_l
