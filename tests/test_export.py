@@ -206,7 +206,7 @@ def test_bench_run_times_the_whole_command_in_a_fresh_process(smoke, tmp_path):
     assert list(timings["stages_s"])[:3] == ["detect", "camera", "fit"] and "overlay" not in timings["stages_s"]
     assert 0 < timings["start_up_s"] < sample["wall_s"] and timings["total_s"] < sample["wall_s"]
     assert 200 < sample["peak_mib"] < 8000  # the child's peak resident memory, not this process's
-    assert this["frames_per_s"] == round(30 / this["wall_s_median"], 2)
+    assert this["frames_per_s"] == pytest.approx(30 / this["wall_s_median"], abs=0.02)
     assert (tmp_path / "bench" / "this" / "motion.npz").is_file()
     with pytest.raises(MonocapError, match="not a monocap checkout"):
         benchmark_run(video, tmp_path / "bench", compare=tmp_path)

@@ -163,7 +163,17 @@ def test_camera_motion_check_tells_a_still_camera_from_a_shaking_one(smoke):
         seq = smoke[0] / name
         result = detect_camera_motion(open_video(seq / "frames.mp4"), Detections.load(seq / "detections_gt"))
         verdicts[name] = result
-        assert result.measured == 25 and result.motion_px.shape == (25,)  # 30 frames, pairs 5 apart
+        assert result.measured == 5 and result.motion_px.shape == (5,)  # 30 frames, a pair every 5
+        if name == "walk_static":  # fed frame by frame, as the run's detector does: the same check
+            from monocap.camera.motion import CameraMotionCheck
+            from monocap.video import iter_frames
+
+            det = Detections.load(seq / "detections_gt")
+            check = CameraMotionCheck(det.image_size, det.num_frames)
+            for t, frame in enumerate(iter_frames(open_video(seq / "frames.mp4"))):
+                if check.wants(t):
+                    check.add(frame, det.masks[t], det.keypoints[t][None])
+            np.testing.assert_array_equal(check.result().motion_px, result.motion_px)
     assert verdicts["walk_static"].static and np.nanmedian(verdicts["walk_static"].motion_px) < 0.2
     assert not verdicts["mocap_shake_pillar"].static and np.nanmedian(verdicts["mocap_shake_pillar"].motion_px) > 1
     assert verdicts["mocap_shake_pillar"].as_dict()["decision"].startswith("moving (")

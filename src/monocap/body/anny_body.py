@@ -220,12 +220,10 @@ class AnnyBody(BodyModel):
 
     @property
     def faces(self) -> np.ndarray:
-        """(F, 3) int64, read-only; Anny splits its quads into triangles on every call (55 ms), so once here."""
+        """(F, 3) int64, a copy of the triangles built once: Anny splits its quads on every call (55 ms)."""
         if self._faces is None:
-            faces = self._model.get_triangular_faces().cpu().numpy().astype(np.int64)
-            faces.setflags(write=False)
-            self._faces = faces
-        return self._faces
+            self._faces = self._model.get_triangular_faces().cpu().numpy().astype(np.int64)
+        return self._faces.copy()
 
     @property
     def dtype(self) -> torch.dtype:
