@@ -5,8 +5,8 @@ commands that wrap it (batch, refine, reconstruct), stage by stage.
 writes every output into ``out`` (the records ``video``, ``detections``, ``motion``, ``camera``, then
 ``motion.bvh``, ``motion.glb``, ``overlay.mp4``, ``trajectory.png``, ``report.html`` and, with a ground-truth
 sequence, ``metrics.json``; last ``timings.json``, what each stage cost), and returns what each stage wrote
-and how long it took. A missing detector, body
-model or prior fails before any work is done, and before anything is written.
+and how long it took. A missing detector, video, or user-supplied body model or prior fails before any work
+is done, and before anything is written (the embedded Anny loads once the detector is done).
 """
 
 import dataclasses
