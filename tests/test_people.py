@@ -466,3 +466,26 @@ def test_fragments_of_one_person_are_joined_but_not_two_people():
     seen = [(k[..., 2] > 0).any(axis=1).sum() for k in out.keypoints]
     # track 1 (near track 0's end, similar clothes) continues track 0; track 2 is far; track 3 wears blue
     assert seen == [30, 0, 15, 10]
+
+
+def test_movenet_ahead_in_its_worker_gives_the_same_tracks_as_stepping_alone(crossing):
+    """`track_frames` starts MoveNet's scheduled finds on frames decoded ahead, in a worker thread; stepping the
+    tracker frame by frame with no lookahead gives the same keypoints, masks and tracks."""
+    from monocap.detect.people import PeopleConfig, PeopleTracker, _Gathered, track_frames
+    from monocap.video import iter_frames, open_video
+
+    video = open_video(crossing / "frames.mp4")
+    frames = list(iter_frames(video))
+    config = PeopleConfig()
+    ahead = track_frames(iter(frames), video.image_size, video.fps, len(frames), config)
+    tracker = PeopleTracker(config, *video.image_size, video.fps)
+    alone = _Gathered(video.image_size, len(frames), config)
+    try:
+        for t, frame in enumerate(frames):
+            alone.add(t, tracker.step(frame), len(tracker.tracks))
+    finally:
+        tracker.close()
+    assert len(ahead.keypoints) == len(alone.keypoints) == 2
+    for a, b in zip(ahead.keypoints, alone.keypoints, strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(np.asarray(ahead.labels), np.asarray(alone.labels.build()))
