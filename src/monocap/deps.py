@@ -82,16 +82,12 @@ def package_file(package: OptionalPackage, *parts: str) -> Path:
 
 
 #: Lines our dependencies' native code writes to stderr on every start, and what says they are only that:
-#: Warp's notice that this machine has no CUDA driver, LiteRT's delegate line, MediaPipe's absl preamble and
-#: its graph's notices about features it does not use here.
+#: Warp's notice that this machine has no CUDA driver and LiteRT's delegate line. (MediaPipe's own graph, whose
+#: absl lines come on its first frame, runs only as `monocap bench detect`'s baseline.)
 START_UP_NOTICES = (
     "Warp CUDA warning: Could not find or load the NVIDIA CUDA driver",
     "GPU execution will not be available",
     "INFO: Created TensorFlow Lite XNNPACK delegate for CPU.",
-    "WARNING: All log messages before absl::InitializeLog() is called are written to STDERR",
-    "inference_feedback_manager.cc",
-    "landmark_projection_calculator.cc",
-    "gl_context.cc",
 )
 
 

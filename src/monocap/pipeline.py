@@ -5,8 +5,8 @@ commands that wrap it (batch, refine, reconstruct), stage by stage.
 writes every output into ``out`` (the records ``video``, ``detections``, ``motion``, ``camera``, then
 ``motion.bvh``, ``motion.glb``, ``overlay.mp4``, ``trajectory.png``, ``report.html`` and, with a ground-truth
 sequence, ``metrics.json``; last ``timings.json``, what each stage cost), and returns what each stage wrote
-and how long it took. A missing detector, video, or user-supplied body model or prior fails before any work
-is done, and before anything is written (the embedded Anny loads once the detector is done).
+and how long it took. A missing detector, video, body model or prior fails before any work is done, and
+before anything is written.
 """
 
 import dataclasses
@@ -128,36 +128,6 @@ class RunResult:
     stages: dict[str, StageResult]
     notes: tuple[str, ...] = ()
     load_seconds: float = 0.0
-
-
-class BodyLoad:
-    """The body model and its pose prior for a run (``BodyChoice.load``). The user's files (SMPL, SMPL-X, a
-    prior file) load at once, so that a missing one fails before any work; the embedded Anny (with PyTorch's
-    import, about 3 s of one core) loads in a thread from :meth:`start` on, beside a stage that leaves a core
-    free (a moving camera's tracking). :meth:`result` gives (model, prior), raising the loader's error."""
-
-    def __init__(self, body: BodyChoice) -> None:
-        from concurrent.futures import Future
-
-        self.body = body
-        self._future: Future | None = None
-        if body.name != "anny" or body.prior is not None:
-            self._future = Future()
-            self._future.set_result(body.load())
-
-    def start(self) -> None:
-        """Begin loading (in a thread) unless done or begun."""
-        if self._future is None:
-            from concurrent.futures import ThreadPoolExecutor
-
-            pool = ThreadPoolExecutor(1, thread_name_prefix="monocap-load")
-            self._future = pool.submit(self.body.load)
-            pool.shutdown(wait=False)
-
-    def result(self):
-        """(body model, pose prior), loading now if :meth:`start` was not called."""
-        self.start()
-        return self._future.result()
 
 
 def process_age() -> float | None:
@@ -293,7 +263,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
 
         raise FormatError(f"{config.refine.depth}: depth folder not found")
     v = open_video(video, fps=config.fps)  # a missing or unreadable video fails here, before anything is written
-    body = BodyLoad(config.body)  # and the user's missing model files here; Anny loads after the detector
+    model, prior = config.body.load()  # and a missing body model or prior here
     load_seconds = time.perf_counter() - started
     written: dict[str, StageResult] = {}
     notes: list[str] = []
@@ -330,9 +300,6 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         return det.save(out / "detections")
 
     stage("detect", detect)
-    # PyTorch's import and Anny's load (3 s of one core) from here, beside a moving camera's tracking; beside
-    # the detector, which keeps both cores busy, it cost the detector more than it saved (31.6 s against 30.5 s)
-    body.start()
     notes.append(
         f"people: {len(tracks.track_ids)} found; fitted: "
         + (
@@ -387,9 +354,6 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
             return path
 
         stage("track", follow)
-    waited = time.perf_counter()
-    model, prior = body.result()
-    load_seconds += time.perf_counter() - waited  # what the load still took once the stages before it were done
     motion = camera = None
 
     def fit() -> Path:

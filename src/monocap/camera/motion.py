@@ -96,13 +96,17 @@ def _allowed(mask: np.ndarray | None, keypoints: np.ndarray | None, shape: tuple
     return allowed
 
 
+def _person(detections: Detections | None, t: int):
+    """Frame ``t``'s person in ``detections``: (mask (H, W) or None, keypoints (1, K, 3)); (None, None) without."""
+    if detections is None:
+        return None, None
+    return None if detections.masks is None else detections.masks[t], detections.keypoints[t][None]
+
+
 def _person_mask(detections: Detections | None, t: int, shape: tuple[int, int], scale: float, margin: int):
     """(h, w) uint8: 255 where corners may be sought in frame ``t`` of ``detections``' video (the background), 0
     on the person (their mask, dilated, and their keypoints' box); all 255 without detections."""
-    if detections is None:
-        return np.full(shape, 255, np.uint8)
-    mask = None if detections.masks is None else detections.masks[t]
-    return _allowed(mask, detections.keypoints[t][None], shape, scale, margin)
+    return _allowed(*_person(detections, t), shape, scale, margin)
 
 
 class CameraMotionCheck:
@@ -164,11 +168,7 @@ def detect_camera_motion(
         raise MonocapError(f"detections have {detections.num_frames} frames, the video {video.num_frames}")
     check = CameraMotionCheck(video.image_size, video.num_frames, config)
     for t, frame in read_frames(video, {t for t in range(video.num_frames) if check.wants(t)}):
-        if detections is None:
-            check.add(frame)
-        else:
-            mask = None if detections.masks is None else detections.masks[t]
-            check.add(frame, mask, detections.keypoints[t][None])
+        check.add(frame, *_person(detections, t))
     return check.result()
 
 

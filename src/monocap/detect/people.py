@@ -247,7 +247,7 @@ class PeopleTracker:
         """Start MoveNet's finds on frame ``index`` (one :meth:`step` will get later; once per frame) when the
         schedule (``find_every``, ``search_every``) has them there; :meth:`step` takes them, or runs its own."""
         c = self.config
-        if index % c.find_every or ("movenet", index) in self._ahead or index <= self.frame - 1:
+        if index % c.find_every or index < self.frame or ("movenet", index) in self._ahead:
             return
         self._ahead[("movenet", index)] = self._worker.submit(self.movenet, frame)
         if self.search is not None and index % c.search_every < c.find_every:

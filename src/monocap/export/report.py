@@ -45,6 +45,12 @@ def _svg(fig) -> str:
     return text[text.index("<svg") :]
 
 
+def _png_img(path: Path, alt: str) -> str:
+    """An ``<img>`` holding the PNG file ``path`` inline (base64), as wide as the page at most."""
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f'<img alt="{html.escape(alt)}" style="max-width:100%" src="data:image/png;base64,{data}">'
+
+
 def _figures(
     motion: Motion, detections: Detections, timings: dict[str, float], camera=None, track=None,
     trajectory_png: Path | None = None,
@@ -57,8 +63,7 @@ def _figures(
     moving = camera is not None and not camera.static
     title = "World trajectory: the person and the camera" if moving else "World trajectory"
     if trajectory_png is not None and Path(trajectory_png).is_file():  # the run drew it already: embedded
-        data = base64.b64encode(Path(trajectory_png).read_bytes()).decode("ascii")
-        out = [(title, f'<img alt="world trajectory" style="max-width:100%" src="data:image/png;base64,{data}">')]
+        out = [(title, _png_img(Path(trajectory_png), "world trajectory"))]
     else:
         out = [(title, _svg(trajectory_figure(motion, camera=camera)))]
     t = detections.frame_indices / detections.fps if detections.fps else np.arange(detections.num_frames)
@@ -125,9 +130,8 @@ def _refine_section(refine: dict, detections: Detections) -> list[str]:
              f'<figure class="plot">{title}{_svg(fig)}</figure>']  # fmt: skip
     sheet = refine.get("sheet")
     if sheet is not None and Path(sheet).is_file():
-        data = base64.b64encode(Path(sheet).read_bytes()).decode("ascii")
-        parts.append(f'<figure><h3>Fit (top, orange) and refined (bottom, blue)</h3><img alt="before and after" '
-                     f'style="max-width:100%" src="data:image/png;base64,{data}"></figure>')  # fmt: skip
+        parts.append(f"<figure><h3>Fit (top, orange) and refined (bottom, blue)</h3>"
+                     f"{_png_img(Path(sheet), 'before and after')}</figure>")  # fmt: skip
     parts.append("</section>")
     return parts
 
