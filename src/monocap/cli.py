@@ -9,6 +9,7 @@ import logging
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -703,27 +704,81 @@ def fit(
           f"({up}body model and priors {t1 - t0:.2f} s)")  # fmt: skip
 
 
-def run(
-    video: Pos[Path],
-    out: Path = Path("out/run"),
-    per_frame: bool = False,
-    intrinsics: tuple[float, float, float, float] | None = None,
-    fov: float | None = None,
-    save_vertices: bool = False,
-    fps: float | None = None,
-    overlay: Literal["mesh", "skeleton"] = "mesh",
-    no_keypoints: bool = False,
-    skip: tuple[Output, ...] = (),
-    gt: Path | None = None,
-    body_model: BodyName = "anny",
-    model_path: Path | None = None,
-    prior: Path | None = None,
-    camera: Literal["auto", "static", "moving"] = "auto",
-    no_motion_prior: bool = False,
-    refine: bool = False,
-    depth: Path | None = None,
-    person: str = "main",
-) -> None:
+@dataclass(frozen=True)
+class RunFlags:
+    """The options of a run (`monocap run`, `monocap batch`)."""
+
+    per_frame: bool = False
+    """The per-frame baseline: no temporal terms, no warm start."""
+    intrinsics: tuple[float, float, float, float] | None = None
+    """FX FY CX CY in pixels."""
+    fov: float | None = None
+    """Horizontal field of view in degrees (when --intrinsics is not given)."""
+    save_vertices: bool = False
+    """Also store the mesh (vertices_cam, faces) in motion.npz."""
+    fps: float | None = None
+    """Image folders: their frame rate (default 30). Video files: a target rate."""
+    overlay: Literal["mesh", "skeleton"] = "mesh"
+    """Draw the fitted mesh or the fitted skeleton in overlay.mp4."""
+    no_keypoints: bool = False
+    """Do not draw the detected keypoints in overlay.mp4."""
+    skip: tuple[Output, ...] = ()
+    """Outputs not to write (overlay, trajectory, bvh, glb, report)."""
+    gt: Path | None = None
+    """A synthetic sequence folder: score the motion against it (in the report and metrics.json)."""
+    body_model: BodyName = "anny"
+    """The embedded Anny, or SMPL / SMPL-X from user-supplied files (no motion.glb: their skinning rig is not
+    exported)."""
+    model_path: Path | None = None
+    """SMPL or SMPL-X model file or folder (required for smpl, smplx)."""
+    prior: Path | None = None
+    """Pose prior: SMPLify's gmm_08.pkl (required for smpl, smplx) or a monocap .npz."""
+    camera: Literal["auto", "static", "moving"] = "auto"
+    """auto: check whether the camera stands still (the background, the person masked out), record the
+    decision (camera_check.json) and track a moving camera (camera_track.json) so that the person's motion and
+    the camera's path share one world frame; static: skip the check, fit a still camera; moving: skip the
+    check, track the camera."""
+    no_motion_prior: bool = False
+    """Leave the learned motion prior out of the temporal fit (an ablation)."""
+    refine: bool = False
+    """Then refine the fit by the video's own pixels (002, `monocap refine` on OUT; static cameras)."""
+    depth: Path | None = None
+    """With --refine: a folder of depth maps for the scene (see `monocap refine --depth`)."""
+    person: str = "main"
+    """Whom to fit: main (the main subject: size, time in view, centrality, motion; see the README), a track id
+    (`monocap tracks` lists them), or all (every person: OUT/people/ID/motion.npz, detections and motion.bvh
+    each, all in the main subject's world; the overlay, motion.glb and the report show everyone; the
+    top-level motion is the main subject's)."""
+
+    def config(self):
+        """The :class:`monocap.pipeline.RunConfig` these flags ask for."""
+        from monocap.pipeline import BodyChoice, FitOptions, RunConfig
+
+        refine_options = None
+        if self.refine:
+            from monocap.refine.run import RefineOptions
+
+            refine_options = RefineOptions(depth=self.depth, save_vertices=self.save_vertices)
+        elif self.depth is not None:
+            raise MonocapError("--depth is used by the refinement: give --refine too")
+        return RunConfig(
+            fit=FitOptions(self.per_frame, self.intrinsics, self.fov, self.save_vertices, not self.no_motion_prior),
+            body=BodyChoice(self.body_model, self.model_path, self.prior),
+            fps=self.fps,
+            overlay=self.overlay,
+            draw_keypoints=not self.no_keypoints,
+            skip=frozenset(self.skip),
+            gt=self.gt,
+            camera=self.camera,
+            refine=refine_options,
+            person=self.person,
+        )
+
+
+Flags = Annotated[RunFlags, tyro.conf.OmitArgPrefixes]
+
+
+def run(video: Pos[Path], out: Path = Path("out/run"), resume: bool = False, run: Flags = RunFlags()) -> None:
     """Detect, fit and export: VIDEO (a file, image folder or one image) -> OUT/ detections, motion, camera
     (records; camera_tum.txt), overlay.mp4 (the fit drawn over the video), trajectory.png (world path from the
     side and above, with a moving camera's), motion.bvh, motion.glb (with the camera) and report.html (plots,
@@ -732,53 +787,13 @@ def run(
     Args:
         video: Video file, folder of images, or one image.
         out: Output folder.
-        per_frame: The per-frame baseline: no temporal terms, no warm start.
-        intrinsics: FX FY CX CY in pixels.
-        fov: Horizontal field of view in degrees (when --intrinsics is not given).
-        save_vertices: Also store the mesh (vertices_cam, faces) in motion.npz.
-        fps: Image folders: their frame rate (default 30). Video files: a target rate.
-        overlay: Draw the fitted mesh or the fitted skeleton in overlay.mp4.
-        no_keypoints: Do not draw the detected keypoints in overlay.mp4.
-        skip: Outputs not to write (overlay, trajectory, bvh, glb, report).
-        gt: A synthetic sequence folder: score the motion against it (in the report and metrics.json).
-        body_model: The embedded Anny, or SMPL / SMPL-X from user-supplied files (no motion.glb: their
-            skinning rig is not exported).
-        model_path: SMPL or SMPL-X model file or folder (required for smpl, smplx).
-        prior: Pose prior: SMPLify's gmm_08.pkl (required for smpl, smplx) or a monocap .npz.
-        camera: auto: check whether the camera stands still (the background, the person masked out), record
-            the decision (camera_check.json) and track a moving camera (camera_track.json) so that the person's
-            motion and the camera's path share one world frame; static: skip the check, fit a still camera;
-            moving: skip the check, track the camera.
-        no_motion_prior: Leave the learned motion prior out of the temporal fit (an ablation).
-        refine: Then refine the fit by the video's own pixels (002, `monocap refine` on OUT; static cameras).
-        depth: With --refine: a folder of depth maps for the scene (see `monocap refine --depth`).
-        person: Whom to fit: main (the main subject: size, time in view, centrality, motion; see the README),
-            a track id (`monocap tracks` lists them), or all (every person: OUT/people/ID/motion.npz,
-            detections and motion.bvh each, all in the main subject's world; the overlay, motion.glb and the
-            report show everyone; the top-level motion is the main subject's).
+        resume: Take the stages that an earlier run of this input with these options finished in OUT, and
+            whose outputs are whole (run_state.json), as done; redo the rest.
+        run: The run's options.
     """
-    from monocap.pipeline import BodyChoice, FitOptions, RunConfig, run_video
+    from monocap.pipeline import run_video
 
-    refine_options = None
-    if refine:
-        from monocap.refine.run import RefineOptions
-
-        refine_options = RefineOptions(depth=depth, save_vertices=save_vertices)
-    elif depth is not None:
-        raise MonocapError("--depth is used by the refinement: give --refine too")
-    config = RunConfig(
-        fit=FitOptions(per_frame, intrinsics, fov, save_vertices, not no_motion_prior),
-        body=BodyChoice(body_model, model_path, prior),
-        fps=fps,
-        overlay=overlay,
-        draw_keypoints=not no_keypoints,
-        skip=frozenset(skip),
-        gt=gt,
-        camera=camera,
-        refine=refine_options,
-        person=person,
-    )
-    _print_stages(run_video(video, out, config))
+    _print_stages(run_video(video, out, run.config(), resume=resume))
 
 
 def track_camera(
@@ -932,7 +947,8 @@ def _print_stages(result) -> None:
     for note in result.notes:
         print(f"  {note}")
     for name, r in result.stages.items():
-        print(f"  {name:<12} {r.seconds:6.1f} s  -> {r.path}")
+        done = "  (done before)" if r.reused else ""
+        print(f"  {name:<12} {r.seconds:6.1f} s  -> {r.path}{done}")
 
 
 def demo(
@@ -1088,7 +1104,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         break
     try:
-        tyro.cli(entry, args=args, prog=prog)
+        tyro.cli(entry, args=args, prog=prog, config=(tyro.conf.FlagCreatePairsOff,))
     except MonocapError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
         return 1

@@ -112,10 +112,12 @@ class RunConfig:
 
 @dataclass(frozen=True)
 class StageResult:
-    """What one stage wrote (its main file) and how long it took (seconds)."""
+    """What one stage wrote (its main file) and how long it took (seconds); reused: done by an earlier run
+    (``resume``) and taken as it was (``seconds`` is that run's)."""
 
     path: Path
     seconds: float
+    reused: bool = False
 
 
 @dataclass(frozen=True)
@@ -145,12 +147,14 @@ def process_age() -> float | None:
 
 def write_timings(out: Path, result: RunResult, frames: int, start_up: float | None, total: float) -> Path:
     """``timings.json``: what the run cost: ``start_up_s`` (process start to the run, null where unknown),
-    ``load_s``, ``stages_s`` (each stage, in order), ``total_s`` (the run, from the call), ``frames`` and
+    ``load_s``, ``stages_s`` (each stage, in order), ``reused`` (the stages a resumed run took as done, their
+    seconds those of the run that did them), ``total_s`` (the run, from the call), ``frames`` and
     ``frames_per_s`` (frames over ``total_s``). `monocap bench run` reads it."""
     record = {
         "start_up_s": None if start_up is None else round(start_up, 3),
         "load_s": round(result.load_seconds, 3),
         "stages_s": {name: round(r.seconds, 3) for name, r in result.stages.items()},
+        "reused": [name for name, r in result.stages.items() if r.reused],
         "total_s": round(total, 3),
         "frames": frames,
         "frames_per_s": round(frames / total, 2) if total > 0 else None,
@@ -250,9 +254,16 @@ def write_track_record(path: Path, track, camera=None) -> Path:
     return path
 
 
-def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunResult:
-    """Detect, fit and export ``video`` (a file, an image folder or one image) into the folder ``out``."""
+def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: bool = False, loaded=None) -> RunResult:
+    """Detect, fit and export ``video`` (a file, an image folder or one image) into the folder ``out``.
+
+    resume: take the stages that a previous run of the same input with the same options finished, and whose
+    outputs are whole, as done (:mod:`monocap.ledger`, ``run_state.json``); redo the rest.
+    loaded: the (body model, pose prior) of ``config.body`` when the caller holds them (a batch worker).
+    """
     from monocap.detect.people import detect_people, person_id, require_detector
+    from monocap.ledger import Ledger, run_key, snapshot
+    from monocap.types import Camera, Detections, Motion, Tracks
     from monocap.video import open_video
 
     start_up, started = process_age(), time.perf_counter()
@@ -263,18 +274,30 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
 
         raise FormatError(f"{config.refine.depth}: depth folder not found")
     v = open_video(video, fps=config.fps)  # a missing or unreadable video fails here, before anything is written
-    model, prior = config.body.load()  # and a missing body model or prior here
+    model, prior = loaded if loaded is not None else config.body.load()  # and a missing body model or prior here
     load_seconds = time.perf_counter() - started
+    out = Path(out)
+    ledger = Ledger(out, run_key(video, config), resume)
     written: dict[str, StageResult] = {}
     notes: list[str] = []
 
-    def stage(name: str, fn: Callable[[], Path]) -> Path:
-        t0 = time.perf_counter()
+    def stage(name: str, fn: Callable[[], Path], restore: Callable[[dict], None] | None = None, memo=dict) -> None:
+        """Run ``fn`` (it returns its main file) as stage ``name``, or, where the ledger has it done, take its
+        notes and what ``restore`` reads back from its files and ``memo`` instead."""
+        done = ledger.done(name)
+        if done is not None:
+            if restore is not None:
+                restore(done.memo)
+            notes.extend(done.notes)
+            written[name] = StageResult(out / done.memo["path"], done.seconds, reused=True)
+            return
+        before, first_note, t0 = snapshot(out), len(notes), time.perf_counter()
         path = fn()
-        written[name] = StageResult(path, time.perf_counter() - t0)
-        return path
+        seconds = time.perf_counter() - t0
+        written[name] = StageResult(path, seconds)
+        rel = Path(path).resolve().relative_to(out.resolve()).as_posix()
+        ledger.record(name, before, seconds, notes[first_note:], {"path": rel, **memo()})
 
-    v.save(out / "video")
     det = tracks = scene_det = main_id = None
     check = None  # with --camera auto the camera check runs on the frames the detector decodes
     if config.camera == "auto":
@@ -288,35 +311,50 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
 
             check.add(frame, *people_in_frame(found, v.image_size))
 
-    def detect() -> Path:
+    def choose(found) -> None:
         nonlocal det, tracks, scene_det, main_id
-        tracks = detect_people(v, observe=observe)
-        tracks.save(out / "tracks")  # before choosing: a wrong --person ID can be looked up (`monocap tracks`)
+        tracks = found
         main_id = person_id(tracks, "main" if config.person == "all" else config.person)
         det = tracks.person(main_id)
         scene_det = det  # what the camera stages mask out: every person
         if len(tracks.track_ids) > 1 and tracks.labels is not None:
             scene_det = dataclasses.replace(det, masks=tracks.everyone_masks())
+
+    def detect() -> Path:
+        v.save(out / "video")
+        found = detect_people(v, observe=observe)
+        found.save(out / "tracks")  # before choosing: a wrong --person ID can be looked up (`monocap tracks`)
+        choose(found)
+        notes.append(
+            f"people: {len(tracks.track_ids)} found; fitted: "
+            + (
+                "every one"
+                if config.person == "all"
+                else f"person {main_id}" + (" (the main subject)" if main_id == tracks.main else "")
+            )
+        )
         return det.save(out / "detections")
 
-    stage("detect", detect)
-    notes.append(
-        f"people: {len(tracks.track_ids)} found; fitted: "
-        + (
-            "every one"
-            if config.person == "all"
-            else f"person {main_id}" + (" (the main subject)" if main_id == tracks.main else "")
-        )
-    )
+    stage("detect", detect, lambda memo: choose(Tracks.load(out / "tracks")))
     camera_decision = {"static": "static (not checked: --camera static)", "moving": "moving (--camera moving)"}.get(
         config.camera, ""
     )
     moving = config.camera == "moving"
+
+    def restore_camera(memo: dict) -> None:
+        nonlocal camera_decision, moving
+        camera_decision, moving = memo["decision"], memo["moving"]
+
     if check is not None:
 
         def decide() -> Path:
             nonlocal camera_decision, moving
-            result = check.result()  # measured on the detector's frames, as they came
+            if "detect" in written and written["detect"].reused:  # the detector's frames were not seen now
+                from monocap.camera.motion import detect_camera_motion
+
+                result = detect_camera_motion(v, det)
+            else:
+                result = check.result()  # measured on the detector's frames, as they came
             path = out / "camera_check.json"
             path.write_text(json.dumps(result.as_dict(), indent=2) + "\n")
             camera_decision = result.describe()
@@ -324,10 +362,10 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
             notes.append(f"camera: {camera_decision}")
             return path
 
-        stage("camera", decide)
+        stage("camera", decide, restore_camera, lambda: {"decision": camera_decision, "moving": moving})
     track = None
     if moving:
-        from monocap.camera.track import TrackingError
+        from monocap.camera.track import CameraTrack, TrackingError
 
         def follow() -> Path:
             nonlocal track, camera_decision
@@ -342,6 +380,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
                     "the camera's motion is in the person's world trajectory"
                 )
                 return path
+            track.save(out / "camera_tracker")  # what a resumed run reads back
             write_track_record(path, track)  # rewritten in metres once the fit has scaled the path
             camera_decision += f"; {track.describe()}"
             notes.append(f"camera track: {track.describe()}")
@@ -353,7 +392,13 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
                 )
             return path
 
-        stage("track", follow)
+        def restore_track(memo: dict) -> None:
+            nonlocal track
+            restore_camera(memo)
+            track = CameraTrack.load(out / "camera_tracker") if memo["tracked"] else None
+
+        stage("track", follow, restore_track,
+              lambda: {"decision": camera_decision, "moving": moving, "tracked": track is not None})  # fmt: skip
     motion = camera = None
 
     def fit() -> Path:
@@ -364,7 +409,11 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
             write_track_record(out / "camera_track.json", track, camera)
         return motion.save(out / "motion")
 
-    stage("fit", fit)
+    def restore_fit(memo: dict) -> None:
+        nonlocal motion, camera
+        motion, camera = Motion.load(out / "motion"), Camera.load(out / "camera")
+
+    stage("fit", fit, restore_fit)
     people = {}  # with --person all: {track id: (detections, motion in the main subject's world)}
     if config.person == "all":
 
@@ -391,7 +440,12 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
                 people[pid] = (person_det, person_motion)
             return out / "people"
 
-        stage("people", fit_people)
+        def restore_people(memo: dict) -> None:
+            for pid in memo["ids"]:
+                folder = out / "people" / str(pid)
+                people[pid] = (Detections.load(folder / "detections"), Motion.load(folder / "motion"))
+
+        stage("people", fit_people, restore_people, lambda: {"ids": list(people)})
     skip = config.skip
     if "bvh" not in skip:
         from monocap.export.bvh import export_bvh
@@ -427,10 +481,21 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         stage("trajectory", lambda: plot_trajectory(motion, out / "trajectory.png", camera=camera))
     metrics = None
     if config.gt is not None:
-        from monocap.evaluate.motion_eval import evaluate_motion
 
-        metrics = evaluate_motion(motion, config.gt, model if motion.vertices_cam is not None else None)
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        def score() -> Path:
+            nonlocal metrics
+            from monocap.evaluate.motion_eval import evaluate_motion
+
+            metrics = evaluate_motion(motion, config.gt, model if motion.vertices_cam is not None else None)
+            path = out / "metrics.json"
+            path.write_text(json.dumps(metrics, indent=2) + "\n")
+            return path
+
+        def restore_metrics(memo: dict) -> None:
+            nonlocal metrics
+            metrics = json.loads((out / "metrics.json").read_text())
+
+        stage("metrics", score, restore_metrics)
     if "report" not in skip:
         from monocap.export.report import people_summary, write_report
 
@@ -462,6 +527,13 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None) -> RunRes
         from monocap.refine.run import refine_run
 
         stage("refine", lambda: (refine_run(out, out, config.refine), out / "motion.npz")[1])
+    if resume:
+        reused = [name for name, r in written.items() if r.reused]
+        why = f" ({ledger.redo_reason})" if ledger.redo_reason else ""
+        notes.insert(0, f"resume: {len(reused)} of {len(written)} stages done before" + (
+            "" if len(reused) == len(written) else f"; redone from {next(n for n, r in written.items() if not r.reused)}"
+            + why))  # fmt: skip
     result = RunResult(written, tuple(notes), load_seconds)
     write_timings(out, result, v.num_frames, start_up, time.perf_counter() - started)
+    ledger.finish()
     return result

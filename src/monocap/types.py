@@ -114,6 +114,34 @@ def load_record(path: str | Path, kind: str) -> tuple[dict[str, np.ndarray], dic
     return arrays, meta
 
 
+def verify_record(path: str | Path) -> str | None:
+    """Whether the record at ``path`` (``.npz`` + ``.json``) is whole, without reading its arrays: None when
+    the sidecar parses and names a monocap format, and the ``.npz`` holds every array it lists with the
+    shape it lists (read from the ``.npy`` headers); else what is wrong, naming the file."""
+    npz, sidecar = _paths(path)
+    try:
+        meta = json.loads(sidecar.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
+        return f"{sidecar}: unreadable sidecar ({err})"
+    if not isinstance(meta, dict) or not str(meta.get("format", "")).startswith("monocap."):
+        return f"{sidecar}: not a monocap record sidecar"
+    try:
+        with zipfile.ZipFile(npz) as zf:
+            names = set(zf.namelist())
+            for name, spec in meta.get("arrays", {}).items():
+                if f"{name}.npy" not in names:
+                    return f"{npz}: array {name!r} listed in the sidecar is missing"
+                with zf.open(f"{name}.npy") as fh:
+                    major, _ = np.lib.format.read_magic(fh)
+                    read = np.lib.format.read_array_header_1_0 if major == 1 else np.lib.format.read_array_header_2_0
+                    shape = read(fh)[0]
+                if list(shape) != spec["shape"]:
+                    return f"{npz}: array {name!r} has shape {list(shape)}, the sidecar says {spec['shape']}"
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:
+        return f"{npz}: unreadable ({err})"
+    return None
+
+
 def _required(arrays: dict[str, np.ndarray], name: str, source: str) -> np.ndarray:
     if name not in arrays:
         raise FormatError(f"{source}: required array {name!r} is missing")
@@ -313,8 +341,9 @@ class MaskFramesBuilder:
         return MaskFrames(data, index, boxes, self.size, self.dtype, lut)
 
 
-class _Record:
-    """Shared save/load for the record types: subclasses list their array fields in ``ARRAYS``."""
+class Record:
+    """Shared save/load for the record types (here and in the stages' modules): subclasses list their array
+    fields in ``ARRAYS``."""
 
     KIND: ClassVar[str]
     ARRAYS: ClassVar[tuple[str, ...]]
@@ -387,7 +416,7 @@ def _from_json(v: Any) -> Any:
 
 
 @dataclass(frozen=True)
-class Video(_Record):
+class Video(Record):
     """A video source and the frames taken from it.
 
     source: path of the video file, image folder or image.
@@ -434,7 +463,7 @@ class Video(_Record):
 
 
 @dataclass(frozen=True)
-class Camera(_Record):
+class Camera(Record):
     """Pinhole camera, OpenCV convention, with one world-to-camera pose per frame.
 
     K: (3, 3) intrinsics ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` in pixels.
@@ -496,7 +525,7 @@ class Camera(_Record):
 
 
 @dataclass(frozen=True)
-class Detections(_Record):
+class Detections(Record):
     """2D keypoints (and optionally person masks) of one tracked person per frame.
 
     keypoints: (T, K, 3) float32 ``(x, y, confidence)``: pixel coordinates and confidence in [0, 1]; a missing
@@ -563,7 +592,7 @@ def _person_masks(labels, value: int):
 
 
 @dataclass(frozen=True)
-class Tracks(_Record):
+class Tracks(Record):
     """Every person detected in a video, each with a track id (``tracks.npz/.json``).
 
     track_ids: (N,) int64 the people's ids, 0, 1, ... in order of first appearance.
@@ -685,7 +714,7 @@ class Tracks(_Record):
 
 
 @dataclass(frozen=True)
-class Motion(_Record):
+class Motion(Record):
     """A body-model motion: per-frame parameters and the resulting 3D joints.
 
     body_model: ``anny``, ``smpl`` or ``smplx``; with ``joint_names`` it fixes J (the fitting joints) and S.

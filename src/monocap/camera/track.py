@@ -30,6 +30,7 @@ blur, the person filling the frame); the message names the frame.
 
 import time
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -38,6 +39,7 @@ from scipy.spatial.transform import Rotation
 
 from monocap.camera.motion import _person_mask
 from monocap.errors import MonocapError
+from monocap.types import Record
 from monocap.geometry import slerp_rotvecs
 from monocap.types import Detections, Video
 
@@ -94,7 +96,7 @@ class Tracks:
 
 
 @dataclass(frozen=True)
-class CameraTrack:
+class CameraTrack(Record):
     """A tracked camera. rotation (T, 3, 3), translation (T, 3): world-to-camera, world = the first frame's
     camera, translation in the tracker's unit (median depth of the first keyframe's points = 1);
     K (3, 3): the intrinsics used (focal refined when ``focal_estimated``); focal_initial: the focal length it
@@ -122,6 +124,13 @@ class CameraTrack:
     seconds: float
     cost: float = float("nan")
     focal_sigma: float = float("nan")
+
+    #: Saved as ``NAME.npz`` + ``NAME.json`` (``monocap run`` keeps it as ``camera_tracker``, so that a resumed
+    #: run need not track again).
+    KIND: ClassVar[str] = "camera_tracker"
+    ARRAYS: ClassVar[tuple[str, ...]] = (
+        "rotation", "translation", "K", "keyframes", "registered", "tracked", "reprojection_px", "points",
+    )  # fmt: skip
 
     @property
     def num_frames(self) -> int:
