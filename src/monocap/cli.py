@@ -776,9 +776,10 @@ class RunFlags:
 
 
 Flags = Annotated[RunFlags, tyro.conf.OmitArgPrefixes]
+DEFAULT_FLAGS = RunFlags()
 
 
-def run(video: Pos[Path], out: Path = Path("out/run"), resume: bool = False, run: Flags = RunFlags()) -> None:
+def run(video: Pos[Path], out: Path = Path("out/run"), resume: bool = False, run: Flags = DEFAULT_FLAGS) -> None:
     """Detect, fit and export: VIDEO (a file, image folder or one image) -> OUT/ detections, motion, camera
     (records; camera_tum.txt), overlay.mp4 (the fit drawn over the video), trajectory.png (world path from the
     side and above, with a moving camera's), motion.bvh, motion.glb (with the camera) and report.html (plots,

@@ -529,10 +529,10 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
         stage("refine", lambda: (refine_run(out, out, config.refine), out / "motion.npz")[1])
     if resume:
         reused = [name for name, r in written.items() if r.reused]
+        redone = [name for name, r in written.items() if not r.reused]
         why = f" ({ledger.redo_reason})" if ledger.redo_reason else ""
-        notes.insert(0, f"resume: {len(reused)} of {len(written)} stages done before" + (
-            "" if len(reused) == len(written) else f"; redone from {next(n for n, r in written.items() if not r.reused)}"
-            + why))  # fmt: skip
+        notes.insert(0, f"resume: {len(reused)} of {len(written)} stages done before"
+                     + (f"; redone from {redone[0]}{why}" if redone else ""))  # fmt: skip
     result = RunResult(written, tuple(notes), load_seconds)
     write_timings(out, result, v.num_frames, start_up, time.perf_counter() - started)
     ledger.finish()

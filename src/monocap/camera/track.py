@@ -39,9 +39,8 @@ from scipy.spatial.transform import Rotation
 
 from monocap.camera.motion import _person_mask
 from monocap.errors import MonocapError
-from monocap.types import Record
 from monocap.geometry import slerp_rotvecs
-from monocap.types import Detections, Video
+from monocap.types import Detections, Record, Video
 
 #: A focal length estimate whose standard deviation (of log f, from the data alone) exceeds this is flagged:
 #: on the moving suite the four clips whose focal length was found had 0.09-0.26%, the two it was not 3.3% and
