@@ -797,6 +797,46 @@ def run(video: Pos[Path], out: Path = Path("out/run"), resume: bool = False, run
     _print_stages(run_video(video, out, run.config(), resume=resume))
 
 
+def batch(
+    inputs: Pos[tuple[Path, ...]],
+    out: Path = Path("out/batch"),
+    workers: int = 1,
+    engine: Literal["local", "ray"] = "local",
+    address: str | None = None,
+    retries: int = 1,
+    threads: int | None = None,
+    memory_gb: float = 2.0,
+    force: bool = False,
+    run: Flags = DEFAULT_FLAGS,
+) -> None:
+    """Run many inputs as `monocap run` would, each into OUT/NAME/, locally or on a Ray cluster: resumable
+    (finished inputs are skipped, interrupted ones resumed), one failure never stops the rest; OUT/batch.json
+    and OUT/batch.html say what became of each. Exits non-zero when any input failed.
+
+    Args:
+        inputs: Video files, image folders, folders of them (searched recursively) or text files listing paths.
+        out: Output folder (one folder per input, named from its path; batch.json, batch.html).
+        workers: Inputs run at a time (local worker processes; the size of a local Ray cluster).
+        engine: local: a pool of processes on this machine; ray: Ray tasks (pip install 'monocap[ray]').
+        address: A running Ray cluster to use (auto, HOST:PORT or ray://HOST:PORT); none starts a local one.
+        retries: Attempts more for an input whose worker dies (killed, out of memory).
+        threads: CPU threads per input (default: this machine's CPUs over the workers; Ray's CPU request).
+        memory_gb: Memory requested per Ray task, in GB.
+        force: Redo inputs that finished before, too.
+        run: The options of every run (as `monocap run`'s).
+    """
+    from monocap.batch import BatchOptions, run_batch
+
+    options = BatchOptions(engine, workers, retries, threads, address, memory_gb, force)
+    result = run_batch(inputs, out, run.config(), options)
+    summary = json.loads(result.record.read_text())["summary"]
+    print(f"{summary['inputs']} inputs: {summary['done']} done, {summary['skipped']} skipped, "
+          f"{summary['failed']} failed in {result.seconds:.1f} s -> {result.record}, {result.page}")  # fmt: skip
+    if result.failed:
+        names = ", ".join(r.name for r in result.failed)
+        raise MonocapError(f"{len(result.failed)} of {len(result.results)} inputs failed ({names}): see {result.page}")
+
+
 def track_camera(
     video: Pos[Path],
     out: Path = Path("out/track"),
@@ -1038,6 +1078,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "tracks": tracks,
     "fit": fit,
     "run": run,
+    "batch": batch,
     "track-camera": track_camera,
     "refine": refine,
     "import-keypoints": import_keypoints,
