@@ -46,8 +46,13 @@ def test_every_command_documents_its_options(command, capsys):
     assert "usage" in text.lower() and "-h, --help" in text
     assert " ".join(fn.__doc__.split()[:4]) in text
     documented = inspect.getdoc(fn).split("Args:")[1] if "Args:" in (fn.__doc__ or "") else ""
+    import dataclasses
+
     for name, param in inspect.signature(fn).parameters.items():
-        if "Positional" not in str(param.annotation):
+        if dataclasses.is_dataclass(param.default):  # a group of options shown without a prefix (RunFlags)
+            for field in dataclasses.fields(param.default):
+                assert f"--{field.name.replace('_', '-')}" in text, (command, name, field.name)
+        elif "Positional" not in str(param.annotation):
             assert f"--{name.replace('_', '-')}" in text, (command, name)
         assert f"{name}:" in documented, f"{command}: option {name} has no description in the docstring"
 

@@ -142,6 +142,17 @@ def test_the_run_is_a_library_call(smoke, tmp_path):
     assert all(r.path.is_file() and r.seconds > 0 for r in result.stages.values())
     assert Motion.load(tmp_path / "motion").num_frames == 30 and Camera.load(tmp_path / "camera").static
     assert not (tmp_path / "overlay.mp4").exists()
+    # resumed: every stage whole is taken as done, with its notes; the camera check, redone after a reused
+    # detection, reads the frames itself and decides the same
+    (tmp_path / "camera_check.json").unlink()
+    again = run_video(seq / "frames.mp4", tmp_path, config, resume=True)
+    assert [n for n, r in again.stages.items() if r.reused] == ["detect"]
+    assert (
+        again.notes[0] == "resume: 1 of 7 stages done before; redone from camera (camera: camera_check.json is missing)"
+    )
+    assert again.notes[1:] == result.notes
+    assert json.loads((tmp_path / "timings.json").read_text())["reused"] == ["detect"]
+    assert run_video(seq / "frames.mp4", tmp_path, config, resume=True).notes[0] == "resume: 7 of 7 stages done before"
     with pytest.raises(MonocapError, match="unknown outputs to skip"):
         RunConfig(skip=frozenset({"overlays"}))
     with pytest.raises(MonocapError, match="camera must be"):

@@ -576,6 +576,31 @@ def bench_run(
     _print_json(benchmark_run(video, out, repeat, run_args, compare), out / "report.json")
 
 
+def bench_batch(
+    clips: tuple[Path, ...] = (),
+    synth_dir: Path = Path("out/synth"),
+    count: int = 6,
+    out: Path = Path("out/bench_batch"),
+    no_ray: bool = False,
+) -> None:
+    """Throughput of `monocap batch` on the same clips with 1 and 2 local workers and a local Ray cluster of 2
+    workers: frames per second, videos per hour, memory per worker, Ray's overhead; prints JSON and writes
+    OUT/report.json. Ray starts servers: run it in a loopback-only network namespace (see the README).
+
+    Args:
+        clips: The videos (default: the first COUNT sequences of the synthetic static suite in SYNTH_DIR).
+        synth_dir: Where the synthetic suites are (the static suite is rendered there when missing).
+        count: How many of the suite's sequences.
+        out: Output folder (each setup's batch under it, then report.json).
+        no_ray: Leave the Ray setup out.
+    """
+    from monocap.evaluate.batch_bench import SETUPS, bench_clips, benchmark_batch
+
+    videos = list(clips) or bench_clips(synth_dir, count)
+    setups = [s for s in SETUPS if not (no_ray and s[0] == "ray")]
+    _print_json(benchmark_batch(videos, out, setups=setups))
+
+
 def bench_fit_speed(frames: int = 300, synth_dir: Path = Path("out/synth"), seed: int = 0) -> None:
     """Time the temporal fit (all stages, temporal terms, windows of 300 frames) of a clip of FRAMES frames,
     detection excluded; prints JSON with seconds, frames/s and peak resident memory.
@@ -1095,6 +1120,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
         "fit": bench_fit,
         "fit-speed": bench_fit_speed,
         "run": bench_run,
+        "batch": bench_batch,
         "prior": bench_prior,
         "refine": bench_refine,
     },

@@ -115,8 +115,8 @@ def plan_jobs(arguments: list[Path] | tuple[Path, ...], out: Path) -> list[Job]:
     inputs = find_inputs(arguments, exclude=out)
 
     def relative(source: Path, base: Path) -> Path:
-        try:
-            return source.resolve().relative_to(base.resolve())
+        try:  # as written, not resolved: a linked input is named by where the link is
+            return Path(os.path.abspath(source)).relative_to(os.path.abspath(base))
         except ValueError:
             return Path(source.name)
 

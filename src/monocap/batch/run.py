@@ -3,8 +3,9 @@
 
 Before anything runs, an input whose folder holds a finished run of it with the same options, every output
 whole (:func:`monocap.ledger.finished_run`), is skipped (unless ``force``); the others go to the engine, where
-each resumes what an earlier, interrupted attempt finished. ``DIR/batch.json`` (rewritten as each input ends)
-and ``DIR/batch.html`` say what became of every input.
+each resumes what an earlier, interrupted attempt finished. ``DIR/batch.json`` and ``DIR/batch.html`` say
+what became of every input (rewritten as inputs end, at most every :data:`RECORD_EVERY_S` seconds, and at
+the end).
 """
 
 import html
@@ -20,6 +21,8 @@ from monocap.batch.inputs import Job, plan_jobs
 from monocap.errors import MonocapError
 
 FORMAT = "monocap.batch"
+#: ``batch.json`` and ``batch.html`` are rewritten at most this often while a batch runs, and at its end.
+RECORD_EVERY_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -183,7 +186,7 @@ def run_batch(inputs, out: Path, config=None, options: BatchOptions | None = Non
     if options.engine == "ray":
         require_ray()
     out = Path(out).resolve()
-    jobs = [Job(j.source.resolve(), j.name, j.out.resolve()) for j in plan_jobs(inputs, out)]
+    jobs = [Job(j.source.absolute(), j.name, j.out) for j in plan_jobs(inputs, out)]
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     results: list[JobResult | None] = [None] * len(jobs)
@@ -203,6 +206,7 @@ def run_batch(inputs, out: Path, config=None, options: BatchOptions | None = Non
     if len(todo) < len(jobs):
         progress.write(f"skipping {len(jobs) - len(todo)} of {len(jobs)} inputs finished before (--force redoes them)")
     write_records(out, options, results, jobs, 0.0)
+    last_write = [time.perf_counter()]
 
     def report(job: Job, result: JobResult) -> None:
         results[index[job.name]] = result
@@ -211,7 +215,10 @@ def run_batch(inputs, out: Path, config=None, options: BatchOptions | None = Non
         else:
             progress.write(f"{job.name}: done, {result.frames} frames in {result.seconds:.1f} s")
         progress.update(result)
-        write_records(out, options, results, jobs, time.perf_counter() - started)
+        now = time.perf_counter()
+        if now - last_write[0] >= RECORD_EVERY_S:  # a large batch does not rewrite its record per input
+            write_records(out, options, results, jobs, now - started)
+            last_write[0] = now
 
     try:
         if todo and options.engine == "ray":
