@@ -862,6 +862,26 @@ def batch(
         raise MonocapError(f"{len(result.failed)} of {len(result.results)} inputs failed ({names}): see {result.page}")
 
 
+def view(run_dir: Pos[Path]) -> None:
+    """Write or refresh the 3D view of a run folder (`monocap run`'s or `monocap refine`'s OUT) in its
+    report.html (view.html when it has no report), and print the page's path: the animated body, skeleton,
+    camera path and frustum, ground and Gaussian scene beside the video's frames; self-contained, offline.
+
+    Args:
+        run_dir: The run's output folder.
+    """
+    from monocap.export.view import refresh_view
+    from monocap.types import Motion
+
+    def body():  # only when motion.glb will not do (missing, older than the motion, or a long clip)
+        from monocap.body import load_body_model
+
+        name = Motion.load(run_dir / "motion").body_model
+        return load_body_model(name) if name == "anny" else None
+
+    print(refresh_view(run_dir, body))
+
+
 def track_camera(
     video: Pos[Path],
     out: Path = Path("out/track"),
@@ -1104,6 +1124,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "fit": fit,
     "run": run,
     "batch": batch,
+    "view": view,
     "track-camera": track_camera,
     "refine": refine,
     "import-keypoints": import_keypoints,

@@ -498,6 +498,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
         stage("metrics", score, restore_metrics)
     if "report" not in skip:
         from monocap.export.report import people_summary, write_report
+        from monocap.export.view import view_section
 
         summary = {
             "video": f"{v.source} ({v.kind}, {v.width}x{v.height}, {v.num_frames} frames at {v.fps:.3f} fps)",
@@ -521,6 +522,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
                 track,
                 people=people_summary(v, tracks, set(people) or {main_id}),
                 trajectory_png=out / "trajectory.png" if "trajectory" not in skip else None,
+                view=view_section(out, model),
             ),
         )
     if config.refine is not None:

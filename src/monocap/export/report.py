@@ -189,14 +189,14 @@ def _people_section(people: list[dict], fps: float) -> list[str]:
 def write_report(out: Path, motion: Motion, detections: Detections, timings: dict[str, float],
                  summary: dict[str, str], metrics: dict[str, float] | None = None, camera=None,
                  track=None, refine: dict | None = None, people: list[dict] | None = None,
-                 trajectory_png: Path | None = None) -> Path:  # fmt: skip
+                 trajectory_png: Path | None = None, view: str | None = None) -> Path:  # fmt: skip
     """Write the report to ``out`` (atomically). ``camera``: the fit's Camera record (a moving one's path is
     drawn beside the person's); ``track``: the camera tracking (:class:`monocap.camera.track.CameraTrack`), a
     figure of its points and errors per frame; ``refine``: the refinement's before/after (``iou_fit``,
     ``iou_refined`` (T,) the body's overlap with the person mask per frame, ``sheet`` the side-by-side PNG,
     embedded); ``people``: the people found (:func:`people_summary`), a table with a thumbnail each;
     ``trajectory_png``: the trajectory plot already drawn (``trajectory.png``), embedded rather than drawn
-    again."""
+    again; ``view``: the 3D view's block (:func:`monocap.export.view.view_section`), after the summary."""
     rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>" for k, v in summary.items())
     parts = [
         "<!DOCTYPE html>",
@@ -207,6 +207,8 @@ def write_report(out: Path, motion: Motion, detections: Detections, timings: dic
         "<h1>monocap report</h1>",
         f"<table>{rows}</table>",
     ]
+    if view is not None:
+        parts.append(view)
     if people:
         parts.extend(_people_section(people, motion.fps))
     for title, svg in _figures(motion, detections, timings, camera, track, trajectory_png):

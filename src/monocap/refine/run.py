@@ -245,4 +245,8 @@ def refine_run(run_dir: Path, out: Path | None = None, options: RefineOptions | 
                 src = run_dir / f"{name}{suffix}"
                 if src.is_file():
                     shutil.copy2(src, out / src.name)
+    if options.report:  # the 3D view, now with the scene's Gaussians and the refined body
+        from monocap.export.view import refresh_view
+
+        refresh_view(out, model)
     return record
