@@ -15,7 +15,7 @@ PYTEST_ARGS ?=
 TOOLS := .tools
 VALIDATOR := $(TOOLS)/node_modules/gltf-validator/package.json
 
-.PHONY: setup demo test lint format clean tools
+.PHONY: setup demo test lint format clean tools viewer
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -43,12 +43,23 @@ format: $(STAMP)
 	$(BIN)/ruff format src tests
 	$(BIN)/ruff check --fix src tests
 
-# Test-only tools: the Khronos glTF validator (npm) and headless Chromium (Debian) for the report test.
+# The 3D view's JavaScript (three.js, Spark, viewer/src) from npm at the versions pinned in viewer/package-lock.json.
+# The built files are committed (src/monocap/data/viewer/: the package carries them, users need no Node);
+# `make viewer` rebuilds them, and the tests check that the committed ones are what this build gives.
+VIEWER_DEPS := viewer/node_modules/.package-lock.json
+$(VIEWER_DEPS): viewer/package.json viewer/package-lock.json
+	cd viewer && npm ci --no-audit --no-fund --silent
+
+viewer: $(VIEWER_DEPS)
+	cd viewer && node build.mjs
+
+# Test-only tools: the Khronos glTF validator (npm), headless Chromium (Debian) for the report and 3D view tests,
+# and the viewer's npm packages (to check the committed bundles).
 $(VALIDATOR):
 	mkdir -p $(TOOLS)
 	npm install --prefix $(TOOLS) --no-audit --no-fund --silent gltf-validator@2.0.0-dev.3.10
 
-tools: $(VALIDATOR)
+tools: $(VALIDATOR) $(VIEWER_DEPS)
 	@command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium >/dev/null)
 
 test: setup lint tools

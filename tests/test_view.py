@@ -165,3 +165,18 @@ def test_the_view_data_says_what_it_keeps(run_dir):
     assert len(data["people"]) == 1 and len(data["people"][0]["joints"]) == 30 * len(data["parents"]) * 3
     assert len(data["camera"]["positions"]) == 1 and notes == []  # a still camera: one pose
     json.dumps(data)
+
+
+def test_the_committed_bundles_are_what_the_pinned_build_gives(tmp_path):
+    """src/monocap/data/viewer/*.js are built from viewer/ with the npm versions of its package-lock.json."""
+    import subprocess
+    from pathlib import Path
+
+    from monocap.paths import packaged
+
+    viewer = Path(__file__).resolve().parents[1] / "viewer"
+    assert (viewer / "node_modules" / ".package-lock.json").is_file(), "run `make tools` (npm ci in viewer/)"
+    build = subprocess.run(["node", "build.mjs", str(tmp_path)], cwd=viewer, capture_output=True, text=True)
+    assert build.returncode == 0, build.stderr
+    for name in ("view.js", "splats.js"):
+        assert (tmp_path / name).read_bytes() == (packaged("viewer") / name).read_bytes(), f"{name}: `make viewer`"

@@ -3,7 +3,7 @@
 import * as esbuild from "esbuild";
 import path from "node:path";
 
-const out = "../src/monocap/data/viewer";
+const out = process.argv[2] || "../src/monocap/data/viewer"; // `node build.mjs DIR` builds into DIR
 const common = { bundle: true, format: "iife", minify: true, legalComments: "none", logLevel: "warning" };
 const globalThree = {
   name: "global-three",

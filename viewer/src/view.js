@@ -49,7 +49,17 @@ function start(root) {
   const scrub = root.querySelector("input.v3-scrub");
   const label = root.querySelector(".v3-time");
   const play = root.querySelector("button.v3-play");
-  const renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
+  let renderer;
+  try {
+    renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
+  } catch (err) {
+    const note = document.createElement("p");
+    note.className = "v3-error";
+    note.textContent = `The 3D view needs WebGL, which this browser does not give here (${err.message}).`;
+    canvas.replaceWith(note);
+    root.dataset.error = String(err);
+    return;
+  }
   renderer.setPixelRatio(1);
   const scene = new THREE.Scene();
   const backdrop = new THREE.Color(0x23272e);
@@ -162,7 +172,8 @@ function start(root) {
 
   function render() {
     const view = state.cameraView ? filmed : orbit;
-    scene.background = state.cameraView && state.showFrame && kept.length ? texture : backdrop;
+    const loaded = image.complete && image.naturalWidth > 0;
+    scene.background = state.cameraView && state.showFrame && loaded ? texture : backdrop;
     renderer.render(scene, view);
   }
 
