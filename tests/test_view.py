@@ -157,14 +157,31 @@ def test_splat_bytes_and_the_skeleton_parents():
     assert skeleton_parents(["pelvis", "left_hip", "left_knee", "nose"]) == [-1, 0, 1, -1]
 
 
-def test_the_view_data_says_what_it_keeps(run_dir):
-    from monocap.export.view import view_data
+def test_the_view_data_says_what_it_keeps(run_dir, anny_body, monkeypatch):
+    import base64
 
-    data, notes = view_data(run_dir)
+    from monocap.export import view
+
+    data, notes = view.view_data(run_dir)
     assert data["frames"] == 30 and len(data["images"]["jpeg"]) == 30 and data["glb"] and data["scene"] is None
     assert len(data["people"]) == 1 and len(data["people"][0]["joints"]) == 30 * len(data["parents"]) * 3
     assert len(data["camera"]["positions"]) == 1 and notes == []  # a still camera: one pose
+    assert base64.b64decode(data["glb"]) == (run_dir / "motion.glb").read_bytes()
     json.dumps(data)
+    # a long clip: every k-th frame, its GLB exported again from the subsampled motion, the images evenly spaced
+    monkeypatch.setattr(view, "MAX_FRAMES", 10)
+    monkeypatch.setattr(view, "MAX_IMAGES", 4)
+    data, notes = view.view_data(run_dir, anny_body)
+    assert data["frames"] == 10 and data["fps"] == 10 and data["images"]["frames"] == [0, 3, 6, 9]
+    assert len(data["people"][0]["joints"]) == 10 * len(data["parents"]) * 3
+    glb = base64.b64decode(data["glb"])
+    assert glb[:4] == b"glTF" and glb != (run_dir / "motion.glb").read_bytes()
+    assert notes == [
+        "one frame in 3 of the 30 in the 3D view",
+        "4 of the 10 frames' images kept (the nearest is shown)",
+    ]
+    data, notes = view.view_data(run_dir)  # no body model: the skeleton only, and it says so
+    assert data["glb"] is None and "the skeleton only" in notes[0]
 
 
 def test_the_committed_bundles_are_what_the_pinned_build_gives(tmp_path):

@@ -601,6 +601,19 @@ def bench_batch(
     _print_json(benchmark_batch(videos, out, setups=setups))
 
 
+def bench_view(run_dir: Pos[Path], repeat: int = 3) -> None:
+    """What the report's 3D view costs: the page's size part by part (scripts, body, frames, scene) and the time
+    to open it until the view is ready, in headless Chromium (CPU WebGL); prints JSON.
+
+    Args:
+        run_dir: A run folder with a report.html (or view.html) holding the 3D view.
+        repeat: Loads, each in a fresh browser (the median is reported).
+    """
+    from monocap.evaluate.view_bench import benchmark_view
+
+    _print_json(benchmark_view(run_dir, repeat))
+
+
 def bench_fit_speed(frames: int = 300, synth_dir: Path = Path("out/synth"), seed: int = 0) -> None:
     """Time the temporal fit (all stages, temporal terms, windows of 300 frames) of a clip of FRAMES frames,
     detection excluded; prints JSON with seconds, frames/s and peak resident memory.
@@ -1142,6 +1155,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
         "fit-speed": bench_fit_speed,
         "run": bench_run,
         "batch": bench_batch,
+        "view": bench_view,
         "prior": bench_prior,
         "refine": bench_refine,
     },

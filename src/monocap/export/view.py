@@ -78,18 +78,25 @@ def splat_bytes(gaussians, limit: int = MAX_SPLATS, seed: int = 0) -> tuple[byte
 
 
 def _images(video, frames: list[int]) -> list[str]:
+    """The ``frames`` of ``video`` as base64 JPEGs at most :data:`IMAGE_WIDTH` wide: decoded here, scaled and
+    encoded in two threads beside (OpenCV lets go of the GIL)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     import cv2
 
     from monocap.video import read_frames
 
     scale = min(1.0, IMAGE_WIDTH / video.width)
     size = (max(1, round(video.width * scale)), max(1, round(video.height * scale)))
-    out = {}
-    for t, frame in read_frames(video, set(frames)):
+
+    def encode(frame) -> str:
         small = cv2.resize(frame, size, interpolation=cv2.INTER_AREA) if scale < 1 else frame
         _, jpeg = cv2.imencode(".jpg", cv2.cvtColor(small, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-        out[t] = base64.b64encode(jpeg.tobytes()).decode("ascii")
-    return [out[t] for t in frames if t in out]
+        return base64.b64encode(jpeg.tobytes()).decode("ascii")
+
+    with ThreadPoolExecutor(2) as pool:
+        done = {t: pool.submit(encode, frame) for t, frame in read_frames(video, set(frames))}
+        return [done[t].result() for t in frames if t in done]
 
 
 def view_data(run_dir: Path, model=None) -> tuple[dict, list[str]]:
@@ -114,7 +121,7 @@ def view_data(run_dir: Path, model=None) -> tuple[dict, list[str]]:
     fresh = glb.is_file() and glb.stat().st_mtime_ns >= (run_dir / "motion.npz").stat().st_mtime_ns
     glb_bytes = glb.read_bytes() if fresh and step == 1 else None
     if glb_bytes is None:
-        body = model() if callable(model) else model
+        body = model if model is None or hasattr(model, "has_skin_rig") else model()  # a model, or its loader
         if body is not None and body.has_skin_rig:
             import dataclasses
 
@@ -134,7 +141,7 @@ def view_data(run_dir: Path, model=None) -> tuple[dict, list[str]]:
         else:
             notes.append("the skeleton only: no body mesh (motion.glb missing or too long, and no body model)")
     if step > 1:
-        notes.append(f"every {step}th of the {t} frames in the 3D view")
+        notes.append(f"one frame in {step} of the {t} in the 3D view")
     positions, quats = _gltf_camera_poses(camera)
     if camera.static:
         positions, quats = positions[:1], quats[:1]
@@ -156,16 +163,15 @@ def view_data(run_dir: Path, model=None) -> tuple[dict, list[str]]:
         "images": {"frames": [], "jpeg": []},
         "scene": None,
     }
+    kept = np.unique(np.linspace(0, len(frames) - 1, min(MAX_IMAGES, len(frames))).round().astype(int)).tolist()
     try:
         video = Video.load(run_dir / "video")
-        from monocap.video import open_video
-
-        open_video(video.source)  # still there and readable
+        if not Path(video.source).exists():
+            raise MonocapError(f"{video.source}: the input video is no longer there")
+        data["images"] = {"frames": kept, "jpeg": _images(video, [frames[k] for k in kept])}
     except MonocapError as err:
         notes.append(f"the input frames are left out: {err}")
     else:
-        kept = np.unique(np.linspace(0, len(frames) - 1, min(MAX_IMAGES, len(frames))).round().astype(int)).tolist()
-        data["images"] = {"frames": kept, "jpeg": _images(video, [frames[k] for k in kept])}
         if len(kept) < len(frames):
             notes.append(f"{len(kept)} of the {len(frames)} frames' images kept (the nearest is shown)")
     ply = run_dir / "scene.ply"
