@@ -206,9 +206,10 @@ def run_batch(inputs, out: Path, config=None, options: BatchOptions | None = Non
     if len(todo) < len(jobs):
         progress.write(f"skipping {len(jobs) - len(todo)} of {len(jobs)} inputs finished before (--force redoes them)")
     write_records(out, options, results, jobs, 0.0)
-    last_write = [time.perf_counter()]
+    last_write = time.perf_counter()
 
     def report(job: Job, result: JobResult) -> None:
+        nonlocal last_write
         results[index[job.name]] = result
         if result.status == "failed":
             progress.write(f"{job.name}: error: {result.error}")
@@ -216,9 +217,9 @@ def run_batch(inputs, out: Path, config=None, options: BatchOptions | None = Non
             progress.write(f"{job.name}: done, {result.frames} frames in {result.seconds:.1f} s")
         progress.update(result)
         now = time.perf_counter()
-        if now - last_write[0] >= RECORD_EVERY_S:  # a large batch does not rewrite its record per input
+        if now - last_write >= RECORD_EVERY_S:  # a large batch does not rewrite its record per input
             write_records(out, options, results, jobs, now - started)
-            last_write[0] = now
+            last_write = now
 
     try:
         if todo and options.engine == "ray":
