@@ -176,6 +176,9 @@ def test_the_view_data_says_what_it_keeps(run_dir, anny_body, monkeypatch):
     assert len(data["people"][0]["joints"]) == 10 * len(data["parents"]) * 3
     glb = base64.b64decode(data["glb"])
     assert glb[:4] == b"glTF" and glb != (run_dir / "motion.glb").read_bytes()
+    gltf = json.loads(glb[20 : 20 + int.from_bytes(glb[12:16], "little")])
+    times = gltf["accessors"][gltf["animations"][0]["samplers"][0]["input"]]
+    assert times["count"] == 10 and times["max"] == [pytest.approx(0.9)]  # 10 frames at 10 frames/s
     assert notes == [
         "one frame in 3 of the 30 in the 3D view",
         "4 of the 10 frames' images kept (the nearest is shown)",

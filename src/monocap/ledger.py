@@ -168,7 +168,7 @@ class Ledger:
         self._write(complete=True)
 
     def _write(self, complete: bool) -> None:
-        from monocap.types import _atomic_write
+        from monocap.types import atomic_write
 
         state = {
             "format": FORMAT,
@@ -178,7 +178,7 @@ class Ledger:
             "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "stages": [dataclasses.asdict(s) for s in self.stages],
         }
-        _atomic_write(self.folder / STATE_FILE, lambda tmp: tmp.write_text(json.dumps(state, indent=1) + "\n"))
+        atomic_write(self.folder / STATE_FILE, lambda tmp: tmp.write_text(json.dumps(state, indent=1) + "\n"))
 
 
 def read_state(folder: Path) -> dict | None:

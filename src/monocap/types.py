@@ -33,7 +33,9 @@ def _paths(path: str | Path) -> tuple[Path, Path]:
     return stem.with_suffix(".npz"), stem.with_suffix(".json")
 
 
-def _atomic_write(target: Path, write) -> None:
+def atomic_write(target: Path, write) -> None:
+    """Write ``target`` whole or not at all: ``write(tmp)`` fills a temporary file beside it, which is then
+    renamed over it (the records, the ledger, the batch's records and the 3D view's page use it)."""
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     os.close(fd)
@@ -59,7 +61,7 @@ def write_npz(path: Path | str, arrays: dict[str, np.ndarray], compresslevel: in
                 with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
                     np.lib.format.write_array(fh, np.asanyarray(value), allow_pickle=False)
 
-    _atomic_write(path, write)
+    atomic_write(path, write)
     return path
 
 
@@ -79,7 +81,7 @@ def save_record(path: str | Path, kind: str, arrays: dict[str, np.ndarray], meta
         tmp.write_text(json.dumps(header, indent=2) + "\n")
 
     write_npz(npz, arrays)
-    _atomic_write(sidecar, write_json)
+    atomic_write(sidecar, write_json)
     return npz
 
 

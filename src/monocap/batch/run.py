@@ -95,7 +95,7 @@ def summary(results: list[JobResult], seconds: float) -> dict:
 
 def write_records(out: Path, options: BatchOptions, results: list[JobResult | None], jobs, seconds) -> Path:
     """``batch.json`` and ``batch.html`` (atomically); a job not finished yet is listed as ``pending``."""
-    from monocap.types import _atomic_write
+    from monocap.types import atomic_write
 
     rows = [r if r is not None else JobResult(j.name, str(j.source), str(j.out), "pending")
             for j, r in zip(jobs, results, strict=True)]  # fmt: skip
@@ -108,8 +108,8 @@ def write_records(out: Path, options: BatchOptions, results: list[JobResult | No
         "inputs": [{**asdict(r), "report": _report(out, r)} for r in rows],
     }
     path = out / "batch.json"
-    _atomic_write(path, lambda tmp: tmp.write_text(json.dumps(record, indent=2) + "\n"))
-    _atomic_write(out / "batch.html", lambda tmp: tmp.write_text(_page(record)))
+    atomic_write(path, lambda tmp: tmp.write_text(json.dumps(record, indent=2) + "\n"))
+    atomic_write(out / "batch.html", lambda tmp: tmp.write_text(_page(record)))
     return path
 
 

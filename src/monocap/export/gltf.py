@@ -163,7 +163,7 @@ def motion_to_glb(
         yfov = 2 * np.arctan(height / 2 / camera.K[1, 1])
         cameras.append({"type": "perspective", "perspective": {"yfov": float(yfov), "aspectRatio": width / height,
                                                                 "znear": 0.05, "zfar": 1000.0}})  # fmt: skip
-        cam_position, cam_quat = _gltf_camera_poses(camera)
+        cam_position, cam_quat = gltf_camera_poses(camera)
         entry = {"name": "camera", "camera": 0, "translation": [float(v) for v in cam_position[0]],
                  "rotation": [float(v) for v in cam_quat[0]]}  # fmt: skip
         nodes.append(entry)
@@ -197,7 +197,7 @@ def motion_to_glb(
     ])  # fmt: skip
 
 
-def _gltf_camera_poses(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+def gltf_camera_poses(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     """(T, 3) positions and (T, 4) x, y, z, w quaternions of a glTF camera node for each frame's OpenCV pose."""
     cam_to_world = np.transpose(camera.rotation, (0, 2, 1))
     position = np.einsum("tij,tj->ti", cam_to_world, -camera.translation)

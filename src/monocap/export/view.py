@@ -103,7 +103,7 @@ def view_data(run_dir: Path, model=None) -> tuple[dict, list[str]]:
     """The view's data from a run folder's records and files, and notes on what was left out. ``model``: the
     body model (or a function that loads it), used only when ``motion.glb`` will not do: missing, older than
     the motion (a refined one), or the clip subsampled; without it the view has the skeleton only."""
-    from monocap.export.gltf import _gltf_camera_poses
+    from monocap.export.gltf import gltf_camera_poses
     from monocap.types import Camera, Motion, Video
 
     run_dir = Path(run_dir)
@@ -129,7 +129,7 @@ def view_data(run_dir: Path, model=None) -> tuple[dict, list[str]]:
 
             def every(m):
                 per_frame = {k: getattr(m, k)[::step] for k in _PER_FRAME if getattr(m, k) is not None}
-                return dataclasses.replace(m, **per_frame)
+                return dataclasses.replace(m, fps=m.fps / step, **per_frame)  # the GLB's times
 
             sub = [every(m) for m in people.values()]
             cam = dataclasses.replace(camera, rotation=camera.rotation[::step], translation=camera.translation[::step])
@@ -142,7 +142,7 @@ def view_data(run_dir: Path, model=None) -> tuple[dict, list[str]]:
             notes.append("the skeleton only: no body mesh (motion.glb missing or too long, and no body model)")
     if step > 1:
         notes.append(f"one frame in {step} of the {t} in the 3D view")
-    positions, quats = _gltf_camera_poses(camera)
+    positions, quats = gltf_camera_poses(camera)
     if camera.static:
         positions, quats = positions[:1], quats[:1]
     else:
@@ -237,7 +237,7 @@ def view_section(run_dir: Path, model=None) -> str:
 def refresh_view(run_dir: Path, model=None) -> Path:
     """``monocap view``: put the 3D view of ``run_dir`` into its ``report.html`` (replacing the view there, or
     after the summary table), or, without a report, write ``view.html``; returns the page's path."""
-    from monocap.types import _atomic_write
+    from monocap.types import atomic_write
 
     run_dir = Path(run_dir)
     for name in ("motion.json", "camera.json"):
@@ -260,5 +260,5 @@ def refresh_view(run_dir: Path, model=None) -> Path:
         page = f'{head}<body style="font-family:sans-serif;margin:2em"><h1>monocap 3D view</h1>{block}</body></html>'
 
         path = run_dir / "view.html"
-    _atomic_write(path, lambda tmp: tmp.write_text(page, encoding="utf-8"))
+    atomic_write(path, lambda tmp: tmp.write_text(page, encoding="utf-8"))
     return path
