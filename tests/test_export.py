@@ -161,11 +161,16 @@ def test_run_writes_every_output_and_the_report_loads_in_chromium(smoke, tmp_pat
     page = (out / "report.html").read_text()
     # three plots drawn as SVG, the trajectory the run had drawn embedded as its PNG
     assert page.count("<svg") == 3 and page.count('src="data:image/png;base64,') == 1 and 'id="metrics"' in page
-    assert "http" not in page.split("<svg")[0]
+    from monocap.export.view import BEGIN, END
+
+    # nothing outside the 3D view's block names the network (the view's bundle holds URLs as strings, e.g. XML
+    # namespaces; tests/test_view.py checks that the page requests nothing but itself and data)
+    assert BEGIN in page and "http" not in (page[: page.index(BEGIN)] + page[page.index(END) :]).split("<svg")[0]
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     assert chromium, "run `make tools` (headless Chromium from Debian's packages)"
-    base = [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr", "--v=0",
-            f"--user-data-dir={tmp_path / 'profile'}"]  # fmt: skip
+    from monocap.evaluate.browser import FLAGS  # WebGL on SwiftShader, for the 3D view
+
+    base = [chromium, *FLAGS, "--enable-logging=stderr", "--v=0", f"--user-data-dir={tmp_path / 'profile'}"]
     url = (out / "report.html").as_uri()
     dom = subprocess.run([*base, "--dump-dom", url], capture_output=True, text=True, timeout=120)
     assert dom.returncode == 0, dom.stderr[-2000:]

@@ -327,7 +327,7 @@ def test_training_without_the_clips_names_the_folder(tmp_path):
 # -- in the fit -------------------------------------------------------------------------------------------
 
 
-def test_the_fit_uses_the_motion_prior_and_leaves_it_out_at_another_frame_rate(anny_body, motion_prior, smoke, caplog):
+def test_the_fit_uses_the_motion_prior_at_any_frame_rate_it_takes(anny_body, motion_prior, smoke, caplog):
     from monocap.fit.temporal import FitConfig, fit_sequence
     from monocap.priors.gmm import GMMPrior, default_prior_path
     from monocap.types import Detections
@@ -338,11 +338,52 @@ def test_the_fit_uses_the_motion_prior_and_leaves_it_out_at_another_frame_rate(a
     K = np.load(seq / "gt.npz")["K"]
     prior = GMMPrior.load(default_prior_path("anny"))
     config = FitConfig(stage_iterations=3, init_iterations=3, progress=False)
-    r = fit_sequence(det.keypoints, K, anny_body, prior, config, motion_prior=motion_prior, fps=30.0)
-    assert r.terms["motion_prior"] > 0 and np.isfinite(r.pose).all()
+    for fps in (30.0, 15.0, 24.0, 60.0):  # every other frame of the clip would be 15 frames/s; 24 and 60 resampled
+        r = fit_sequence(det.keypoints, K, anny_body, prior, config, motion_prior=motion_prior, fps=fps)
+        assert r.terms["motion_prior"] > 0 and np.isfinite(r.pose).all(), fps
     with caplog.at_level(logging.WARNING):
-        r = fit_sequence(det.keypoints, K, anny_body, prior, config, motion_prior=motion_prior, fps=60.0)
+        r = fit_sequence(det.keypoints, K, anny_body, prior, config, motion_prior=motion_prior, fps=5.0)
     assert "motion_prior" not in r.terms and "motion prior left out" in caplog.text
+
+
+def test_resampling_matrix_known_answers():
+    from monocap.priors.motion import resampling_matrix
+
+    assert np.array_equal(resampling_matrix(5, 30, 30), np.eye(5))
+    assert np.array_equal(resampling_matrix(5, 30, 15), np.eye(5)[::2])  # every other frame
+    a = resampling_matrix(5, 24, 30)  # 4 frame gaps of 1/24 s = 1/6 s: 6 gaps at 30 frames/s
+    assert a.shape == (6, 5) and np.allclose(a.sum(axis=1), 1)
+    assert np.allclose(a[1], [0.2, 0.8, 0, 0, 0]) and np.allclose(a[5], [0, 0, 0, 0, 1])  # 1/30 s = 0.8 frames
+    assert resampling_matrix(1, 24, 30).shape == (1, 1)
+
+
+def test_the_prior_at_another_rate_sees_the_same_motion(motion_prior, bend):
+    """The score clip at 30 frames/s, and every other frame of it (15 frames/s) resampled back: the same
+    features (but for the blend's error between frames), the same denoised reference, and float64 gradcheck
+    of the resampled energy."""
+    from monocap.priors.motion import MotionPriorAtRate
+
+    pose = torch.as_tensor(bend.pose[:121], dtype=torch.float64)
+    path = torch.as_tensor(bend.translation[:121], dtype=torch.float64)
+    half = motion_prior.at_rate(15.0)
+    assert isinstance(half, MotionPriorAtRate) and motion_prior.at_rate(30.0) is motion_prior
+    full, resampled = motion_prior.features(pose, path), half.features(pose[::2], path[::2])
+    assert resampled.shape == full.shape
+    on_frames = (resampled - full)[::2].abs().mean()  # the frames both have: only velocities differ
+    between = (resampled - full)[1::2].abs().mean()
+    assert on_frames < 0.25 and between < 0.35, (on_frames, between)  # in standard deviations of each feature
+    ref_full, ref_half = motion_prior.reference(pose, path), half.reference(pose[::2], path[::2])
+    assert (ref_half - ref_full).abs().mean() < 0.25
+    small_pose = pose[:5].clone().requires_grad_(True)
+    small_path = path[:5].clone().requires_grad_(True)
+    target = half.reference(small_pose, small_path)
+    assert torch.autograd.gradcheck(lambda p, t: half.energy(p, t, target=target), (small_pose, small_path))
+    seen = np.ones((5, motion_prior.num_joints), bool)
+    seen[2, 3] = False  # frame 2 at 15 frames/s is frame 4 at 30; frames 3 and 5 blend it
+    mask_target = half.reference(small_pose, small_path, torch.as_tensor(seen))
+    assert mask_target.shape == target.shape
+    with pytest.raises(ValueError, match="10-240 frames/s"):
+        motion_prior.at_rate(5.0)
 
 
 def test_rotation_log_and_exp_match_scipy():

@@ -36,6 +36,7 @@ def browser():
 
 def _open(browser, page):
     browser.console.clear()
+    browser.requests.clear()
     seconds = browser.open(page)
     browser.wait_for("document.querySelector('section.monocap-view').dataset.ready", timeout=120)
     return seconds
@@ -97,6 +98,10 @@ def test_the_view_loads_draws_and_lies_over_the_person(run_dir, browser):
     assert browser.evaluate("document.querySelector('img.v3-frame').src").startswith("data:image/jpeg;base64,")
     errors = [m for m in browser.console if m.startswith(("console.error", "uncaught", "log.error"))]
     assert not errors, errors
+    # offline: the page asked for nothing but itself and its inlined data
+    assert browser.requests and all(u.startswith(("file:", "data:", "blob:")) for u in browser.requests), {
+        u[:60] for u in browser.requests
+    }
 
 
 def test_the_scene_splats_are_drawn_and_monocap_view_refreshes_the_page(run_dir, browser, tmp_path):

@@ -443,6 +443,7 @@ def bench_fit(
     intrinsics: Literal["guessed", "true"] = "guessed",
     pose_prior: Path | None = None,
     no_motion_prior: bool = False,
+    stride: int = 1,
     out: Path | None = None,
 ) -> None:
     """Score the fitter on a synthetic suite: per-frame baseline against temporal fitting, from the suite's
@@ -466,13 +467,17 @@ def bench_fit(
             figure) or true (the suite's camera).
         pose_prior: A GMM pose prior file (default: the shipped one; an older one to compare).
         no_motion_prior: The temporal fit without the learned motion prior (an ablation).
+        stride: Fit and score every STRIDE-th frame only: the suite's 30 frames/s clips at 30/STRIDE (the motion
+            prior then sees them resampled to its rate).
         out: Also write the JSON report to this file.
     """
     from monocap.evaluate.fit_bench import benchmark_fitting
 
+    if stride < 1:
+        raise MonocapError(f"--stride must be at least 1, got {stride}")
     report = benchmark_fitting(
         suite, seed, synth_dir, tuple(sources), stage_iterations, not no_lift, not no_depth_cue, intrinsics,
-        pose_prior, not no_motion_prior,
+        pose_prior, not no_motion_prior, stride,
     )  # fmt: skip
     _print_json(report, out)
 

@@ -55,7 +55,8 @@ class FitOptions:
     default focal length (:func:`monocap.fit.pipeline.intrinsics_for`).
     save_vertices: also store the mesh (``vertices_cam``, ``faces``) in the motion record.
     motion_prior: the temporal fit uses the learned motion prior (:mod:`monocap.priors.motion`) where one is
-    shipped for the body model (Anny's) and the clip is at its 30 frames/s; False: the ablation without it.
+    shipped for the body model (Anny's), the clip resampled to its 30 frames/s inside the energy when its rate
+    differs (10-240 frames/s); False: the ablation without it.
     """
 
     per_frame: bool = False

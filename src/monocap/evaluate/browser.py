@@ -53,8 +53,8 @@ def _as_fds_3_and_4(read_end: int, write_end: int) -> None:
 
 class Browser:
     """One headless Chromium with one page. ``open(path)``, ``wait_for(js)``, ``evaluate(js)``,
-    ``screenshot()``; ``console``: every console message and uncaught exception as text. Use as a context
-    manager."""
+    ``screenshot()``; ``console``: every console message and uncaught exception as text; ``requests``: every
+    URL the page requested. Use as a context manager."""
 
     def __init__(self, width: int = 1280, height: int = 900) -> None:
         self._profile = tempfile.mkdtemp(prefix="monocap-chromium-")
@@ -80,7 +80,8 @@ class Browser:
         self._events: list[dict] = []
         target = self._call("Target.createTarget", {"url": "about:blank"})["targetId"]
         self._session = self._call("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
-        for domain in ("Page", "Runtime", "Log"):
+        self.requests: list[str] = []  # every URL the page asked for (Network.requestWillBeSent)
+        for domain in ("Page", "Runtime", "Log", "Network"):
             self.call(f"{domain}.enable")
         self.call("Emulation.setDeviceMetricsOverride",
                   {"width": width, "height": height, "deviceScaleFactor": 1, "mobile": False})  # fmt: skip
@@ -141,6 +142,8 @@ class Browser:
         elif method == "Runtime.exceptionThrown":
             details = params.get("exceptionDetails", {})
             self.console.append(f"uncaught: {details.get('exception', {}).get('description') or details.get('text')}")
+        elif method == "Network.requestWillBeSent":
+            self.requests.append(params.get("request", {}).get("url", ""))
         elif method == "Log.entryAdded":
             entry = params.get("entry", {})
             self.console.append(f"log.{entry.get('level')}: {entry.get('text')}")

@@ -128,6 +128,7 @@ def benchmark_fitting(
     intrinsics: str = "guessed",
     pose_prior: Path | None = None,
     motion_prior: bool = True,
+    stride: int = 1,
 ) -> dict:
     """Per-frame against temporal fits of every sequence and source, scored on the fitting joints.
     ``intrinsics``: ``guessed`` (what a user gets without ``--intrinsics``: monocap's default focal length,
@@ -135,7 +136,9 @@ def benchmark_fitting(
     prior file (default: the shipped one); ``motion_prior``: the temporal fit uses the shipped motion prior.
     Sources with 3D keypoints (MediaPipe's) also score those keypoints themselves (``SOURCE/3d``) and the fits
     on the same limb keypoints (``limb_pa_mpjpe_mm``), and the means are given over all sequences and, for
-    the static and occlusion suites, over the original six and the hard-pose ones apart (``groups``)."""
+    the static and occlusion suites, over the original six and the hard-pose ones apart (``groups``).
+    ``stride``: fit and score every ``stride``-th frame only, the clip at its rate over ``stride`` (30 frames/s
+    becomes 15 with 2: the motion prior then sees it resampled)."""
     from monocap.body import load_body_model
     from monocap.detect.mediapipe_pose import DetectionError
     from monocap.fit.temporal import FitConfig, fit_sequence
@@ -157,9 +160,10 @@ def benchmark_fitting(
         seq = folder / name
         gt = np.load(seq / "gt.npz")
         names = list(gt["joint_names"])
-        gt_joints = gt["joints_cam"][:, [names.index(f"{n}_joint") for n in body.joint_names]]
-        gt_keypoints = gt["joints_cam"][:, : len(names) - body.num_joints]
-        exact = Detections.load(seq / "detections_gt").keypoints
+        gt_joints = gt["joints_cam"][::stride, [names.index(f"{n}_joint") for n in body.joint_names]]
+        gt_keypoints = gt["joints_cam"][::stride, : len(names) - body.num_joints]
+        exact = Detections.load(seq / "detections_gt").keypoints[::stride]
+        fps = float(gt["fps"]) / stride
         K = camera_intrinsics(gt, intrinsics)
         for source in sources:
             try:
@@ -167,30 +171,29 @@ def benchmark_fitting(
             except DetectionError as err:  # counted, as `monocap bench --suite` does, and left out of the means
                 failed.setdefault(source, []).append(f"{name}: {err}")
                 continue
-            keypoints = det.keypoints
-            cue = det.keypoints3d if depth_cue else None
+            keypoints = det.keypoints[::stride]
+            keypoints3d = None if det.keypoints3d is None else det.keypoints3d[::stride]
+            cue = keypoints3d if depth_cue else None
             frames3d = None
-            if det.keypoints3d is not None:  # the frames with every limb keypoint in 3D (the toes may have none)
+            if keypoints3d is not None:  # the frames with every limb keypoint in 3D (the toes may have none)
                 limbs = [COCO23_NAMES.index(n) for n in LIMB_KEYPOINTS]
-                frames3d = np.isfinite(det.keypoints3d[:, limbs]).all(axis=(1, 2))
+                frames3d = np.isfinite(keypoints3d[:, limbs]).all(axis=(1, 2))
             has3d = frames3d is not None and frames3d.any()
             if has3d:
-                rows[f"{name}/{source}/3d"] = {
-                    "limb_pa_mpjpe_mm": limb_pa_mpjpe(det.keypoints3d, gt_keypoints, frames3d)
-                }
+                rows[f"{name}/{source}/3d"] = {"limb_pa_mpjpe_mm": limb_pa_mpjpe(keypoints3d, gt_keypoints, frames3d)}
             if source not in EXACT_2D_SOURCES:
                 shares.setdefault(source, []).append(fast_error_share(keypoints, exact, SLOW_WINDOW))
             for temporal in (False, True):
                 config = FitConfig(temporal=temporal, stage_iterations=iterations, lift_limbs=lift, progress=False)
                 r = fit_sequence(keypoints, K, body, prior, config, cue, motion_prior=mprior if temporal else None,
-                                 fps=float(gt["fps"]))  # fmt: skip
+                                 fps=fps)  # fmt: skip
                 with torch.no_grad():
                     out = body(
                         torch.as_tensor(r.pose, dtype=body.dtype),
                         torch.as_tensor(r.shape, dtype=body.dtype),
                         torch.as_tensor(r.translation, dtype=body.dtype),
                     )
-                m = joint_metrics(out.joints.double().numpy(), gt_joints, hips, float(gt["fps"]))
+                m = joint_metrics(out.joints.double().numpy(), gt_joints, hips, fps)
                 if has3d:
                     m["limb_pa_mpjpe_mm"] = limb_pa_mpjpe(out.keypoints.double().numpy(), gt_keypoints, frames3d)
                 m["frames_per_second"] = len(keypoints) / r.seconds
@@ -217,6 +220,7 @@ def benchmark_fitting(
         "intrinsics": intrinsics,
         "pose_prior": prior.source,
         "motion_prior": None if mprior is None else "shipped",
+        "stride": stride,
         "focal_error_percent": focal_errors(folder, info, intrinsics),
         "score_clip_notes": score_clip_notes(info),
         # sequences where a detector found nobody: left out of that source's means (which are over the rest)

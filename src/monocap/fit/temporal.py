@@ -643,12 +643,20 @@ def fit_sequence(
     initialization, then of each stage's fit.
 
     ``motion_prior``: a :class:`~monocap.priors.motion.MotionPrior` whose energy joins the temporal fit
-    (``FitConfig.motion_prior``); it needs the clip's frame rate ``fps`` to be the prior's (30 frames/s), and
-    is left out, with a warning, when it is not."""
+    (``FitConfig.motion_prior``); a clip at another frame rate ``fps`` than the prior's 30 frames/s is resampled
+    to it inside the energy (:class:`~monocap.priors.motion.MotionPriorAtRate`, 10-240 frames/s); without
+    ``fps``, or outside that range, the prior is left out with a warning."""
     config = config or FitConfig()
-    if motion_prior is not None and (fps is None or abs(fps / motion_prior.fps - 1) > 0.01):
-        log.warning("motion prior left out: it runs at %g frames/s, the clip has %s", motion_prior.fps, fps)
-        motion_prior = None
+    if motion_prior is not None:
+        from monocap.priors.motion import MotionPriorAtRate
+
+        usable = fps is not None and MotionPriorAtRate.MIN_FPS <= fps <= MotionPriorAtRate.MAX_FPS
+        if usable and (len(keypoints) - 1) * motion_prior.fps / fps >= 1:
+            motion_prior = motion_prior.at_rate(fps)
+        else:
+            log.warning("motion prior left out: it takes clips of 10-240 frames/s lasting 2 of its frames, the "
+                        "clip has %s frames at %s frames/s", len(keypoints), fps)  # fmt: skip
+            motion_prior = None
     start = time.perf_counter()
     t = len(keypoints)
     if keypoints3d is not None:

@@ -281,6 +281,10 @@ class MotionPrior:
         """(T, J, 3), (T, 3) -> (T, D) standardized features."""
         return self.standardize(motion_features(pose, translation, self.skeleton, self.fps))
 
+    def at_rate(self, fps: float):
+        """This prior for a clip at ``fps`` frames/s: itself at its own rate, else :class:`MotionPriorAtRate`."""
+        return self if abs(fps / self.fps - 1) <= 0.01 else MotionPriorAtRate(self, fps)
+
     @torch.no_grad()
     def denoise_standardized(self, z: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """(T, D) standardized features and (T, J) observed joints -> (T, D) denoised standardized features, by
@@ -328,6 +332,68 @@ class MotionPrior:
         prior's frame rate): the mean squared distance of its standardized features from ``target`` (default:
         their denoised version, :meth:`reference`, computed here and held fixed), differentiable in the
         motion. 0 for a motion the denoiser leaves as it is; it grows with what the denoiser would change."""
+        z = self.features(pose, translation)
+        if target is None:
+            target = self.reference(pose, translation, observed)
+        return (z - target.to(z.dtype)).square().mean()
+
+
+def resampling_matrix(frames: int, fps: float, to_fps: float) -> np.ndarray:
+    """(T', T) linear interpolation in time: row k blends the two frames of a ``frames``-frame clip at ``fps``
+    around time k / ``to_fps``, over the clip's duration (T' = floor((T - 1) to_fps / fps) + 1)."""
+    if frames < 1 or fps <= 0 or to_fps <= 0:
+        raise ValueError(f"resampling needs frames >= 1 and positive rates, got {frames}, {fps}, {to_fps}")
+    count = int(np.floor((frames - 1) * to_fps / fps + 1e-9)) + 1
+    position = np.arange(count) * fps / to_fps
+    low = np.minimum(np.floor(position).astype(int), frames - 1)
+    high = np.minimum(low + 1, frames - 1)
+    weight = position - low
+    out = np.zeros((count, frames))
+    np.add.at(out, (np.arange(count), low), 1 - weight)
+    np.add.at(out, (np.arange(count), high), weight)
+    return out
+
+
+class MotionPriorAtRate:
+    """A motion prior for a clip at another frame rate ``fps`` (e.g. 24 or 25 frames/s against the prior's 30):
+    the clip's motion resampled in time to the prior's rate (rotation matrices and pelvis path blended linearly
+    between neighbouring frames, the rotations brought back onto SO(3) by Gram-Schmidt), differentiably, so
+    that the energy's gradient reaches the clip's own frames. A resampled frame is observed where both frames
+    it blends are. Same ``reference`` / ``energy`` as :class:`MotionPrior`."""
+
+    #: The rates it accepts: below, a body moves too far between frames for a linear blend of rotations.
+    MIN_FPS, MAX_FPS = 10.0, 240.0
+
+    def __init__(self, prior: "MotionPrior", fps: float) -> None:
+        if not self.MIN_FPS <= fps <= self.MAX_FPS:
+            raise ValueError(f"the motion prior takes clips of {self.MIN_FPS:g}-{self.MAX_FPS:g} frames/s, got {fps:g}")
+        self.prior, self.fps = prior, float(fps)
+
+    def _weights(self, frames: int, dtype) -> torch.Tensor:
+        return torch.as_tensor(resampling_matrix(frames, self.fps, self.prior.fps), dtype=dtype)
+
+    def features(self, pose: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+        """(T, J, 3), (T, 3) at ``fps`` -> (T', D) standardized features at the prior's rate."""
+        a = self._weights(len(pose), pose.dtype)
+        blended = torch.einsum("st,tjab->sjab", a, rotvec_to_matrix(pose))
+        rot = sixd_to_matrix(matrix_to_sixd(blended))
+        feats = features_from_matrices(rot, a @ translation, self.prior.skeleton, self.prior.fps)
+        return self.prior.standardize(feats)
+
+    def reference(self, pose: torch.Tensor, translation: torch.Tensor, observed: torch.Tensor | None = None):
+        with torch.no_grad():
+            z = self.features(pose.detach(), translation.detach())
+            if observed is None:
+                mask = torch.ones(z.shape[0], self.prior.num_joints)
+            else:
+                unseen = (~torch.as_tensor(observed, dtype=torch.bool)).to(torch.float64)
+                touches = torch.as_tensor(
+                    resampling_matrix(len(pose), self.fps, self.prior.fps) > 0, dtype=torch.float64
+                )
+                mask = (touches @ unseen) == 0
+            return self.prior.denoise_standardized(z, mask)
+
+    def energy(self, pose, translation, observed=None, target=None) -> torch.Tensor:
         z = self.features(pose, translation)
         if target is None:
             target = self.reference(pose, translation, observed)
