@@ -172,6 +172,11 @@ def test_the_view_data_says_what_it_keeps(run_dir, anny_body, monkeypatch):
     assert len(data["people"]) == 1 and len(data["people"][0]["joints"]) == 30 * len(data["parents"]) * 3
     assert len(data["camera"]["positions"]) == 1 and notes == []  # a still camera: one pose
     assert base64.b64decode(data["glb"]) == (run_dir / "motion.glb").read_bytes()
+    # the run's report took its images from the frames its detector decoded: the same as decoding them again
+    page = (run_dir / "report.html").read_text()
+    start = page.index('class="monocap-view-data">') + len('class="monocap-view-data">')
+    embedded = json.loads(page[start : page.index("</script>", start)].replace("<\\/", "</"))
+    assert embedded["images"] == data["images"]
     json.dumps(data)
     # a long clip: every k-th frame, its GLB exported again from the subsampled motion, the images evenly spaced
     monkeypatch.setattr(view, "MAX_FRAMES", 10)
@@ -188,6 +193,10 @@ def test_the_view_data_says_what_it_keeps(run_dir, anny_body, monkeypatch):
         "one frame in 3 of the 30 in the 3D view",
         "4 of the 10 frames' images kept (the nearest is shown)",
     ]
+    # the images handed over (as the run's detector makes them) are used as they are
+    given = {f: f"img{f}" for f in range(0, 30, 3)}
+    data, _ = view.view_data(run_dir, anny_body, given)
+    assert data["images"]["jpeg"] == ["img0", "img9", "img18", "img27"]
     data, notes = view.view_data(run_dir)  # no body model: the skeleton only, and it says so
     assert data["glb"] is None and "the skeleton only" in notes[0]
 

@@ -306,7 +306,15 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
 
         check = CameraMotionCheck(v.image_size, v.num_frames)
 
+    shots = None  # the 3D view's images, taken from the frames the detector decodes
+    if "report" not in config.skip:
+        from monocap.export.view import FrameImages
+
+        shots = FrameImages(v)
+
     def observe(t: int, frame, found) -> None:
+        if shots is not None:
+            shots.offer(t, frame)
         if check is not None and check.wants(t):
             from monocap.detect.people import people_in_frame
 
@@ -523,7 +531,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
                 track,
                 people=people_summary(v, tracks, set(people) or {main_id}),
                 trajectory_png=out / "trajectory.png" if "trajectory" not in skip else None,
-                view=view_section(out, model),
+                view=view_section(out, model, shots.result()),
             ),
         )
     if config.refine is not None:

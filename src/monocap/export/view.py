@@ -77,32 +77,72 @@ def splat_bytes(gaussians, limit: int = MAX_SPLATS, seed: int = 0) -> tuple[byte
     return record.tobytes(), n
 
 
+def view_frames(num_frames: int) -> tuple[int, list[int], list[int]]:
+    """(step, frames, kept) of a clip of ``num_frames``: the view shows every ``step``-th frame (``frames``) and
+    the images of ``kept`` (indices into ``frames``; see the module docstring)."""
+    step = max(1, -(-num_frames // MAX_FRAMES))
+    frames = list(range(0, num_frames, step))
+    kept = np.unique(np.linspace(0, len(frames) - 1, min(MAX_IMAGES, len(frames))).round().astype(int)).tolist()
+    return step, frames, kept
+
+
+class FrameImages:
+    """The view's images of ``video``'s frames as another stage decodes them (the detector, through its
+    ``observe``), so that the report need not decode the video again: each wanted frame scaled at once to at
+    most :data:`IMAGE_WIDTH` wide, then JPEG-encoded in one thread beside. ``result()``: {frame: base64 JPEG}
+    when every wanted frame was offered, else None (the view then decodes them itself)."""
+
+    def __init__(self, video) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _, frames, kept = view_frames(video.num_frames)
+        self.wanted = {frames[k] for k in kept}
+        self._pool = ThreadPoolExecutor(1)
+        self._done: dict = {}
+
+    def offer(self, t: int, frame: np.ndarray) -> None:
+        if t in self.wanted and t not in self._done:
+            self._done[t] = self._pool.submit(_jpeg, _scaled(frame))  # only the small image waits in the queue
+
+    def result(self) -> dict[int, str] | None:
+        self._pool.shutdown(wait=True)
+        return {t: f.result() for t, f in self._done.items()} if set(self._done) == self.wanted else None
+
+
+def _scaled(frame: np.ndarray) -> np.ndarray:
+    """(H, W, 3) -> at most :data:`IMAGE_WIDTH` wide, the aspect kept."""
+    import cv2
+
+    h, w = frame.shape[:2]
+    if w <= IMAGE_WIDTH:
+        return frame
+    return cv2.resize(frame, (IMAGE_WIDTH, max(1, round(h * IMAGE_WIDTH / w))), interpolation=cv2.INTER_AREA)
+
+
+def _jpeg(image: np.ndarray) -> str:
+    import cv2
+
+    _, jpeg = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    return base64.b64encode(jpeg.tobytes()).decode("ascii")
+
+
 def _images(video, frames: list[int]) -> list[str]:
     """The ``frames`` of ``video`` as base64 JPEGs at most :data:`IMAGE_WIDTH` wide: decoded here, scaled and
     encoded in two threads beside (OpenCV lets go of the GIL)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    import cv2
-
     from monocap.video import read_frames
 
-    scale = min(1.0, IMAGE_WIDTH / video.width)
-    size = (max(1, round(video.width * scale)), max(1, round(video.height * scale)))
-
-    def encode(frame) -> str:
-        small = cv2.resize(frame, size, interpolation=cv2.INTER_AREA) if scale < 1 else frame
-        _, jpeg = cv2.imencode(".jpg", cv2.cvtColor(small, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-        return base64.b64encode(jpeg.tobytes()).decode("ascii")
-
     with ThreadPoolExecutor(2) as pool:
-        done = {t: pool.submit(encode, frame) for t, frame in read_frames(video, set(frames))}
+        done = {t: pool.submit(lambda f: _jpeg(_scaled(f)), frame) for t, frame in read_frames(video, set(frames))}
         return [done[t].result() for t in frames if t in done]
 
 
-def view_data(run_dir: Path, model=None) -> tuple[dict, list[str]]:
+def view_data(run_dir: Path, model=None, images: dict[int, str] | None = None) -> tuple[dict, list[str]]:
     """The view's data from a run folder's records and files, and notes on what was left out. ``model``: the
     body model (or a function that loads it), used only when ``motion.glb`` will not do: missing, older than
-    the motion (a refined one), or the clip subsampled; without it the view has the skeleton only."""
+    the motion (a refined one), or the clip subsampled; without it the view has the skeleton only.
+    ``images``: the kept frames' JPEGs already made (:class:`FrameImages`), else they are decoded here."""
     from monocap.export.gltf import gltf_camera_poses
     from monocap.types import Camera, Motion, Video
 
@@ -114,8 +154,7 @@ def view_data(run_dir: Path, model=None) -> tuple[dict, list[str]]:
         people = {p.name: Motion.load(p / "motion") for p in sorted(folder.iterdir()) if (p / "motion.json").is_file()}
     notes = []
     t = motion.num_frames
-    step = max(1, -(-t // MAX_FRAMES))
-    frames = list(range(0, t, step))
+    step, frames, kept = view_frames(t)
     fps = motion.fps / step
     glb = run_dir / "motion.glb"
     fresh = glb.is_file() and glb.stat().st_mtime_ns >= (run_dir / "motion.npz").stat().st_mtime_ns
@@ -163,12 +202,16 @@ def view_data(run_dir: Path, model=None) -> tuple[dict, list[str]]:
         "images": {"frames": [], "jpeg": []},
         "scene": None,
     }
-    kept = np.unique(np.linspace(0, len(frames) - 1, min(MAX_IMAGES, len(frames))).round().astype(int)).tolist()
     try:
-        video = Video.load(run_dir / "video")
-        if not Path(video.source).exists():
-            raise MonocapError(f"{video.source}: the input video is no longer there")
-        data["images"] = {"frames": kept, "jpeg": _images(video, [frames[k] for k in kept])}
+        wanted = [frames[k] for k in kept]
+        if images is not None and all(f in images for f in wanted):
+            jpegs = [images[f] for f in wanted]
+        else:
+            video = Video.load(run_dir / "video")
+            if not Path(video.source).exists():
+                raise MonocapError(f"{video.source}: the input video is no longer there")
+            jpegs = _images(video, wanted)
+        data["images"] = {"frames": kept, "jpeg": jpegs}
     except MonocapError as err:
         notes.append(f"the input frames are left out: {err}")
     else:
@@ -195,9 +238,9 @@ _STYLE = (
 )
 
 
-def view_section(run_dir: Path, model=None) -> str:
+def view_section(run_dir: Path, model=None, images: dict[int, str] | None = None) -> str:
     """The report's 3D view as one HTML block between :data:`BEGIN` and :data:`END` (see the module)."""
-    data, notes = view_data(run_dir, model)
+    data, notes = view_data(run_dir, model, images)
     has_body, has_scene = data["glb"] is not None, data["scene"] is not None
     layers = [
         ("body", "body", has_body),
