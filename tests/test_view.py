@@ -173,9 +173,7 @@ def test_the_view_data_says_what_it_keeps(run_dir, anny_body, monkeypatch):
     assert len(data["camera"]["positions"]) == 1 and notes == []  # a still camera: one pose
     assert base64.b64decode(data["glb"]) == (run_dir / "motion.glb").read_bytes()
     # the run's report took its images from the frames its detector decoded: the same as decoding them again
-    page = (run_dir / "report.html").read_text()
-    start = page.index('class="monocap-view-data">') + len('class="monocap-view-data">')
-    embedded = json.loads(page[start : page.index("</script>", start)].replace("<\\/", "</"))
+    embedded = view.read_view_data((run_dir / "report.html").read_text())
     assert embedded["images"] == data["images"]
     json.dumps(data)
     # a long clip: every k-th frame, its GLB exported again from the subsampled motion, the images evenly spaced

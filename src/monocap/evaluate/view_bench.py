@@ -13,14 +13,13 @@ from monocap.errors import MonocapError
 def view_sizes(page: Path) -> dict:
     """Bytes of the page and of its 3D view's parts (the scripts, the body's GLB, the frames, the scene, the
     rest of the view's data), read back from the page itself."""
-    from monocap.export.view import BEGIN, END
+    from monocap.export.view import BEGIN, END, read_view_data
 
     text = Path(page).read_text(encoding="utf-8")
     if BEGIN not in text:
         raise MonocapError(f"{page}: no 3D view (`monocap view RUN_DIR` adds one)")
     block = text[text.index(BEGIN) : text.index(END)]
-    start = block.index('class="monocap-view-data">') + len('class="monocap-view-data">')
-    data = json.loads(block[start : block.index("</script>", start)].replace("<\\/", "</"))
+    data = read_view_data(block)
     scripts = sum(len(s.split("</script>")[0]) for s in block.split("<script>")[1:])
     parts = {
         "glb": len(data["glb"] or ""),

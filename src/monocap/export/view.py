@@ -26,6 +26,7 @@ import numpy as np
 from monocap.errors import MonocapError
 
 BEGIN, END = "<!-- monocap-view -->", "<!-- /monocap-view -->"
+_DATA_TAG = 'class="monocap-view-data">'  # the JSON script element holding the view's data
 MAX_FRAMES = 3000
 MAX_IMAGES = 300
 IMAGE_WIDTH = 480
@@ -258,7 +259,7 @@ def view_section(run_dir: Path, model=None, images: dict[int, str] | None = None
     # view.js first: it defines window.MONOCAP_THREE, which splats.js needs as it runs; the view starts once
     # the document is parsed, with both
     scripts = [viewer_script("view.js")] + ([viewer_script("splats.js")] if data["scene"] is not None else [])
-    payload = json.dumps(data, separators=(",", ":")).replace("</", "<\\/")
+    payload = json.dumps(data, separators=(",", ":")).replace("</", "<\\/")  # read back by read_view_data
     note = f'<p class="v3-notes">{html.escape("; ".join(notes))}</p>' if notes else ""
     parts = [
         BEGIN,
@@ -270,11 +271,19 @@ def view_section(run_dir: Path, model=None, images: dict[int, str] | None = None
         f'{boxes}<label><input type="checkbox" class="v3-camview"> camera view</label></div>',
         '<div class="v3-row"><canvas class="v3-canvas"></canvas><img class="v3-frame" alt="input frame"></div>',
         note,
-        f'<script type="application/json" class="monocap-view-data">{payload}</script>',
+        f'<script type="application/json" {_DATA_TAG}{payload}</script>',
     ]
     parts += [f"<script>{s}</script>" for s in scripts]
     parts += ["</section>", END]
     return "\n".join(parts)
+
+
+def read_view_data(page: str) -> dict:
+    """The 3D view's data (:func:`view_data`'s dict) as a page written by :func:`view_section` holds it."""
+    if _DATA_TAG not in page:
+        raise MonocapError("the page holds no monocap 3D view")
+    start = page.index(_DATA_TAG) + len(_DATA_TAG)
+    return json.loads(page[start : page.index("</script>", start)].replace("<\\/", "</"))
 
 
 def refresh_view(run_dir: Path, model=None) -> Path:
