@@ -787,6 +787,9 @@ class RunFlags:
     """Then refine the fit by the video's own pixels (002, `monocap refine` on OUT; static cameras)."""
     depth: Path | None = None
     """With --refine: a folder of depth maps for the scene (see `monocap refine --depth`)."""
+    reconstruct: bool = False
+    """Then reconstruct scene and avatar online (001, `monocap reconstruct` on OUT into OUT/reconstruct; moving
+    cameras; 320x240, 001's settings)."""
     person: str = "main"
     """Whom to fit: main (the main subject: size, time in view, centrality, motion; see the README), a track id
     (`monocap tracks` lists them), or all (every person: OUT/people/ID/motion.npz, detections and motion.bvh
@@ -814,8 +817,15 @@ class RunFlags:
             gt=self.gt,
             camera=self.camera,
             refine=refine_options,
+            reconstruct=_reconstruct_options() if self.reconstruct else None,
             person=self.person,
         )
+
+
+def _reconstruct_options():
+    from monocap.online.run import ReconstructOptions
+
+    return ReconstructOptions()
 
 
 Flags = Annotated[RunFlags, tyro.conf.OmitArgPrefixes]
@@ -1008,6 +1018,88 @@ def refine(
         print(f"  {note}")
 
 
+def _size(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.isdigit() for p in parts):
+        raise MonocapError(f"--size must be WIDTHxHEIGHT (e.g. 320x240), got {text!r}")
+    return int(parts[0]), int(parts[1])
+
+
+def reconstruct(
+    video: Pos[Path],
+    out: Path = Path("out/reconstruct"),
+    intrinsics: tuple[float, float, float, float] | None = None,
+    fov: float | None = None,
+    size: str | None = "320x240",
+    no_final_refine: bool = False,
+    ablate: tuple[str, ...] = (),
+    track_iters: int | None = None,
+    map_iters: int | None = None,
+    final_epochs: int | None = None,
+    pretrain_iters: int | None = None,
+    replicas: int | None = None,
+) -> None:
+    """Reconstruct scene and person online from a moving camera (001): VIDEO (or a `monocap run` folder) ->
+    OUT/ camera.npz/.json, camera_tum.txt, motion.npz/.json (world frame), scene.ply, avatar.ply, avatar_net.pt,
+    render.mp4, keyframes.json, reconstruct.json (PSNR/SSIM per frame; held-out means).
+
+    Args:
+        video: A video (file, image folder) run first through `monocap run --camera moving` into OUT/run, or
+            the output folder of a `monocap run` with a moving camera.
+        out: Output folder.
+        intrinsics: FX FY CX CY in pixels of the video (when VIDEO is a video).
+        fov: Horizontal field of view in degrees (when VIDEO is a video and --intrinsics is not given).
+        size: Working size WIDTHxHEIGHT (the video's intrinsics scaled to it); "full" for the video's own.
+        no_final_refine: Skip the final refinement over every keyframe.
+        ablate: Ablations: human_masked, no_ao, no_deform, no_pose, no_time, no_pretrain.
+        track_iters: Tracking steps per frame (001: 100).
+        map_iters: Mapping steps per new keyframe (default 40).
+        final_epochs: Passes over every keyframe in the final refinement (001: 100).
+        pretrain_iters: Pretraining steps of the deformation network (001: 5000).
+        replicas: Avatar Gaussians per body-model vertex (001: 3 to 5; default 3).
+    """
+    from dataclasses import replace
+
+    from monocap.online.run import ReconstructOptions, reconstruct_run
+    from monocap.online.system import ReconstructConfig
+
+    config = ReconstructConfig(ablate=tuple(ablate))
+    for name, value in (("track_iters", track_iters), ("map_iters", map_iters), ("final_epochs", final_epochs),
+                        ("pretrain_iters", pretrain_iters)):  # fmt: skip
+        if value is not None:
+            if value < 0:
+                raise MonocapError(f"--{name.replace('_', '-')} must be >= 0, got {value}")
+            config = replace(config, **{name: value})
+    if no_final_refine:
+        config = replace(config, final_epochs=0)
+    if replicas is not None:
+        if replicas < 1:
+            raise MonocapError(f"--replicas must be at least 1, got {replicas}")
+        config = replace(config, avatar=replace(config.avatar, replicas=replicas))
+    options = ReconstructOptions(config, None if size == "full" else _size(size))
+    run_dir = Path(video)
+    if not (run_dir.is_dir() and (run_dir / "motion.json").is_file()):
+        from monocap.pipeline import FitOptions, RunConfig, run_video
+
+        if not run_dir.exists():
+            raise MonocapError(f"{video}: no such file or folder")
+        run_dir = Path(out) / "run"
+        print(f"running monocap run --camera moving on {video} into {run_dir}")
+        skip = frozenset({"overlay", "trajectory", "bvh", "glb", "report"})
+        fit = FitOptions(intrinsics=intrinsics, fov=fov)
+        run_video(Path(video), run_dir, RunConfig(fit, camera="moving", skip=skip))
+    elif intrinsics is not None or fov is not None:
+        raise MonocapError("--intrinsics / --fov apply to a video; a run folder keeps its own camera")
+    record = reconstruct_run(run_dir, Path(out), options)
+    s = record["seconds"]
+    w, h = record["size"]
+    print(f"reconstructed {record['frames']} frames at {w}x{h} in {s['total']:.0f} s (online "
+          f"{record['online_frames_per_second']:.3f} frames/s); {len(record['keyframes'])} keyframes; held-out PSNR "
+          f"{record['psnr']} dB (human {record['psnr_human']}), SSIM {record['ssim']}; wrote {out}")  # fmt: skip
+
+
 def bench_refine(
     suite: Literal["occlusion", "static", "smoke"] = "occlusion",
     seed: int = 0,
@@ -1145,6 +1237,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
     "view": view,
     "track-camera": track_camera,
     "refine": refine,
+    "reconstruct": reconstruct,
     "import-keypoints": import_keypoints,
     "export-openpose": export_openpose,
     "train-prior": train_prior,

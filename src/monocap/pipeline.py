@@ -83,6 +83,9 @@ class RunConfig:
     refine: :class:`monocap.refine.run.RefineOptions` to refine the fit by the video's pixels (002) after the
     exports (``monocap run --refine``): the folder then holds what ``monocap refine`` writes; a moving camera
     raises :class:`monocap.refine.optimize.RefineError` once the run's own outputs are written.
+    reconstruct: :class:`monocap.online.run.ReconstructOptions` to reconstruct scene and avatar online (001)
+    after the exports (``monocap run --reconstruct``) into ``OUT/reconstruct``; a still camera raises
+    :class:`monocap.online.system.ReconstructError` once the run's own outputs are written.
     person: whom to fit: ``main`` (the main subject, :mod:`monocap.detect.subject`), a track id, or ``all``
     (every person, each in ``people/ID/``, all in the main subject's world; the top-level motion is the main
     subject's, the overlay, GLB and report show everyone).
@@ -97,6 +100,7 @@ class RunConfig:
     gt: Path | None = None
     camera: str = "auto"
     refine: object | None = None
+    reconstruct: object | None = None
     person: str = "main"
 
     def __post_init__(self) -> None:
@@ -538,6 +542,11 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
         from monocap.refine.run import refine_run
 
         stage("refine", lambda: (refine_run(out, out, config.refine), out / "motion.npz")[1])
+    if config.reconstruct is not None:
+        from monocap.online.run import reconstruct_run
+
+        stage("reconstruct", lambda: (reconstruct_run(out, out / "reconstruct", config.reconstruct),
+                                      out / "reconstruct" / "reconstruct.json")[1])  # fmt: skip
     if resume:
         reused = [name for name, r in written.items() if r.reused]
         redone = [name for name, r in written.items() if not r.reused]

@@ -1,0 +1,669 @@
+"""001's online reconstruction: tracking and mapping of a Gaussian scene and a Gaussian avatar, then the final
+refinement over every keyframe (D.2, D.3, G.1).
+
+Per frame t (after the first):
+
+1. **Tracking**: the camera (a rotation-vector and translation offset on its initial pose) and the person's
+   pose (root orientation and translation, local joint rotations) by Adam for ``track_iters`` steps with
+   001's rates (3e-3, 1e-3, 1e-2, 1e-3) on ``w_rgb L1(rgb) + w_flow L1(flow) + w_sil L1(silhouette) +
+   w_kp L_kp``. The rendering is the scene and the avatar together; the silhouette is the avatar's share of
+   it (the occlusion-aware silhouette of 001's G.2: a second pass of the same Gaussians in the same order
+   with feature 1 on the avatar, 0 on the scene) against the detector's mask; the flow is a third feature
+   pair in that pass: each Gaussian's screen displacement from its place at t - 1 (the map's scene with the
+   camera of t - 1, the avatar posed as tracked at t - 1), blended like colour, against OpenCV's DIS flow
+   from frame t to t - 1 where the rendering covers the pixel; L_kp the confidence-weighted squared pixel
+   error of the body model's keypoints. The camera starts from the last tracked pose moved by the initial
+   camera path's step (the moving-camera pipeline's track), the pose from the initial fit. On the CPU the
+   deformation network is evaluated once per frame at the initial pose and held fixed while the pose is
+   tracked (its gradient with respect to the pose is not followed).
+2. **Keyframes** (:mod:`monocap.online.keyframes`).
+3. **Mapping** on a new keyframe: ``map_iters`` steps, each on one keyframe of the window drawn in turn, of
+   ``m_rgb L1 + m_sil L1(silhouette) + m_depth L1(depth) + m_lbs L_LBS + m_center L_center + m_deform
+   L_deform`` over the scene Gaussians, the avatar (Gaussians, LBS offsets, network) and the window's
+   cameras and poses at the reduced rates (1.5e-3, 5e-4, 1e-4, 1e-5); the oldest keyframe's camera stays
+   fixed (the gauge). Two stages (D.2): the first half without the deformation network, the second with it.
+   The depth term's target is the initial depth of the keyframe (see ``seed``). The scene is densified and
+   pruned as 3DGS (accumulated screen-space gradient, clone small / split large, prune transparent), the
+   avatar is not (D.3). New scene Gaussians are seeded where a new keyframe's rendering leaves the
+   background uncovered.
+4. **Final refinement**: ``final_epochs`` passes over all keyframes, the Gaussians and the network only
+   (G.1), in two stages.
+
+Tracking and mapping run in one thread, interleaved (mapping after each new keyframe): what 001 runs as two
+concurrent threads synchronised every 20 mapping iterations.
+
+Depth (what replaces ODHSR's monocular depth network, which cannot be had here): the scene is seeded at the
+depth of a floor and a wall: the world's ground plane (y = 0, from the fit's feet) where a pixel's ray meets
+it nearer than ``far`` (the person's distance plus ``wall_margin``), else a wall facing the camera at ``far``.
+That depth is also the mapping's depth target (weight 0.001). Tracking's disparity term (``w_disp``) needs a
+per-frame depth estimate and is left out.
+
+Ablations (``ablate``): ``human_masked`` (no avatar: the person's pixels left out of every loss, as 001's
+Table 5), ``no_ao``, ``no_deform``, ``no_pose``, ``no_time``, ``no_pretrain`` (Table 7).
+"""
+
+import math
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from monocap.errors import MonocapError
+from monocap.geometry import rotvec_to_matrix
+from monocap.online.avatar import Avatar, AvatarConfig, Rig, pose_state
+from monocap.online.keyframes import Keyframe, KeyframeConfig, KeyframeWindow
+from monocap.online.losses import center_loss, deform_loss, lbs_label, lbs_loss, nearest_vertices
+from monocap.splat.project import project_gaussians
+from monocap.splat.raster import composite
+
+ABLATIONS = ("human_masked", "no_ao", "no_deform", "no_pose", "no_time", "no_pretrain")
+
+
+class ReconstructError(MonocapError):
+    """The online reconstruction cannot run on this input (static camera, too short, no person)."""
+
+
+@dataclass(frozen=True)
+class ReconstructConfig:
+    """Iterations, weights and rates (001's D.3 unless said). ``scene_stride``: pixels between seeded scene
+    Gaussians at the working size. ``densify_every``, ``grad_threshold``, ``prune_opacity``: 3DGS's rules in
+    pixels (mean screen-space gradient norm over the steps a Gaussian was seen). ``pretrain_iters`` /
+    ``pretrain_batch``: the deformation network's pretraining (D.2) steps and Gaussians per step."""
+
+    track_iters: int = 100
+    map_iters: int = 40
+    final_epochs: int = 100
+    pretrain_iters: int = 5000
+    pretrain_batch: int = 4096
+    pose_noise: float = 0.1
+    w_rgb: float = 1.0
+    w_flow: float = 1.0
+    w_disp: float = 0.001
+    w_sil: float = 0.1
+    w_kp: float = 1e-4
+    m_rgb: float = 1.0
+    m_sil: float = 1.0
+    m_depth: float = 0.001
+    m_lbs: float = 100.0
+    m_center: float = 10.0
+    m_deform: float = 0.001
+    lr_track: tuple[float, float, float, float] = (3e-3, 1e-3, 1e-2, 1e-3)
+    lr_map: tuple[float, float, float, float] = (1.5e-3, 5e-4, 1e-4, 1e-5)
+    lr_net: float = 1e-4
+    lr_means: float = 1.6e-4  # 3DGS's position rate, times the scene's extent
+    lr_scales: float = 5e-3
+    lr_quats: float = 1e-3
+    lr_opacity: float = 5e-2
+    lr_colors: float = 2.5e-3 * 4
+    lr_lbs: float = 1e-3
+    scene_stride: int = 4
+    wall_margin: float = 2.0
+    densify_every: int = 20
+    grad_threshold: float = 0.0002 * 320
+    prune_opacity: float = 0.005
+    max_scene: int = 60_000
+    keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
+    avatar: AvatarConfig = field(default_factory=AvatarConfig)
+    ablate: tuple[str, ...] = ()
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        unknown = [a for a in self.ablate if a not in ABLATIONS]
+        if unknown:
+            raise ReconstructError(f"unknown ablation {unknown}; choose from {', '.join(ABLATIONS)}")
+
+
+@dataclass
+class Inputs:
+    """What the reconstruction works on, at the working size. frames: (T, H, W, 3) uint8 (or a sequence of
+    them); masks: (T, H, W) bool person masks; keypoints: (T, 23, 3) pixels + confidence; K (3, 3);
+    world_to_cam: (T, 4, 4) the initial camera path; pose (T, J, 3), translation (T, 3): the initial fit in
+    the same world (ground y = 0); fps."""
+
+    frames: object
+    masks: object
+    keypoints: np.ndarray
+    K: np.ndarray
+    world_to_cam: np.ndarray
+    pose: np.ndarray
+    translation: np.ndarray
+    shape: np.ndarray
+    fps: float
+
+
+class Scene:
+    """The scene's Gaussians as leaf tensors (means, log_scales, quats, colors, opacity logits) with ids."""
+
+    def __init__(self) -> None:
+        self.means = torch.zeros(0, 3)
+        self.log_scales = torch.zeros(0, 3)
+        self.quats = torch.zeros(0, 4)
+        self.colors = torch.zeros(0, 3)
+        self.logits = torch.zeros(0)
+        self.ids = np.zeros(0, dtype=np.int64)
+        self.next_id = 0
+        self.grad_sum = torch.zeros(0)
+        self.grad_count = torch.zeros(0)
+
+    def __len__(self) -> int:
+        return len(self.means)
+
+    def tensors(self) -> list[torch.Tensor]:
+        return [self.means, self.log_scales, self.quats, self.colors, self.logits]
+
+    def set(self, tensors, ids) -> None:
+        self.means, self.log_scales, self.quats, self.colors, self.logits = (
+            t.detach().clone().requires_grad_(True) for t in tensors
+        )
+        self.ids = ids
+        self.grad_sum = torch.zeros(len(ids))
+        self.grad_count = torch.zeros(len(ids))
+
+    def append(self, means: np.ndarray, sigma: np.ndarray, colors: np.ndarray) -> None:
+        n = len(means)
+        q = torch.zeros(n, 4)
+        q[:, 0] = 1
+        new = [torch.tensor(means, dtype=torch.float32), torch.log(torch.tensor(sigma, dtype=torch.float32)),
+               q, torch.tensor(colors, dtype=torch.float32), torch.full((n,), math.log(0.9 / 0.1))]  # fmt: skip
+        ids = np.concatenate([self.ids, np.arange(self.next_id, self.next_id + n)])
+        self.next_id += n
+        self.set([torch.cat([a.detach(), b]) for a, b in zip(self.tensors(), new, strict=True)], ids)
+
+
+def _viewmat(rot: torch.Tensor, trans: torch.Tensor) -> torch.Tensor:
+    top = torch.cat([rot, trans[:, None]], dim=1)
+    return torch.cat([top, torch.tensor([[0.0, 0.0, 0.0, 1.0]])], dim=0)
+
+
+class CameraParam:
+    """A camera pose as a learnable offset on a base pose: R = exp(d_rot) R0, t = t0 + d_t."""
+
+    def __init__(self, world_to_cam: np.ndarray) -> None:
+        self.r0 = torch.tensor(world_to_cam[:3, :3], dtype=torch.float32)
+        self.t0 = torch.tensor(world_to_cam[:3, 3], dtype=torch.float32)
+        self.d_rot = torch.zeros(3, requires_grad=True)
+        self.d_t = torch.zeros(3, requires_grad=True)
+
+    def viewmat(self) -> torch.Tensor:
+        return _viewmat(rotvec_to_matrix(self.d_rot[None])[0] @ self.r0, self.t0 + self.d_t)
+
+    def matrix(self) -> np.ndarray:
+        with torch.no_grad():
+            return self.viewmat().double().numpy()
+
+    def centre(self) -> np.ndarray:
+        m = self.matrix()
+        return -m[:3, :3].T @ m[:3, 3]
+
+
+class PoseParam:
+    """A person's pose as learnable root (orientation, translation) and local rotations."""
+
+    def __init__(self, pose: np.ndarray, translation: np.ndarray) -> None:
+        self.root = torch.tensor(pose[:1], dtype=torch.float32, requires_grad=True)
+        self.local = torch.tensor(pose[1:], dtype=torch.float32, requires_grad=True)
+        self.transl = torch.tensor(translation, dtype=torch.float32, requires_grad=True)
+
+    def pose(self) -> torch.Tensor:
+        return torch.cat([self.root, self.local], dim=0)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        with torch.no_grad():
+            return self.pose().double().numpy(), self.transl.double().numpy()
+
+
+@dataclass
+class KeyframeData:
+    frame: int
+    image: torch.Tensor
+    mask: torch.Tensor
+    keypoints: torch.Tensor
+    depth: torch.Tensor
+    camera: CameraParam
+    pose: PoseParam
+
+
+def floor_wall_depth(K: np.ndarray, world_to_cam: np.ndarray, width: int, height: int, far: float) -> np.ndarray:
+    """(H, W) depth of the floor (world y = 0) where a pixel's ray meets it nearer than ``far``, else ``far``."""
+    from monocap.refine.depth import floor_depth
+
+    d = floor_depth(K, world_to_cam, width, height)
+    return np.where(np.isfinite(d) & (d > 0) & (d < far), d, far).astype(np.float32)
+
+
+def seed_points(image: np.ndarray, depth: np.ndarray, K: np.ndarray, world_to_cam: np.ndarray, keep: np.ndarray,
+                stride: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """World points, sigmas and colours of one Gaussian per ``stride`` block where ``keep`` (H, W) is True."""
+    from monocap.refine.depth import backproject
+
+    h, w = depth.shape
+    ys = np.arange(stride // 2, h, stride)
+    xs = np.arange(stride // 2, w, stride)
+    grid = np.ix_(ys, xs)
+    sel = keep[grid]
+    pts = backproject(depth.astype(np.float64), K, world_to_cam)[grid][sel]
+    sigma = 0.6 * stride * depth[grid][sel] / K[0, 0]
+    return pts, np.repeat(sigma[:, None], 3, axis=1), image[grid][sel].astype(np.float64) / 255.0
+
+
+def sample_prior_poses(prior, n: int, num_joints: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, J, 3) poses with zero root and local rotations drawn from the GMM pose prior (trained on the
+    motion-capture training clips; 001 draws from AMASS's BMLmovi)."""
+    comp = rng.choice(len(prior.weights), size=n, p=prior.weights / prior.weights.sum())
+    cov = np.linalg.inv(prior.precisions)
+    out = np.zeros((n, num_joints, 3))
+    for k in np.unique(comp):
+        rows = np.flatnonzero(comp == k)
+        body = rng.multivariate_normal(prior.means[k], cov[k], size=len(rows))
+        out[rows, 1:] = body.reshape(len(rows), num_joints - 1, 3)
+    return out
+
+
+class OnlineReconstruction:
+    """The state and steps of one reconstruction (see the module docstring)."""
+
+    def __init__(self, inputs: Inputs, model, config: ReconstructConfig, prior=None, progress=None) -> None:
+        self.inputs, self.model, self.config = inputs, model, config
+        self.progress = progress or (lambda *a, **k: None)
+        self.height, self.width = _frame(inputs.frames, 0).shape[:2]
+        self.K = torch.tensor(inputs.K, dtype=torch.float32)
+        self.num_frames = len(inputs.world_to_cam)
+        torch.manual_seed(config.seed)
+        self.rng = np.random.default_rng(config.seed)
+        self.human = "human_masked" not in config.ablate
+        rig = Rig.from_model(model, inputs.shape)
+        first = _frame(inputs.frames, 0)
+        colors = self._vertex_colors(rig, first)
+        self.avatar = Avatar(rig, config.avatar, colors)
+        self.scene = Scene()
+        self.shape_t = torch.as_tensor(inputs.shape[None], dtype=model.dtype)
+        self.cameras = np.zeros((self.num_frames, 4, 4))
+        self.poses = np.zeros_like(inputs.pose)
+        self.translations = np.zeros_like(inputs.translation)
+        self.keyframes = KeyframeWindow(config.keyframes)
+        self.kf_data: dict[int, KeyframeData] = {}
+        self.prior = prior
+        self.stage_two = False  # the deformation network joins after the first mapping's first stage
+        self.seconds = {"pretrain": 0.0, "tracking": 0.0, "mapping": 0.0, "final": 0.0}
+        self.losses: dict[str, list[float]] = {"tracking": [], "mapping": [], "final": []}
+        self._prev_gray = None
+        v = len(rig.canonical)
+        self.avatar_neighbours = None
+        self._v = v
+        self._opt_avatar = self._avatar_optimizer()
+        far = float(np.median(np.linalg.norm(
+            np.einsum("tij,tj->ti", inputs.world_to_cam[:, :3, :3], inputs.translation)
+            + inputs.world_to_cam[:, :3, 3], axis=-1)))  # fmt: skip
+        self.far = far + config.wall_margin
+
+    # ---------------------------------------------------------------- set-up
+    def _vertex_colors(self, rig: Rig, image: np.ndarray) -> torch.Tensor:
+        """Each rest vertex's colour from the first frame (the fitted mesh's projection; grey where unseen)."""
+        from monocap.body.base import posed_vertices
+
+        verts = next(posed_vertices(self.model, self.inputs.pose[:1], self.inputs.shape, self.inputs.translation[:1]))
+        w2c = self.inputs.world_to_cam[0]
+        cam = verts @ w2c[:3, :3].T + w2c[:3, 3]
+        uv = cam[:, :2] / cam[:, 2:] * np.diag(self.inputs.K)[:2] + self.inputs.K[:2, 2]
+        x = np.clip(np.round(uv[:, 0]).astype(int), 0, self.width - 1)
+        y = np.clip(np.round(uv[:, 1]).astype(int), 0, self.height - 1)
+        col = image[y, x].astype(np.float32) / 255.0
+        mask = np.asarray(_frame(self.inputs.masks, 0))[y, x]
+        col[~mask] = 0.5
+        return torch.tensor(col)
+
+    def _avatar_optimizer(self) -> torch.optim.Optimizer:
+        c, a = self.config, self.avatar
+        return torch.optim.Adam([
+            {"params": [a.means], "lr": c.lr_means}, {"params": [a.log_scales], "lr": c.lr_scales},
+            {"params": [a.quats], "lr": c.lr_quats}, {"params": [a.opacity_logits], "lr": c.lr_opacity},
+            {"params": [a.colors], "lr": c.lr_colors}, {"params": [a.lbs_offset], "lr": c.lr_lbs},
+            {"params": list(a.net.parameters()), "lr": c.lr_net},
+        ])  # fmt: skip
+
+    def pretrain(self) -> None:
+        """D.2: the network's outputs pulled to identity (L_deform) on random times and poses (the first
+        frame's and the pose prior's, noise 0.1), ``pretrain_batch`` random Gaussians a step."""
+        c = self.config
+        if "no_pretrain" in c.ablate or c.pretrain_iters <= 0 or not self.human:
+            return
+        start = _time.perf_counter()
+        net, a = self.avatar.net, self.avatar
+        opt = torch.optim.Adam(net.parameters(), lr=1e-4)
+        j = self.model.num_joints
+        pool = self.inputs.pose[:1]
+        if self.prior is not None:
+            pool = np.concatenate([pool, sample_prior_poses(self.prior, 511, j, self.rng)])
+        x = a.normalised_anchors()
+        near = a.lbs_weights().detach() @ a.joint_near
+        for it in range(c.pretrain_iters):
+            idx = torch.randint(0, len(x), (min(c.pretrain_batch, len(x)),))
+            pose = torch.tensor(pool[self.rng.integers(len(pool))] + self.rng.normal(0, c.pose_noise, (j, 3)),
+                                dtype=torch.float32)  # fmt: skip
+            t = float(self.rng.uniform())
+            d = net.heads((net.hash_geo(x[idx]), net.hash_app(x[idx])), t, pose, near[idx])
+            loss = deform_loss(d.d_mu, d.d_rot, d.ao)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            if it % 50 == 0:
+                self.progress("pretrain", it, c.pretrain_iters, float(loss.detach()))
+        self.seconds["pretrain"] += _time.perf_counter() - start
+
+    # ---------------------------------------------------------------- rendering
+    def _deform(self, frame: int, pose: torch.Tensor, stage_two: bool):
+        c = self.config
+        if not stage_two or ("no_deform" in c.ablate and "no_ao" in c.ablate):
+            return None
+        t = frame / max(self.num_frames - 1, 1)
+        d = self.avatar.deformation(t, pose, "no_pose" not in c.ablate, "no_time" not in c.ablate)
+        if "no_deform" in c.ablate:
+            d.d_mu = torch.zeros_like(d.d_mu)
+            d.d_rot = torch.zeros_like(d.d_rot) + torch.tensor([1.0, 0, 0, 0])
+        if "no_ao" in c.ablate:
+            d.ao = torch.ones_like(d.ao)
+        return d
+
+    def render(self, viewmat: torch.Tensor, posed, flow_from=None, scene_only: bool = False):
+        """Render the scene (+ the posed avatar). Returns (rgb (H, W, 3), depth (H, W) expected, alpha
+        (H, W), silhouette (H, W) or None, flow (H, W, 2) or None, render object)."""
+        s = self.scene
+        parts = [(s.means, torch.nn.functional.normalize(s.quats, dim=-1), s.log_scales.exp(),
+                  torch.sigmoid(s.logits), s.colors.clamp(0, 1))]  # fmt: skip
+        human = posed is not None and not scene_only
+        if human:
+            parts.append((posed.means, posed.quats, posed.scales, posed.opacities, posed.colors))
+        means, quats, scales, opac, colors = (torch.cat(x) for x in zip(*parts, strict=True))
+        proj = project_gaussians(means, quats, scales, viewmat, self.K, self.width, self.height)
+        out = composite(proj, opac, colors, self.width, self.height)
+        sil = flow = None
+        if human:
+            is_h = torch.zeros(len(means), 1)
+            is_h[len(s) :] = 1
+            if flow_from is not None:
+                disp = flow_from - proj.means2d
+                feats = torch.cat([is_h, disp], dim=-1)
+            else:
+                feats = torch.cat([is_h, torch.zeros(len(means), 2)], dim=-1)
+            aux = composite(proj, opac, feats, self.width, self.height)
+            sil = aux.rgb[..., 0]
+            if flow_from is not None:
+                flow = aux.rgb[..., 1:]
+        return out.rgb, out.expected_depth(), out.alpha, sil, flow, out, proj
+
+    def _posed(self, pose: torch.Tensor, transl: torch.Tensor, deform):
+        return self.avatar.posed(pose, transl, deform) if self.human else None
+
+    # ---------------------------------------------------------------- tracking
+    def _keypoint_loss(self, pose: torch.Tensor, transl: torch.Tensor, viewmat: torch.Tensor,
+                       kp: torch.Tensor) -> torch.Tensor:  # fmt: skip
+        out = self.model(pose[None].to(self.model.dtype), self.shape_t, transl[None].to(self.model.dtype))
+        cam = out.keypoints[0].float() @ viewmat[:3, :3].T + viewmat[:3, 3]
+        uv = cam[:, :2] / cam[:, 2:].clamp_min(0.05) * torch.diagonal(self.K)[:2] + self.K[:2, 2]
+        return (kp[:, 2] * ((uv - kp[:, :2]) ** 2).sum(-1)).sum() / kp[:, 2].sum().clamp_min(1.0)
+
+    def _flow(self, gray: np.ndarray) -> np.ndarray | None:
+        import cv2
+
+        prev, self._prev_gray = self._prev_gray, gray
+        if prev is None:
+            return None
+        dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+        return dis.calc(gray, prev, None)  # at frame t's pixels, towards t - 1
+
+    def _previous_means2d(self, t: int) -> torch.Tensor:
+        """Screen positions at frame t - 1 of every Gaussian rendered at t (scene, then avatar)."""
+        with torch.no_grad():
+            view = torch.tensor(self.cameras[t - 1], dtype=torch.float32)
+            pose = torch.tensor(self.poses[t - 1], dtype=torch.float32)
+            posed = self._posed(pose, torch.tensor(self.translations[t - 1], dtype=torch.float32),
+                                self._deform(t - 1, pose, self.stage_two))  # fmt: skip
+            means = self.scene.means if posed is None else torch.cat([self.scene.means, posed.means])
+            cam = means @ view[:3, :3].T + view[:3, 3]
+            z = cam[:, 2:].clamp_min(1e-3)
+            return cam[:, :2] / z * torch.diagonal(self.K)[:2] + self.K[:2, 2]
+
+    def track(self, t: int, image: torch.Tensor, mask: torch.Tensor, kp: torch.Tensor, flow_cv) -> float:
+        c = self.config
+        init = self.inputs.world_to_cam
+        step = init[t] @ np.linalg.inv(init[t - 1])
+        cam = CameraParam(step @ self.cameras[t - 1])
+        pp = PoseParam(self.inputs.pose[t], self.inputs.translation[t])
+        opt = torch.optim.Adam([
+            {"params": [cam.d_rot], "lr": c.lr_track[0]}, {"params": [cam.d_t], "lr": c.lr_track[1]},
+            {"params": [pp.root, pp.transl], "lr": c.lr_track[2]}, {"params": [pp.local], "lr": c.lr_track[3]},
+        ])  # fmt: skip
+        with torch.no_grad():
+            deform = self._deform(t, pp.pose(), self.stage_two) if self.human else None
+            state = self.avatar.state(deform).detached() if self.human else None
+        flow_from = self._previous_means2d(t) if flow_cv is not None and self.human else None
+        flow_t = None if flow_cv is None else torch.tensor(flow_cv)
+        keep = torch.ones_like(mask, dtype=torch.float32) if self.human else (~mask).float()
+        loss_v = 0.0
+        for _ in range(c.track_iters):
+            view = cam.viewmat()
+            posed = pose_state(self.avatar.rig, state, pp.pose(), pp.transl) if self.human else None
+            rgb, _, alpha, sil, flow, _, _ = self.render(view, posed, flow_from)
+            loss = c.w_rgb * ((rgb - image).abs().sum(-1) * keep).mean()
+            if self.human:
+                loss = loss + c.w_sil * (sil - mask.float()).abs().mean()
+                loss = loss + c.w_kp * self._keypoint_loss(pp.pose(), pp.transl, view, kp)
+            if flow is not None:
+                cover = (alpha > 0.5).float()[..., None]
+                loss = loss + c.w_flow * ((flow - alpha[..., None] * flow_t).abs() * cover).mean()
+            elif flow_t is not None and not self.human:  # no avatar: the scene's flow alone
+                pass
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            loss_v = float(loss.detach())
+        self.cameras[t] = cam.matrix()
+        self.poses[t], self.translations[t] = pp.arrays()
+        return loss_v
+
+    # ---------------------------------------------------------------- mapping
+    def _scene_optimizer(self, extent: float) -> torch.optim.Optimizer:
+        c, s = self.config, self.scene
+        return torch.optim.Adam([
+            {"params": [s.means], "lr": c.lr_means * extent}, {"params": [s.log_scales], "lr": c.lr_scales},
+            {"params": [s.quats], "lr": c.lr_quats}, {"params": [s.colors], "lr": c.lr_colors},
+            {"params": [s.logits], "lr": c.lr_opacity},
+        ])  # fmt: skip
+
+    def _seed_scene(self, frame: int, image: np.ndarray, mask: np.ndarray, depth: np.ndarray, w2c: np.ndarray,
+                    covered: np.ndarray | None) -> None:  # fmt: skip
+        keep = ~_dilate(mask, 3)
+        if covered is not None:
+            keep &= ~covered
+        pts, sig, col = seed_points(image, depth, self.inputs.K, w2c, keep, self.config.scene_stride)
+        if len(pts):
+            self.scene.append(pts, sig, col)
+
+    def _regularisers(self, deform) -> torch.Tensor:
+        c, a = self.config, self.avatar
+        if deform is None:
+            return torch.zeros(())
+        mu, q, _ = a.canonical_state(deform)
+        if self.avatar_neighbours is None:
+            self.avatar_neighbours = nearest_vertices(a.means, a.rig.canonical, 3)
+        nb = self.avatar_neighbours
+        label = lbs_label(mu, q, a.log_scales.exp(), a.rig.canonical, a.rig.weights, nb)
+        loss = c.m_lbs * lbs_loss(a.lbs_weights(), label)
+        loss = loss + c.m_center * center_loss(mu, a.rig.canonical[a.vertex], a.rig.canonical[nb[:, 0]])
+        return loss + c.m_deform * deform_loss(deform.d_mu, deform.d_rot, deform.ao)
+
+    def _map_step(self, kf: KeyframeData, stage_two: bool, opts, optimise_views: bool) -> float:
+        c = self.config
+        pose = kf.pose.pose()
+        deform = self._deform(kf.frame, pose, stage_two) if self.human else None
+        posed = self._posed(pose, kf.pose.transl, deform)
+        rgb, depth, alpha, sil, _, out, proj = self.render(kf.camera.viewmat(), posed)
+        proj.means2d.retain_grad()
+        keep = 1.0 if self.human else (~kf.mask).float()
+        loss = c.m_rgb * ((rgb - kf.image).abs().sum(-1) * keep).mean()
+        if self.human:
+            loss = loss + c.m_sil * (sil - kf.mask.float()).abs().mean()
+            loss = loss + self._regularisers(deform)
+        bg = (~kf.mask).float() * (alpha > 0.5).float()
+        loss = loss + c.m_depth * ((depth - kf.depth).abs() * bg).mean()
+        for o in opts:
+            o.zero_grad()
+        loss.backward()
+        for o in opts:
+            o.step()
+        n = len(self.scene)
+        with torch.no_grad():
+            g = proj.means2d.grad[:n].norm(dim=-1)
+            seen = out.pixels_touched[:n] > 0
+            self.scene.grad_sum += torch.where(seen, g, 0.0)
+            self.scene.grad_count += seen.float()
+        return float(loss.detach())
+
+    def _densify_prune(self) -> None:
+        c, s = self.config, self.scene
+        with torch.no_grad():
+            mean_grad = s.grad_sum / s.grad_count.clamp_min(1)
+            scales = s.log_scales.exp().max(-1).values
+            cam_dist = torch.tensor(self.far)
+            big = scales > 0.01 * cam_dist
+            grow = mean_grad > c.grad_threshold / self.width
+            tensors = [x.detach() for x in s.tensors()]
+            clone = grow & ~big
+            split = grow & big
+            keep = (torch.sigmoid(s.logits) > c.prune_opacity) & ~split
+            parts = [[x[keep] for x in tensors]]
+            ids = [s.ids[keep.numpy()]]
+            if len(s) + int(clone.sum()) + int(split.sum()) <= c.max_scene:
+                parts.append([x[clone] for x in tensors])
+                if split.any():
+                    m, ls, q, col, lg = (x[split] for x in tensors)
+                    off = torch.randn(2, len(m), 3) * ls.exp()
+                    for k in range(2):
+                        parts.append([m + off[k], ls - math.log(1.6), q, col, lg])
+                fresh = int(clone.sum()) + 2 * int(split.sum())
+                ids.append(np.arange(s.next_id, s.next_id + fresh))
+                s.next_id += fresh
+            s.set([torch.cat(x) for x in zip(*parts, strict=True)], np.concatenate(ids))
+
+    def map(self, iters: int, keyframes: list[KeyframeData], optimise_views: bool, label: str) -> None:
+        c = self.config
+        extent = self.far
+        views = [kf for kf in keyframes if optimise_views and kf.frame != self.keyframes.window[0].frame]
+        view_opt = None
+        if views:
+            view_opt = torch.optim.Adam(
+                [{"params": [kf.camera.d_rot for kf in views], "lr": c.lr_map[0]},
+                 {"params": [kf.camera.d_t for kf in views], "lr": c.lr_map[1]},
+                 {"params": [p for kf in views for p in (kf.pose.root, kf.pose.transl)], "lr": c.lr_map[2]},
+                 {"params": [kf.pose.local for kf in views], "lr": c.lr_map[3]}])  # fmt: skip
+        scene_opt = self._scene_optimizer(extent)
+        for it in range(iters):
+            stage_two = it >= iters // 2
+            kf = keyframes[it % len(keyframes)] if len(keyframes) > 1 else keyframes[0]
+            opts = [scene_opt, self._opt_avatar] + ([view_opt] if view_opt is not None else [])
+            self.losses[label].append(self._map_step(kf, stage_two, opts, optimise_views))
+            if (it + 1) % c.densify_every == 0 and it + 1 < iters:
+                self._densify_prune()
+                scene_opt = self._scene_optimizer(extent)
+            self.progress(label, it, iters, self.losses[label][-1])
+        self.stage_two = True
+        for kf in views:
+            self.cameras[kf.frame] = kf.camera.matrix()
+            self.poses[kf.frame], self.translations[kf.frame] = kf.pose.arrays()
+
+    # ---------------------------------------------------------------- the loop
+    def visible_ids(self, t: int) -> np.ndarray:
+        with torch.no_grad():
+            pose = torch.tensor(self.poses[t], dtype=torch.float32)
+            posed = self._posed(pose, torch.tensor(self.translations[t], dtype=torch.float32), None)
+            *_, out, _ = self.render(torch.tensor(self.cameras[t], dtype=torch.float32), posed)
+            seen = (out.contribution > 1e-3).numpy()
+        n = len(self.scene)
+        ids = np.concatenate([self.scene.ids, -1 - np.arange(len(seen) - n)])
+        return np.sort(ids[seen])
+
+    def _tensors(self, t: int):
+        image = _frame(self.inputs.frames, t)
+        mask = np.asarray(_frame(self.inputs.masks, t)).astype(bool)
+        return (image, mask, torch.tensor(image, dtype=torch.float32) / 255.0, torch.tensor(mask),
+                torch.tensor(self.inputs.keypoints[t], dtype=torch.float32))  # fmt: skip
+
+    def run(self) -> None:
+        import cv2
+
+        c = self.config
+        self.pretrain()
+        for t in range(self.num_frames):
+            image, mask, img_t, mask_t, kp_t = self._tensors(t)
+            flow_cv = self._flow(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY))
+            start = _time.perf_counter()
+            if t == 0:
+                self.cameras[0] = self.inputs.world_to_cam[0]
+                self.poses[0], self.translations[0] = self.inputs.pose[0], self.inputs.translation[0]
+                loss = 0.0
+            else:
+                loss = self.track(t, img_t, mask_t, kp_t, flow_cv)
+            self.seconds["tracking"] += _time.perf_counter() - start
+            self.losses["tracking"].append(loss)
+            centre = -self.cameras[t][:3, :3].T @ self.cameras[t][:3, 3]
+            with torch.no_grad():
+                dt = self.model.dtype
+                pose_t = torch.tensor(self.poses[t][None], dtype=dt)
+                joints = self.model(pose_t, self.shape_t, torch.tensor(self.translations[t][None], dtype=dt)).joints[0]
+            visible = self.visible_ids(t) if t > 0 else np.zeros(0, dtype=np.int64)
+            reason = self.keyframes.decide(t / self.inputs.fps, centre, joints.double().numpy(), visible)
+            self.progress("track", t, self.num_frames, loss)
+            if reason is None:
+                continue
+            start = _time.perf_counter()
+            depth = floor_wall_depth(self.inputs.K, self.cameras[t], self.width, self.height, self.far)
+            covered = None
+            if t > 0:
+                with torch.no_grad():
+                    _, _, alpha, *_ = self.render(torch.tensor(self.cameras[t], dtype=torch.float32), None)
+                covered = alpha.numpy() > 0.5
+            self._seed_scene(t, image, mask, depth, self.cameras[t], covered)
+            kf = KeyframeData(t, img_t, mask_t, kp_t, torch.tensor(depth), CameraParam(self.cameras[t]),
+                              PoseParam(self.poses[t], self.translations[t]))  # fmt: skip
+            self.kf_data[t] = kf
+            if len(visible) == 0:
+                visible = self.visible_ids(t)
+            left = self.keyframes.add(Keyframe(t, t / self.inputs.fps, centre, joints.double().numpy(), visible),
+                                      reason)  # fmt: skip
+            del left
+            window = [self.kf_data[k.frame] for k in self.keyframes.window]
+            self.map(c.map_iters, window, optimise_views=True, label="mapping")
+            self.seconds["mapping"] += _time.perf_counter() - start
+
+    def final_refine(self) -> None:
+        """G.1: ``final_epochs`` passes over every keyframe, Gaussians and network only, two stages."""
+        c = self.config
+        if c.final_epochs <= 0:
+            return
+        start = _time.perf_counter()
+        kfs = [self.kf_data[k] for k in self.keyframes.all]
+        self.map(c.final_epochs * len(kfs), kfs, optimise_views=False, label="final")
+        self.seconds["final"] += _time.perf_counter() - start
+
+    def render_frame(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frame t rendered from its tracked camera with its tracked pose: (H, W, 3) uint8 and the avatar's
+        silhouette (H, W) float (zeros without the avatar)."""
+        with torch.no_grad():
+            pose = torch.tensor(self.poses[t], dtype=torch.float32)
+            posed = self._posed(pose, torch.tensor(self.translations[t], dtype=torch.float32),
+                                self._deform(t, pose, True) if self.human else None)  # fmt: skip
+            rgb, _, _, sil, *_ = self.render(torch.tensor(self.cameras[t], dtype=torch.float32), posed)
+        img = (rgb.clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8)
+        return img, (np.zeros(img.shape[:2]) if sil is None else sil.numpy())
+
+
+def _frame(frames, t: int) -> np.ndarray:
+    return frames[t]
+
+
+def _dilate(mask: np.ndarray, radius: int) -> np.ndarray:
+    import cv2
+
+    k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    return cv2.dilate(mask.astype(np.uint8), k) > 0
