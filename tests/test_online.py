@@ -154,7 +154,9 @@ def moving_run(tmp_path_factory, anny_body):
     return out
 
 
-def test_reconstruct_writes_every_output(moving_run, tmp_path):
+@pytest.mark.parametrize("mode", ["sequential", "concurrent"])
+def test_reconstruct_writes_every_output(moving_run, tmp_path, mode):
+    """Every output, in one thread and with mapping in a second thread (001's design)."""
     from monocap.cli import main
     from monocap.online.avatar import load_avatar_net
     from monocap.splat.ply import load_ply
@@ -163,7 +165,7 @@ def test_reconstruct_writes_every_output(moving_run, tmp_path):
     out = tmp_path / "rec"
     args = ["reconstruct", str(moving_run / "run"), "--out", str(out), "--size", "160x120", "--track-iters", "3",
             "--map-iters", "4", "--final-epochs", "1", "--pretrain-iters", "3", "--replicas", "1"]  # fmt: skip
-    assert main(args) == 0
+    assert main(args + (["--concurrent"] if mode == "concurrent" else [])) == 0
     record = json.loads((out / "reconstruct.json").read_text())
     assert record["frames"] == 10 and record["size"] == [160, 120]
     assert record["keyframes"][0] == 0 and json.loads((out / "keyframes.json").read_text())["keyframes"]
@@ -181,6 +183,9 @@ def test_reconstruct_writes_every_output(moving_run, tmp_path):
     with av.open(str(out / "render.mp4")) as c:
         assert c.streams.video[0].frames == 10 and c.streams.video[0].width == 160
     assert not any(p.name.startswith(".") for p in tmp_path.iterdir())
+    html = (out / "report.html").read_text()
+    assert "Online reconstruction (001)" in html and "held-out mean" in html
+    assert (out / "render_sheet.png").is_file()
 
 
 def test_reconstruct_refuses_a_still_camera_and_a_missing_folder(moving_run, tmp_path):

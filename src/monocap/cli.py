@@ -1040,6 +1040,7 @@ def reconstruct(
     final_epochs: int | None = None,
     pretrain_iters: int | None = None,
     replicas: int | None = None,
+    concurrent: bool = False,
 ) -> None:
     """Reconstruct scene and person online from a moving camera (001): VIDEO (or a `monocap run` folder) ->
     OUT/ camera.npz/.json, camera_tum.txt, motion.npz/.json (world frame), scene.ply, avatar.ply, avatar_net.pt,
@@ -1059,13 +1060,15 @@ def reconstruct(
         final_epochs: Passes over every keyframe in the final refinement (001: 100).
         pretrain_iters: Pretraining steps of the deformation network (001: 5000).
         replicas: Avatar Gaussians per body-model vertex (001: 3 to 5; default 3).
+        concurrent: Run mapping in a second thread beside tracking (001's design), synchronised every 20
+            mapping steps; default: one thread, each keyframe mapped before the next frame is tracked.
     """
     from dataclasses import replace
 
     from monocap.online.run import ReconstructOptions, reconstruct_run
     from monocap.online.system import ReconstructConfig
 
-    config = ReconstructConfig(ablate=tuple(ablate))
+    config = ReconstructConfig(ablate=tuple(ablate), concurrent=concurrent)
     for name, value in (("track_iters", track_iters), ("map_iters", map_iters), ("final_epochs", final_epochs),
                         ("pretrain_iters", pretrain_iters)):  # fmt: skip
         if value is not None:
@@ -1098,6 +1101,64 @@ def reconstruct(
     print(f"reconstructed {record['frames']} frames at {w}x{h} in {s['total']:.0f} s (online "
           f"{record['online_frames_per_second']:.3f} frames/s); {len(record['keyframes'])} keyframes; held-out PSNR "
           f"{record['psnr']} dB (human {record['psnr_human']}), SSIM {record['ssim']}; wrote {out}")  # fmt: skip
+
+
+def bench_reconstruct(
+    suite: Literal["moving"] = "moving",
+    seed: int = 0,
+    synth_dir: Path = Path("out/synth"),
+    out: Path = Path("out/bench_reconstruct"),
+    size: str = "320x240",
+    frames: int = 40,
+    sequences: tuple[str, ...] = (),
+    ablations: tuple[str, ...] = (),
+    track_iters: int | None = None,
+    map_iters: int | None = None,
+    final_epochs: int | None = None,
+    pretrain_iters: int | None = None,
+    replicas: int | None = None,
+    concurrent: bool = False,
+    no_colmap: bool = False,
+) -> None:
+    """Score the online reconstruction (001) on a synthetic moving-camera suite against the moving-camera pipeline
+    and pycolmap: ATE, PA-MPJPE, MPJPE, MVE, jitter, W-/WA-MPJPE, held-out PSNR/SSIM; prints the table, writes
+    OUT/report.json and report.md.
+
+    Args:
+        suite: The suite (rendered at --size and --frames into SYNTH_DIR/SUITE_WxH_Nf).
+        seed: Suite seed.
+        synth_dir: Where the suite is rendered.
+        out: Output folder (every run and reconstruction kept).
+        size: Working and rendering size WIDTHxHEIGHT.
+        frames: Frames per sequence.
+        sequences: Only these sequences (default: all).
+        ablations: Also these ablations (human_masked, no_ao, no_deform, no_pose, no_time, no_pretrain).
+        track_iters: Tracking steps per frame (001: 100).
+        map_iters: Mapping steps per keyframe (default 40).
+        final_epochs: Final refinement passes (001: 100).
+        pretrain_iters: Pretraining steps (001: 5000).
+        replicas: Avatar Gaussians per vertex (default 3).
+        concurrent: Tracking and mapping in two threads.
+        no_colmap: Skip pycolmap.
+    """
+    from dataclasses import replace
+
+    from monocap.evaluate.reconstruct_bench import benchmark_reconstruct, write_reconstruct_report
+    from monocap.online.system import ABLATIONS, ReconstructConfig
+
+    bad = [a for a in ablations if a not in ABLATIONS]
+    if bad:
+        raise MonocapError(f"unknown ablations {bad}; choose from {', '.join(ABLATIONS)}")
+    config = ReconstructConfig(concurrent=concurrent)
+    for name, value in (("track_iters", track_iters), ("map_iters", map_iters), ("final_epochs", final_epochs),
+                        ("pretrain_iters", pretrain_iters)):  # fmt: skip
+        if value is not None:
+            config = replace(config, **{name: value})
+    if replicas is not None:
+        config = replace(config, avatar=replace(config.avatar, replicas=replicas))
+    report = benchmark_reconstruct(suite, seed, synth_dir, out, _size(size), frames, tuple(sequences),
+                                   tuple(ablations), config, not no_colmap)  # fmt: skip
+    print(write_reconstruct_report(report, out).read_text())
 
 
 def bench_refine(
@@ -1256,6 +1317,7 @@ COMMANDS: dict[str, Command | dict[str, Command]] = {
         "view": bench_view,
         "prior": bench_prior,
         "refine": bench_refine,
+        "reconstruct": bench_reconstruct,
     },
 }
 

@@ -5,7 +5,8 @@ thumbnail each, how long each was seen, the main-subject score, whether fitted),
 (side and top, with a moving camera's path), a moving camera's tracking (points and reprojection error per
 frame), the detector's confidence per keypoint over time, the reprojection error of the fitted body over time (pixels,
 against detections with confidence > 0.3), the time of every stage, metrics when ground truth is given, and after
-``monocap refine`` the refinement's before/after (the body's overlap with the person mask per frame, the sheet).
+``monocap refine`` the refinement's before/after (the body's overlap with the person mask per frame, the sheet);
+``monocap reconstruct`` the input beside the rendering (PSNR / SSIM per frame, a sheet).
 """
 
 import base64
@@ -136,6 +137,41 @@ def _refine_section(refine: dict, detections: Detections) -> list[str]:
     return parts
 
 
+def _reconstruct_section(rec: dict, fps: float) -> list[str]:
+    """001's reconstruction: PSNR and SSIM per frame (whole image and human-only; keyframes marked, the means
+    over the others) and the input beside the rendering."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = rec["per_frame"]
+    t = np.array([r["frame"] for r in rows]) / fps
+    key = np.array([r["keyframe"] for r in rows])
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.2))
+    for ax, metric, label in ((axes[0], "psnr", "PSNR (dB)"), (axes[1], "ssim", "SSIM")):
+        for suffix, color, name in (("", "tab:blue", "whole"), ("_human", "tab:orange", "human only")):
+            v = np.array([np.nan if r[metric + suffix] is None else r[metric + suffix] for r in rows], dtype=float)
+            held = np.nanmean(v[~key]) if (~key).any() else np.nan
+            ax.plot(t, v, lw=1, color=color, label=f"{name} (held-out mean {held:.3g})")
+            ax.plot(t[key], v[key], "o", ms=3, color=color)
+        ax.set_xlabel("time (s); dots: keyframes")
+        ax.set_ylabel(label)
+        ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    parts = ['<section id="reconstruct"><h2>Online reconstruction (001): the input and its rendering</h2>',
+             f"<p>{len(rec['keyframes'])} keyframes of {rec['frames']} frames at {rec['size'][0]}x{rec['size'][1]}; "
+             f"{rec['scene_gaussians']} scene and {rec['avatar_gaussians']} avatar Gaussians; online "
+             f"{rec['online_frames_per_second']:.3f} frames/s.</p>",
+             f'<figure class="plot"><h3>Rendering against the input per frame</h3>{_svg(fig)}</figure>']  # fmt: skip
+    sheet = rec.get("sheet")
+    if sheet is not None and Path(sheet).is_file():
+        parts.append(f"<figure><h3>Input (left) and rendering from the tracked camera (right)</h3>"
+                     f"{_png_img(Path(sheet), 'input and rendering')}</figure>")  # fmt: skip
+    parts.append("</section>")
+    return parts
+
+
 def people_summary(video, tracks, fitted: set[int], size: int = 96) -> list[dict]:
     """Per person found (a :class:`~monocap.types.Tracks`' rows): the :meth:`~monocap.types.Tracks.summary`
     row, whether they were ``fitted``, and ``thumbnail``, a JPEG (bytes) of their box in the frame where it is
@@ -189,14 +225,16 @@ def _people_section(people: list[dict], fps: float) -> list[str]:
 def write_report(out: Path, motion: Motion, detections: Detections, timings: dict[str, float],
                  summary: dict[str, str], metrics: dict[str, float] | None = None, camera=None,
                  track=None, refine: dict | None = None, people: list[dict] | None = None,
-                 trajectory_png: Path | None = None, view: str | None = None) -> Path:  # fmt: skip
+                 trajectory_png: Path | None = None, view: str | None = None,
+                 reconstruct: dict | None = None) -> Path:  # fmt: skip
     """Write the report to ``out`` (atomically). ``camera``: the fit's Camera record (a moving one's path is
     drawn beside the person's); ``track``: the camera tracking (:class:`monocap.camera.track.CameraTrack`), a
     figure of its points and errors per frame; ``refine``: the refinement's before/after (``iou_fit``,
     ``iou_refined`` (T,) the body's overlap with the person mask per frame, ``sheet`` the side-by-side PNG,
     embedded); ``people``: the people found (:func:`people_summary`), a table with a thumbnail each;
     ``trajectory_png``: the trajectory plot already drawn (``trajectory.png``), embedded rather than drawn
-    again; ``view``: the 3D view's block (:func:`monocap.export.view.view_section`), after the summary."""
+    again; ``view``: the 3D view's block (:func:`monocap.export.view.view_section`), after the summary;
+    ``reconstruct``: the online reconstruction's record (``reconstruct.json``, with ``sheet`` a PNG path)."""
     rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>" for k, v in summary.items())
     parts = [
         "<!DOCTYPE html>",
@@ -215,6 +253,8 @@ def write_report(out: Path, motion: Motion, detections: Detections, timings: dic
         parts.append(f'<figure class="plot"><h2>{html.escape(title)}</h2>{svg}</figure>')
     if refine is not None:
         parts.extend(_refine_section(refine, detections))
+    if reconstruct is not None:
+        parts.extend(_reconstruct_section(reconstruct, motion.fps))
     if metrics:
         mrows = "".join(f"<tr><th>{html.escape(k)}</th><td>{v:.4g}</td></tr>" for k, v in metrics.items())
         parts.append(f'<h2>Metrics against ground truth</h2><table id="metrics">{mrows}</table>')

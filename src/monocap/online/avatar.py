@@ -22,6 +22,7 @@ deformation network.
   occlusion ``2 sigmoid(.)`` in [0, 2], which multiplies the colour.
 """
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -32,6 +33,7 @@ from torch import nn
 from monocap.errors import ShapeError
 from monocap.geometry import rotvec_to_matrix
 from monocap.online.hashgrid import HashEncoding, HashPlan
+from monocap.splat.project import quat_to_matrix
 
 
 @dataclass(frozen=True)
@@ -123,14 +125,6 @@ def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     y = aw * by - ax * bz + ay * bw + az * bx
     z = aw * bz + ax * by - ay * bx + az * bw
     return torch.stack([w, x, y, z], dim=-1)
-
-
-def matrix_to_quat(m: torch.Tensor) -> torch.Tensor:
-    """(..., 3, 3) rotations -> (..., 4) quaternions (w, x, y, z), differentiable (roma)."""
-    import roma
-
-    q = roma.rotmat_to_unitquat(m)
-    return torch.cat([q[..., 3:], q[..., :3]], dim=-1)
 
 
 def rotvec_to_quat(rotvec: torch.Tensor) -> torch.Tensor:
@@ -248,11 +242,11 @@ def load_avatar_net(path) -> DeformNet:
 
 @dataclass
 class Posed:
-    """One frame's avatar Gaussians in the world: means (G, 3), quats (G, 4), scales (G, 3), opacities
-    (G,), colors (G, 3)."""
+    """One frame's avatar Gaussians in the world: means (G, 3), rotations (G, 3, 3), scales (G, 3),
+    opacities (G,), colors (G, 3)."""
 
     means: torch.Tensor
-    quats: torch.Tensor
+    rotations: torch.Tensor
     scales: torch.Tensor
     opacities: torch.Tensor
     colors: torch.Tensor
@@ -292,6 +286,18 @@ class Avatar(nn.Module):
 
     def __len__(self) -> int:
         return len(self.means)
+
+    def snapshot(self) -> "Avatar":
+        """A frozen copy (no gradients) sharing the hash plans: what the tracking thread reads while the mapping
+        thread goes on optimising this one."""
+        plans, self._plans = self._plans, None
+        try:
+            twin = copy.deepcopy(self)
+        finally:
+            self._plans = plans
+        twin._plans = plans
+        twin.requires_grad_(False)
+        return twin
 
     def lbs_weights(self) -> torch.Tensor:
         """(G, N) the Gaussians' skinning weights over the rig's nodes (softmax of base + offset)."""
@@ -353,14 +359,8 @@ def pose_state(rig: Rig, state: AvatarState, pose: torch.Tensor, translation: to
     a = rig_transforms(rig, pose[None].float(), translation[None].float())[0]  # (N, 3, 4)
     t = (state.weights @ a.reshape(len(a), 12)).reshape(-1, 3, 4)
     means = torch.einsum("gij,gj->gi", t[..., :3], state.means) + t[..., 3]
-    quats = matrix_to_quat(orthonormalise(t[..., :3]) @ _quat_to_matrix(state.quats))
-    return Posed(means, quats, state.scales, state.opacities, state.colors)
-
-
-def _quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
-    from monocap.splat.project import quat_to_matrix
-
-    return quat_to_matrix(q)
+    rotations = orthonormalise(t[..., :3]) @ quat_to_matrix(state.quats)
+    return Posed(means, rotations, state.scales, state.opacities, state.colors)
 
 
 def _mean_edge(vertices: torch.Tensor, faces: np.ndarray) -> float:

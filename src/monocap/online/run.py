@@ -10,7 +10,9 @@ the video's, scaled), and writes into ``out``:
   ``lbs_0`` ... ``lbs_{N-1}``: each Gaussian's skinning weights over the rig's N nodes, names in
   ``reconstruct.json``'s ``rig_nodes``);
 - ``avatar_net.pt`` (the deformation network; :func:`monocap.online.avatar.load_avatar_net`);
-- ``render.mp4`` (every frame rendered from its tracked camera at the working size), ``keyframes.json``;
+- ``render.mp4`` (every frame rendered from its tracked camera at the working size), ``keyframes.json``,
+  ``render_sheet.png`` (four frames that were not keyframes: the input beside the rendering) and
+  ``report.html`` (with the reconstruction's section: PSNR / SSIM per frame and the sheet);
 - ``reconstruct.json``: settings, seconds per part, throughput, and per frame PSNR / SSIM of the rendering
   against the input, whole and human-only (inside the person mask, the rest of both images black), with
   their means over the frames that were not keyframes.
@@ -34,11 +36,15 @@ MIN_FRAMES = 5
 
 @dataclass(frozen=True)
 class ReconstructOptions:
-    """size: (width, height) of the working images (None: the video's). render: write ``render.mp4``."""
+    """size: (width, height) of the working images (None: the video's). render: write ``render.mp4``.
+    save_vertices: store the tracked mesh (``vertices_cam``, ``faces``) in ``motion.npz``. report: write
+    ``report.html`` (the run's summary, the camera's and the person's paths, and the reconstruction's section)."""
 
     config: ReconstructConfig = field(default_factory=ReconstructConfig)
     size: tuple[int, int] | None = (320, 240)
     render: bool = True
+    save_vertices: bool = False
+    report: bool = True
 
 
 def working_size(video_size: tuple[int, int], size: tuple[int, int] | None) -> tuple[int, int]:
@@ -95,8 +101,9 @@ def ssim_psnr(pred: np.ndarray, target: np.ndarray, mask: np.ndarray | None = No
     return (10 * np.log10(1.0 / max(mse, 1e-12))), ssim(p, g)
 
 
-def _motion_and_camera(recon: OnlineReconstruction, motion, camera, model):
-    """The tracked motion (world frame) and camera (the video's intrinsics) as records."""
+def _motion_and_camera(recon: OnlineReconstruction, motion, camera, model, save_vertices: bool):
+    """The tracked motion (world frame; with the mesh in each frame's camera when ``save_vertices``) and camera
+    (the video's intrinsics) as records."""
     from monocap.types import Camera
 
     rot = recon.cameras[:, :3, :3]
@@ -113,8 +120,16 @@ def _motion_and_camera(recon: OnlineReconstruction, motion, camera, model):
             joints.append(out.joints.double().numpy())
     world = np.concatenate([np.concatenate(kps), np.concatenate(joints)], axis=1)
     cam_joints = np.einsum("tij,tnj->tni", rot, world) + recon.cameras[:, None, :3, 3]
+    vertices = None
+    if save_vertices:
+        from monocap.body.base import posed_vertices
+
+        verts = posed_vertices(model, recon.poses, motion.shape[0], recon.translations)
+        vertices = np.stack([v @ r.T + t for v, r, t in zip(verts, rot, recon.cameras[:, :3, 3], strict=True)])
+        vertices = vertices.astype(np.float32)
+    faces = np.asarray(model.faces) if save_vertices else None
     new = replace(motion, pose=recon.poses.copy(), translation=recon.translations.copy(), joints_world=world,
-                  joints_cam=cam_joints, vertices_cam=None, faces=None)  # fmt: skip
+                  joints_cam=cam_joints, vertices_cam=vertices, faces=faces)  # fmt: skip
     return new, cam
 
 
@@ -218,12 +233,13 @@ def reconstruct_run(run_dir: Path, out: Path | None = None, options: Reconstruct
     for bar in bars.values():
         bar.close()
     seconds = dict(recon.seconds)
-    seconds["online"] = round(seconds["tracking"] + seconds["mapping"], 2)
+    seconds["online"] = seconds.pop("online_wall")  # wall clock of tracking and mapping (concurrent or not)
     tmp = out.parent / f".{out.name}.partial"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
-    new_motion, new_camera = _motion_and_camera(recon, motion, camera, model)
+    save_vertices = options.save_vertices or motion.vertices_cam is not None
+    new_motion, new_camera = _motion_and_camera(recon, motion, camera, model, save_vertices)
     new_camera.save(tmp / "camera")
     write_tum(new_camera, np.asarray(video.timestamps), tmp / "camera_tum.txt")
     s = recon.scene
@@ -239,11 +255,18 @@ def reconstruct_run(run_dir: Path, out: Path | None = None, options: Reconstruct
     (tmp / "keyframes.json").write_text(json.dumps({"keyframes": keyframes, "reasons": reasons}, indent=1) + "\n")
     rows = []
     render_start = time.perf_counter()
+    held_frames = [t for t in range(recon.num_frames) if t not in recon.keyframes.reasons] or list(
+        range(recon.num_frames)
+    )
+    picks = {held_frames[i] for i in np.linspace(0, len(held_frames) - 1, min(4, len(held_frames))).astype(int)}
+    tiles = []
 
     def rendered():
         for t in range(recon.num_frames):
             img, _ = recon.render_frame(t)
             target, m = frames[t], masks[t]
+            if t in picks:
+                tiles.append(np.hstack([target, img]))
             p_all, s_all = ssim_psnr(img, target)
             p_h, s_h = ssim_psnr(img, target, m)
             rows.append({"frame": t, "keyframe": t in recon.keyframes.reasons, "psnr": p_all, "ssim": s_all,
@@ -284,6 +307,22 @@ def reconstruct_run(run_dir: Path, out: Path | None = None, options: Reconstruct
         "seconds": seconds,
         "per_frame": [{k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()} for r in rows],
     }  # fmt: skip
+    import cv2
+
+    cv2.imwrite(str(tmp / "render_sheet.png"), np.vstack(tiles)[..., ::-1])
+    if options.report:
+        from monocap.export.report import write_report
+
+        summary = {
+            "video": f"{video.source} ({video.width}x{video.height}, {video.num_frames} frames at {video.fps:.3f} fps)",
+            "reconstruction": f"001: online tracking and mapping of scene and avatar, at {size[0]}x{size[1]}",
+            "held-out frames (not keyframes)": f"{record['held_out_frames']} of {recon.num_frames}",
+            "held-out PSNR / SSIM": f"{record['psnr']} dB / {record['ssim']}",
+            "held-out human-only PSNR / SSIM": f"{record['psnr_human']} dB / {record['ssim_human']}",
+        }
+        timings = {k: v for k, v in seconds.items() if k not in ("online", "total")}
+        write_report(tmp / "report.html", new_motion, det, timings, summary, camera=new_camera,
+                     reconstruct={**record, "sheet": tmp / "render_sheet.png"})  # fmt: skip
     new_motion.save(tmp / "motion")
     (tmp / "reconstruct.json").write_text(json.dumps(record, indent=1, allow_nan=True) + "\n")
     if out.exists():

@@ -29,8 +29,10 @@ Per frame t (after the first):
 4. **Final refinement**: ``final_epochs`` passes over all keyframes, the Gaussians and the network only
    (G.1), in two stages.
 
-Tracking and mapping run in one thread, interleaved (mapping after each new keyframe): what 001 runs as two
-concurrent threads synchronised every 20 mapping iterations.
+Tracking and mapping run in one thread, interleaved (a new keyframe mapped before the next frame is tracked),
+or with ``concurrent`` as 001 runs them: mapping in a second thread, which hands tracking a frozen copy of the
+map (:class:`MapView`) every ``sync_every`` (20) of its iterations and after each keyframe's mapping; the
+first keyframe is mapped before tracking starts.
 
 Depth (what replaces ODHSR's monocular depth network, which cannot be had here): the scene is seeded at the
 depth of a floor and a wall: the world's ground plane (y = 0, from the fit's feet) where a pixel's ray meets
@@ -43,6 +45,7 @@ Table 5), ``no_ao``, ``no_deform``, ``no_pose``, ``no_time``, ``no_pretrain`` (T
 """
 
 import math
+import threading
 import time as _time
 from dataclasses import dataclass, field
 
@@ -54,7 +57,7 @@ from monocap.geometry import rotvec_to_matrix
 from monocap.online.avatar import Avatar, AvatarConfig, Rig, pose_state
 from monocap.online.keyframes import Keyframe, KeyframeConfig, KeyframeWindow
 from monocap.online.losses import center_loss, deform_loss, lbs_label, lbs_loss, nearest_vertices
-from monocap.splat.project import project_gaussians
+from monocap.splat.project import project_gaussians, quat_to_matrix
 from monocap.splat.raster import composite
 
 ABLATIONS = ("human_masked", "no_ao", "no_deform", "no_pose", "no_time", "no_pretrain")
@@ -106,6 +109,8 @@ class ReconstructConfig:
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     avatar: AvatarConfig = field(default_factory=AvatarConfig)
     ablate: tuple[str, ...] = ()
+    concurrent: bool = False
+    sync_every: int = 20
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -171,6 +176,23 @@ class Scene:
         self.set([torch.cat([a.detach(), b]) for a, b in zip(self.tensors(), new, strict=True)], ids)
 
 
+@dataclass
+class MapView:
+    """The map as tracking reads it: the scene and the avatar, either the live ones (one thread) or a copy the
+    mapping thread publishes every ``sync_every`` of its iterations (concurrent)."""
+
+    scene: "Scene"
+    avatar: Avatar
+    stage_two: bool
+
+
+def snapshot_scene(scene: "Scene") -> "Scene":
+    twin = Scene()
+    twin.means, twin.log_scales, twin.quats, twin.colors, twin.logits = (t.detach().clone() for t in scene.tensors())
+    twin.ids = scene.ids.copy()
+    return twin
+
+
 def _viewmat(rot: torch.Tensor, trans: torch.Tensor) -> torch.Tensor:
     top = torch.cat([rot, trans[:, None]], dim=1)
     return torch.cat([top, torch.tensor([[0.0, 0.0, 0.0, 1.0]])], dim=0)
@@ -211,6 +233,21 @@ class PoseParam:
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         with torch.no_grad():
             return self.pose().double().numpy(), self.transl.double().numpy()
+
+
+@dataclass
+class NewKeyframe:
+    """A frame tracking made a keyframe, handed to mapping: its images (uint8 and tensors), keypoints, the
+    tracked camera (4, 4) and the window's frames after it joined."""
+
+    frame: int
+    image: np.ndarray
+    mask: np.ndarray
+    image_t: torch.Tensor
+    mask_t: torch.Tensor
+    keypoints: torch.Tensor
+    camera: np.ndarray
+    window: list[int]
 
 
 @dataclass
@@ -285,6 +322,9 @@ class OnlineReconstruction:
         self.kf_data: dict[int, KeyframeData] = {}
         self.prior = prior
         self.stage_two = False  # the deformation network joins after the first mapping's first stage
+        self.concurrent = config.concurrent
+        self._lock = threading.Lock()
+        self._published: MapView | None = None
         self.seconds = {"pretrain": 0.0, "tracking": 0.0, "mapping": 0.0, "final": 0.0}
         self.losses: dict[str, list[float]] = {"tracking": [], "mapping": [], "final": []}
         self._prev_gray = None
@@ -352,12 +392,12 @@ class OnlineReconstruction:
         self.seconds["pretrain"] += _time.perf_counter() - start
 
     # ---------------------------------------------------------------- rendering
-    def _deform(self, frame: int, pose: torch.Tensor, stage_two: bool):
+    def _deform(self, frame: int, pose: torch.Tensor, stage_two: bool, avatar: Avatar | None = None):
         c = self.config
         if not stage_two or ("no_deform" in c.ablate and "no_ao" in c.ablate):
             return None
         t = frame / max(self.num_frames - 1, 1)
-        d = self.avatar.deformation(t, pose, "no_pose" not in c.ablate, "no_time" not in c.ablate)
+        d = (avatar or self.avatar).deformation(t, pose, "no_pose" not in c.ablate, "no_time" not in c.ablate)
         if "no_deform" in c.ablate:
             d.d_mu = torch.zeros_like(d.d_mu)
             d.d_rot = torch.zeros_like(d.d_rot) + torch.tensor([1.0, 0, 0, 0])
@@ -365,17 +405,18 @@ class OnlineReconstruction:
             d.ao = torch.ones_like(d.ao)
         return d
 
-    def render(self, viewmat: torch.Tensor, posed, flow_from=None, scene_only: bool = False):
-        """Render the scene (+ the posed avatar). Returns (rgb (H, W, 3), depth (H, W) expected, alpha
-        (H, W), silhouette (H, W) or None, flow (H, W, 2) or None, render object)."""
-        s = self.scene
-        parts = [(s.means, torch.nn.functional.normalize(s.quats, dim=-1), s.log_scales.exp(),
+    def render(self, viewmat: torch.Tensor, posed, flow_from=None, scene_only: bool = False, scene=None):
+        """Render the scene (the live one, or ``scene``) and the posed avatar. Returns (rgb (H, W, 3), depth
+        (H, W) expected, alpha (H, W), silhouette (H, W) or None, flow (H, W, 2) or None, the render, the
+        projection)."""
+        s = self.scene if scene is None else scene
+        parts = [(s.means, quat_to_matrix(s.quats), s.log_scales.exp(),
                   torch.sigmoid(s.logits), s.colors.clamp(0, 1))]  # fmt: skip
         human = posed is not None and not scene_only
         if human:
-            parts.append((posed.means, posed.quats, posed.scales, posed.opacities, posed.colors))
-        means, quats, scales, opac, colors = (torch.cat(x) for x in zip(*parts, strict=True))
-        proj = project_gaussians(means, quats, scales, viewmat, self.K, self.width, self.height)
+            parts.append((posed.means, posed.rotations, posed.scales, posed.opacities, posed.colors))
+        means, rotations, scales, opac, colors = (torch.cat(x) for x in zip(*parts, strict=True))
+        proj = project_gaussians(means, None, scales, viewmat, self.K, self.width, self.height, rotations=rotations)
         out = composite(proj, opac, colors, self.width, self.height)
         sil = flow = None
         if human:
@@ -392,8 +433,21 @@ class OnlineReconstruction:
                 flow = aux.rgb[..., 1:]
         return out.rgb, out.expected_depth(), out.alpha, sil, flow, out, proj
 
-    def _posed(self, pose: torch.Tensor, transl: torch.Tensor, deform):
-        return self.avatar.posed(pose, transl, deform) if self.human else None
+    def _posed(self, pose: torch.Tensor, transl: torch.Tensor, deform, avatar: Avatar | None = None):
+        return (avatar or self.avatar).posed(pose, transl, deform) if self.human else None
+
+    def map_view(self) -> MapView:
+        """What tracking reads now (see :class:`MapView`)."""
+        with self._lock:
+            return self._published or MapView(self.scene, self.avatar, self.stage_two)
+
+    def _publish(self) -> None:
+        """Concurrent mode: copy the live map for the tracking thread."""
+        if not self.concurrent:
+            return
+        view = MapView(snapshot_scene(self.scene), self.avatar.snapshot(), self.stage_two)
+        with self._lock:
+            self._published = view
 
     # ---------------------------------------------------------------- tracking
     def _keypoint_loss(self, pose: torch.Tensor, transl: torch.Tensor, viewmat: torch.Tensor,
@@ -412,14 +466,14 @@ class OnlineReconstruction:
         dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
         return dis.calc(gray, prev, None)  # at frame t's pixels, towards t - 1
 
-    def _previous_means2d(self, t: int) -> torch.Tensor:
+    def _previous_means2d(self, t: int, m: MapView) -> torch.Tensor:
         """Screen positions at frame t - 1 of every Gaussian rendered at t (scene, then avatar)."""
         with torch.no_grad():
             view = torch.tensor(self.cameras[t - 1], dtype=torch.float32)
             pose = torch.tensor(self.poses[t - 1], dtype=torch.float32)
             posed = self._posed(pose, torch.tensor(self.translations[t - 1], dtype=torch.float32),
-                                self._deform(t - 1, pose, self.stage_two))  # fmt: skip
-            means = self.scene.means if posed is None else torch.cat([self.scene.means, posed.means])
+                                self._deform(t - 1, pose, m.stage_two, m.avatar), m.avatar)  # fmt: skip
+            means = m.scene.means if posed is None else torch.cat([m.scene.means, posed.means])
             cam = means @ view[:3, :3].T + view[:3, 3]
             z = cam[:, 2:].clamp_min(1e-3)
             return cam[:, :2] / z * torch.diagonal(self.K)[:2] + self.K[:2, 2]
@@ -434,17 +488,18 @@ class OnlineReconstruction:
             {"params": [cam.d_rot], "lr": c.lr_track[0]}, {"params": [cam.d_t], "lr": c.lr_track[1]},
             {"params": [pp.root, pp.transl], "lr": c.lr_track[2]}, {"params": [pp.local], "lr": c.lr_track[3]},
         ])  # fmt: skip
+        m = self.map_view()
         with torch.no_grad():
-            deform = self._deform(t, pp.pose(), self.stage_two) if self.human else None
-            state = self.avatar.state(deform).detached() if self.human else None
-        flow_from = self._previous_means2d(t) if flow_cv is not None and self.human else None
+            deform = self._deform(t, pp.pose(), m.stage_two, m.avatar) if self.human else None
+            state = m.avatar.state(deform).detached() if self.human else None
+        flow_from = self._previous_means2d(t, m) if flow_cv is not None and self.human else None
         flow_t = None if flow_cv is None else torch.tensor(flow_cv)
         keep = torch.ones_like(mask, dtype=torch.float32) if self.human else (~mask).float()
         loss_v = 0.0
         for _ in range(c.track_iters):
             view = cam.viewmat()
             posed = pose_state(self.avatar.rig, state, pp.pose(), pp.transl) if self.human else None
-            rgb, _, alpha, sil, flow, _, _ = self.render(view, posed, flow_from)
+            rgb, _, alpha, sil, flow, _, _ = self.render(view, posed, flow_from, scene=m.scene)
             loss = c.w_rgb * ((rgb - image).abs().sum(-1) * keep).mean()
             if self.human:
                 loss = loss + c.w_sil * (sil - mask.float()).abs().mean()
@@ -566,21 +621,27 @@ class OnlineReconstruction:
             if (it + 1) % c.densify_every == 0 and it + 1 < iters:
                 self._densify_prune()
                 scene_opt = self._scene_optimizer(extent)
+            if (it + 1) % c.sync_every == 0:
+                self._publish()
             self.progress(label, it, iters, self.losses[label][-1])
         self.stage_two = True
-        for kf in views:
-            self.cameras[kf.frame] = kf.camera.matrix()
-            self.poses[kf.frame], self.translations[kf.frame] = kf.pose.arrays()
+        with self._lock:
+            for kf in views:
+                self.cameras[kf.frame] = kf.camera.matrix()
+                self.poses[kf.frame], self.translations[kf.frame] = kf.pose.arrays()
+        self._publish()
 
     # ---------------------------------------------------------------- the loop
-    def visible_ids(self, t: int) -> np.ndarray:
+    def visible_ids(self, t: int, m: MapView | None = None) -> np.ndarray:
+        """Ids of the Gaussians that contribute to frame t's rendering (avatar Gaussians: -1 - index)."""
+        m = m or MapView(self.scene, self.avatar, self.stage_two)
         with torch.no_grad():
             pose = torch.tensor(self.poses[t], dtype=torch.float32)
-            posed = self._posed(pose, torch.tensor(self.translations[t], dtype=torch.float32), None)
-            *_, out, _ = self.render(torch.tensor(self.cameras[t], dtype=torch.float32), posed)
+            posed = self._posed(pose, torch.tensor(self.translations[t], dtype=torch.float32), None, m.avatar)
+            *_, out, _ = self.render(torch.tensor(self.cameras[t], dtype=torch.float32), posed, scene=m.scene)
             seen = (out.contribution > 1e-3).numpy()
-        n = len(self.scene)
-        ids = np.concatenate([self.scene.ids, -1 - np.arange(len(seen) - n)])
+        n = len(m.scene)
+        ids = np.concatenate([m.scene.ids, -1 - np.arange(len(seen) - n)])
         return np.sort(ids[seen])
 
     def _tensors(self, t: int):
@@ -590,51 +651,102 @@ class OnlineReconstruction:
                 torch.tensor(self.inputs.keypoints[t], dtype=torch.float32))  # fmt: skip
 
     def run(self) -> None:
+        """Pretraining, then every frame tracked and every keyframe mapped: in one thread (a keyframe's mapping
+        between two frames' tracking) or, with ``concurrent``, mapping in a second thread that publishes its
+        map to tracking every ``sync_every`` iterations (001's design)."""
+        self.pretrain()
+        start = _time.perf_counter()
+        if self.concurrent:
+            self._run_concurrent()
+        else:
+            for t in range(self.num_frames):
+                item = self._track_frame(t)
+                if item is not None:
+                    self._map_keyframe(item)
+        self.seconds["online_wall"] = _time.perf_counter() - start
+
+    def _track_frame(self, t: int) -> "NewKeyframe | None":
+        """Track frame t against the map tracking reads; returns it as a new keyframe when the rules say so
+        (the keyframe window is updated here, its mapping is left to the caller)."""
         import cv2
 
-        c = self.config
-        self.pretrain()
-        for t in range(self.num_frames):
-            image, mask, img_t, mask_t, kp_t = self._tensors(t)
-            flow_cv = self._flow(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY))
-            start = _time.perf_counter()
-            if t == 0:
-                self.cameras[0] = self.inputs.world_to_cam[0]
-                self.poses[0], self.translations[0] = self.inputs.pose[0], self.inputs.translation[0]
-                loss = 0.0
-            else:
-                loss = self.track(t, img_t, mask_t, kp_t, flow_cv)
-            self.seconds["tracking"] += _time.perf_counter() - start
-            self.losses["tracking"].append(loss)
-            centre = -self.cameras[t][:3, :3].T @ self.cameras[t][:3, 3]
+        image, mask, img_t, mask_t, kp_t = self._tensors(t)
+        flow_cv = self._flow(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY))
+        start = _time.perf_counter()
+        if t == 0:
+            self.cameras[0] = self.inputs.world_to_cam[0]
+            self.poses[0], self.translations[0] = self.inputs.pose[0], self.inputs.translation[0]
+            loss = 0.0
+        else:
+            loss = self.track(t, img_t, mask_t, kp_t, flow_cv)
+        self.losses["tracking"].append(loss)
+        with self._lock:
+            camera = self.cameras[t].copy()
+        centre = -camera[:3, :3].T @ camera[:3, 3]
+        with torch.no_grad():
+            dt = self.model.dtype
+            pose_t = torch.tensor(self.poses[t][None], dtype=dt)
+            joints = self.model(pose_t, self.shape_t, torch.tensor(self.translations[t][None], dtype=dt)).joints[0]
+        joints = joints.double().numpy()
+        m = self.map_view()
+        visible = self.visible_ids(t, m) if t > 0 else np.zeros(0, dtype=np.int64)
+        reason = self.keyframes.decide(t / self.inputs.fps, centre, joints, visible)
+        self.seconds["tracking"] += _time.perf_counter() - start
+        self.progress("track", t, self.num_frames, loss)
+        if reason is None:
+            return None
+        self.keyframes.add(Keyframe(t, t / self.inputs.fps, centre, joints, visible), reason)
+        return NewKeyframe(t, image, mask, img_t, mask_t, kp_t, camera, [k.frame for k in self.keyframes.window])
+
+    def _map_keyframe(self, item: "NewKeyframe") -> None:
+        """Seed the scene where the new keyframe's view is uncovered, then map the window."""
+        start = _time.perf_counter()
+        t = item.frame
+        depth = floor_wall_depth(self.inputs.K, item.camera, self.width, self.height, self.far)
+        covered = None
+        if self.kf_data:
             with torch.no_grad():
-                dt = self.model.dtype
-                pose_t = torch.tensor(self.poses[t][None], dtype=dt)
-                joints = self.model(pose_t, self.shape_t, torch.tensor(self.translations[t][None], dtype=dt)).joints[0]
-            visible = self.visible_ids(t) if t > 0 else np.zeros(0, dtype=np.int64)
-            reason = self.keyframes.decide(t / self.inputs.fps, centre, joints.double().numpy(), visible)
-            self.progress("track", t, self.num_frames, loss)
-            if reason is None:
-                continue
-            start = _time.perf_counter()
-            depth = floor_wall_depth(self.inputs.K, self.cameras[t], self.width, self.height, self.far)
-            covered = None
-            if t > 0:
-                with torch.no_grad():
-                    _, _, alpha, *_ = self.render(torch.tensor(self.cameras[t], dtype=torch.float32), None)
-                covered = alpha.numpy() > 0.5
-            self._seed_scene(t, image, mask, depth, self.cameras[t], covered)
-            kf = KeyframeData(t, img_t, mask_t, kp_t, torch.tensor(depth), CameraParam(self.cameras[t]),
-                              PoseParam(self.poses[t], self.translations[t]))  # fmt: skip
-            self.kf_data[t] = kf
-            if len(visible) == 0:
-                visible = self.visible_ids(t)
-            left = self.keyframes.add(Keyframe(t, t / self.inputs.fps, centre, joints.double().numpy(), visible),
-                                      reason)  # fmt: skip
-            del left
-            window = [self.kf_data[k.frame] for k in self.keyframes.window]
-            self.map(c.map_iters, window, optimise_views=True, label="mapping")
-            self.seconds["mapping"] += _time.perf_counter() - start
+                _, _, alpha, *_ = self.render(torch.tensor(item.camera, dtype=torch.float32), None)
+            covered = alpha.numpy() > 0.5
+        self._seed_scene(t, item.image, item.mask, depth, item.camera, covered)
+        pose = PoseParam(self.poses[t], self.translations[t])
+        self.kf_data[t] = KeyframeData(t, item.image_t, item.mask_t, item.keypoints, torch.tensor(depth),
+                                       CameraParam(item.camera), pose)  # fmt: skip
+        self.map(self.config.map_iters, [self.kf_data[k] for k in item.window], optimise_views=True, label="mapping")
+        self.seconds["mapping"] += _time.perf_counter() - start
+
+    def _run_concurrent(self) -> None:
+        import queue
+        import threading
+
+        todo: queue.Queue = queue.Queue()
+        errors: list[BaseException] = []
+
+        def mapper() -> None:
+            while (item := todo.get()) is not None:
+                if errors:
+                    continue
+                try:
+                    self._map_keyframe(item)
+                except BaseException as err:  # re-raised in the tracking thread
+                    errors.append(err)
+
+        first = self._track_frame(0)  # the map exists before tracking starts
+        self._map_keyframe(first)
+        thread = threading.Thread(target=mapper, name="monocap-mapping", daemon=True)
+        thread.start()
+        try:
+            for t in range(1, self.num_frames):
+                if errors:
+                    break
+                item = self._track_frame(t)
+                if item is not None:
+                    todo.put(item)
+        finally:
+            todo.put(None)
+            thread.join()
+        if errors:
+            raise errors[0]
 
     def final_refine(self) -> None:
         """G.1: ``final_epochs`` passes over every keyframe, Gaussians and network only, two stages."""

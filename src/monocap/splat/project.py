@@ -63,8 +63,11 @@ def project_gaussians(
     width: int,
     height: int,
     near: float = 0.01,
+    rotations: torch.Tensor | None = None,
 ) -> Projected:
-    """means (N, 3), quats (N, 4), scales (N, 3) in the world; viewmat (4, 4); K (3, 3) -> :class:`Projected`."""
+    """means (N, 3), quats (N, 4), scales (N, 3) in the world; viewmat (4, 4); K (3, 3) -> :class:`Projected`.
+    ``rotations`` (N, 3, 3): the Gaussians' rotation matrices, used instead of ``quats`` (which may then be
+    None) by callers that have them (a skinned avatar)."""
     rot, trans = viewmat[:3, :3], viewmat[:3, 3]
     p = means @ rot.T + trans
     x, y, z = p.unbind(-1)
@@ -79,7 +82,7 @@ def project_gaussians(
     inv_z = 1.0 / zs
     ju = (fx * inv_z)[:, None] * rot[0] - (fx * xc * inv_z * inv_z)[:, None] * rot[2]
     jv = (fy * inv_z)[:, None] * rot[1] - (fy * yc * inv_z * inv_z)[:, None] * rot[2]
-    m = quat_to_matrix(quats) * scales[:, None, :]  # R S
+    m = (quat_to_matrix(quats) if rotations is None else rotations) * scales[:, None, :]  # R S
     # Sigma' = (J W R S)(J W R S)^T: two rows of JWRS, each (N, 3)
     au = torch.einsum("ni,nij->nj", ju, m)
     av = torch.einsum("ni,nij->nj", jv, m)

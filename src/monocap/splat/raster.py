@@ -39,7 +39,7 @@ FASTMATH = {"contract", "afn", "arcp", "nsz", "reassoc"}
 N_CHANNELS = 4
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _bin(order, rect, tile, ntx, nty):
     """Tile lists: ``ids[offsets[t]:offsets[t + 1]]`` are tile t's Gaussians in depth order. Two passes over
     the depth-sorted Gaussians: count per tile, then fill (each list stays in depth order)."""
@@ -77,7 +77,7 @@ def _support_r2(o, alpha_min, power_min):
     return min(-2.0 * power_min, 2.0 * np.log(o / alpha_min)) * 1.001 + 1e-3
 
 
-@numba.njit(cache=True, parallel=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def _prepare(conics, opac, alpha_min, power_min, out):
     """Per Gaussian, once per call: ``out[g] = (squared support radius, conic determinant)``."""
     for g in numba.prange(len(opac)):
@@ -118,7 +118,7 @@ def _row_span(mx, a, b, c, det, r2, dy, x_lo, x_hi):
     return x0, x1
 
 
-@numba.njit(cache=True, parallel=True, error_model="numpy", fastmath=FASTMATH)
+@numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy", fastmath=FASTMATH)
 def _forward(means2d, conics, opac, support, feats, rect, offsets, ids, width, height, tile, ntx, n_workers, consts,
              out_feat, out_t, n_contrib, vis_count, vis_weight):  # fmt: skip
     n_tiles = len(offsets) - 1
@@ -178,7 +178,7 @@ def _forward(means2d, conics, opac, support, feats, rect, offsets, ids, width, h
             n_contrib[py0 : py1 + 1, px0 : px1 + 1] = last
 
 
-@numba.njit(cache=True, parallel=True, error_model="numpy", fastmath=FASTMATH)
+@numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy", fastmath=FASTMATH)
 def _backward(means2d, conics, opac, support, feats, rect, offsets, ids, width, height, tile, ntx, n_workers, consts,
               out_t, n_contrib, d_feat, d_t, g_mean, g_conic, g_opac, g_feat):  # fmt: skip
     n_tiles = len(offsets) - 1
