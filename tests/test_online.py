@@ -75,6 +75,26 @@ def test_the_avatar_starts_as_the_body_model(anny_body):
     assert float(d.ao.min()) >= 0 and float(d.ao.max()) <= 2
 
 
+def test_avatar_densification_clones_and_splits(anny_body):
+    shape = anny_body.neutral_shape(1)[0].numpy()
+    avatar = Avatar(Rig.from_model(anny_body, shape), AvatarConfig(replicas=1, log2_table=10, levels=3))
+    n = len(avatar)
+    clone = torch.zeros(n, dtype=torch.bool)
+    split = torch.zeros(n, dtype=torch.bool)
+    clone[:5] = True
+    split[10:13] = True
+    weights = avatar.lbs_weights().detach()
+    start_scale = float(avatar.log_scales[10, 0])
+    avatar.densify(clone, split)
+    assert len(avatar) == n + 5 + 3 and len(avatar.anchors) == len(avatar.vertex) == len(avatar)
+    kids = avatar.lbs_weights()[n - 3 + 5 :].detach()  # the split ones' children come last, twice
+    torch.testing.assert_close(kids, torch.cat([weights[10:13], weights[10:13]]))
+    assert float(avatar.log_scales[-1, 0].detach()) == pytest.approx(start_scale - np.log(1.6), abs=1e-5)
+    with torch.no_grad():
+        d = avatar.deformation(0.1, torch.zeros(anny_body.num_joints, 3))
+    assert d.d_mu.shape == (len(avatar), 3)
+
+
 def test_attention_map_reaches_four_joints_along_the_tree():
     parents = (-1, 0, 1, 2, 3, 4, 5)  # a chain of 7 joints
     near = attention_map(parents, torch.arange(7), 4)
@@ -188,9 +208,10 @@ def test_reconstruct_writes_every_output(moving_run, tmp_path, mode):
     assert (out / "render_sheet.png").is_file()
 
 
-def test_reconstruct_refuses_a_still_camera_and_a_missing_folder(moving_run, tmp_path):
+def test_reconstruct_refuses_a_still_camera_a_short_clip_and_a_missing_folder(moving_run, tmp_path, monkeypatch):
     import shutil
 
+    import monocap.online.run as online_run
     from monocap.cli import main
     from monocap.types import Camera
 
@@ -200,4 +221,41 @@ def test_reconstruct_refuses_a_still_camera_and_a_missing_folder(moving_run, tmp
     Camera.static_from_intrinsics(cam.K, cam.image_size, cam.num_frames).save(still / "camera")
     assert main(["reconstruct", str(still), "--out", str(tmp_path / "o")]) == 1
     assert main(["reconstruct", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 1
+    with pytest.raises(online_run.ReconstructError, match="stands still.*monocap refine"):
+        online_run.reconstruct_run(still, tmp_path / "o")
+    monkeypatch.setattr(online_run, "MIN_FRAMES", 11)
+    with pytest.raises(online_run.ReconstructError, match="10 frames; the reconstruction needs at least 11"):
+        online_run.reconstruct_run(moving_run / "run", tmp_path / "o")
     assert not (tmp_path / "o" / "reconstruct.json").exists()
+
+
+def test_tracked_points_come_to_the_metric_world_and_give_a_depth_map():
+    """A tracker's points (first camera's frame, its own unit) put in the run's world by the run's camera,
+    then interpolated to a depth map: on a wall 3 m in front of the camera, 3 m everywhere."""
+    from types import SimpleNamespace
+
+    from scipy.spatial.transform import Rotation
+
+    from monocap.online.system import points_depth, tracked_points_world
+
+    rng = np.random.default_rng(0)
+    s, rot, t = 2.5, Rotation.from_rotvec([0.1, -0.3, 0.05]).as_matrix(), np.array([0.2, -1.0, 0.4])
+    frames = 5
+    c_rot = Rotation.from_rotvec(rng.normal(0, 0.05, (frames, 3))).as_matrix()
+    c_rot[0] = np.eye(3)
+    c_t = rng.normal(0, 0.1, (frames, 3))
+    c_t[0] = 0
+    cam_world = rng.uniform([-1.5, -1, 3], [1.5, 1, 3], (200, 3))  # a wall at z = 3 in camera 0
+    world = (cam_world - t) @ rot  # camera 0 = [R | t]
+    track = SimpleNamespace(rotation_only=False, points=cam_world / s, rotation=c_rot, translation=c_t)
+    camera = SimpleNamespace(rotation=np.einsum("tij,jk->tik", c_rot, rot),
+                             translation=np.einsum("tij,j->ti", c_rot, t) + s * c_t)  # fmt: skip
+    out = tracked_points_world(track, camera)
+    np.testing.assert_allclose(out, world, atol=1e-9)
+    assert tracked_points_world(SimpleNamespace(**{**vars(track), "rotation_only": True}), camera) is None
+    K = np.array([[100.0, 0, 80], [0, 100.0, 60], [0, 0, 1]])
+    w2c = np.eye(4)
+    w2c[:3, :3], w2c[:3, 3] = rot, t
+    depth = points_depth(out, K, w2c, 160, 120, np.zeros((120, 160), bool), far=5.0)
+    np.testing.assert_allclose(depth, 3.0, atol=1e-6)
+    assert points_depth(out[:10], K, w2c, 160, 120, np.zeros((120, 160), bool), far=5.0) is None

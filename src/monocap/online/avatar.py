@@ -299,6 +299,42 @@ class Avatar(nn.Module):
         twin.requires_grad_(False)
         return twin
 
+    def densify(self, clone: torch.Tensor, split: torch.Tensor, seed: int = 0) -> None:
+        """3DGS's densification on the avatar (001 D.3: in the final refinement only): every Gaussian where
+        ``clone`` (G,) is True gets a copy; every one where ``split`` is True is replaced by two, drawn from it
+        (offsets ~ N(0, its scales) in its frame, scales / 1.6). A new Gaussian keeps its parent's vertex,
+        LBS logits and colour; its anchor (the hash grid's input) moves with its centre. The hash plans are
+        rebuilt; optimisers over the old parameters must be rebuilt by the caller."""
+        g = torch.Generator().manual_seed(seed)
+        with torch.no_grad():
+            keep = ~split
+            rot = quat_to_matrix(self.quats[split])
+            scales = self.log_scales[split].exp()
+            offsets = [torch.einsum("gij,gj->gi", rot, torch.randn(len(rot), 3, generator=g) * scales)
+                       for _ in range(2)]  # fmt: skip
+
+            def grown(x: torch.Tensor, shift=None, kid=None) -> torch.Tensor:
+                parts = [x[keep], x[clone & keep]]
+                for k in range(2):
+                    v = x[split]
+                    if shift is not None:
+                        v = v + offsets[k]
+                    if kid is not None:
+                        v = kid(v)
+                    parts.append(v)
+                return torch.cat(parts)
+
+            self.means = nn.Parameter(grown(self.means, shift=True))
+            self.log_scales = nn.Parameter(grown(self.log_scales, kid=lambda v: v - math.log(1.6)))
+            self.quats = nn.Parameter(grown(self.quats))
+            self.opacity_logits = nn.Parameter(grown(self.opacity_logits))
+            self.colors = nn.Parameter(grown(self.colors))
+            self.lbs_offset = nn.Parameter(grown(self.lbs_offset))
+            self.vertex = grown(self.vertex)
+            self.base_logits = grown(self.base_logits)
+            self.anchors = grown(self.anchors, shift=True)
+        self._plans = None
+
     def lbs_weights(self) -> torch.Tensor:
         """(G, N) the Gaussians' skinning weights over the rig's nodes (softmax of base + offset)."""
         return torch.softmax(self.base_logits + self.lbs_offset, dim=-1)

@@ -212,8 +212,13 @@ def reconstruct_run(run_dir: Path, out: Path | None = None, options: Reconstruct
     kp = det.keypoints.astype(np.float64).copy()
     kp[..., 0] = (kp[..., 0] + 0.5) * sx - 0.5
     kp[..., 1] = (kp[..., 1] + 0.5) * sy - 0.5
+    from monocap.camera.track import CameraTrack
+    from monocap.online.system import tracked_points_world
+
+    tracker = CameraTrack.load(run_dir / "camera_tracker") if (run_dir / "camera_tracker.npz").is_file() else None
+    points = tracked_points_world(tracker, camera)
     inputs = Inputs(frames, masks, kp, scaled_camera(camera.K, camera.image_size, size), camera.world_to_cam,
-                    motion.pose, motion.translation, motion.shape[0], motion.fps)  # fmt: skip
+                    motion.pose, motion.translation, motion.shape[0], motion.fps, points)  # fmt: skip
     bars: dict[str, tqdm] = {}
 
     def tick(name, done, total, loss):
@@ -301,6 +306,8 @@ def reconstruct_run(run_dir: Path, out: Path | None = None, options: Reconstruct
         "scene_gaussians": len(recon.scene),
         "rig_nodes": list(model.skin_rig(motion.shape[0]).names),
         "keyframes": keyframes,
+        "depth_sources": {str(k): v for k, v in sorted(recon.depth_sources.items())},
+        "tracked_points": 0 if points is None else len(points),
         "held_out_frames": len([r for r in rows if not r["keyframe"]]),
         "psnr": mean("psnr"), "ssim": mean("ssim"), "psnr_human": mean("psnr_human"), "ssim_human": mean("ssim_human"),
         "online_frames_per_second": round(recon.num_frames / max(seconds["online"], 1e-9), 4),

@@ -34,14 +34,18 @@ or with ``concurrent`` as 001 runs them: mapping in a second thread, which hands
 map (:class:`MapView`) every ``sync_every`` (20) of its iterations and after each keyframe's mapping; the
 first keyframe is mapped before tracking starts.
 
-Depth (what replaces ODHSR's monocular depth network, which cannot be had here): the scene is seeded at the
-depth of a floor and a wall: the world's ground plane (y = 0, from the fit's feet) where a pixel's ray meets
-it nearer than ``far`` (the person's distance plus ``wall_margin``), else a wall facing the camera at ``far``.
-That depth is also the mapping's depth target (weight 0.001). Tracking's disparity term (``w_disp``) needs a
-per-frame depth estimate and is left out.
+Depth (what replaces ODHSR's monocular depth network, which cannot be had here): a new keyframe's depth comes
+from the moving-camera tracker's triangulated background points, put in the run's metric world (the scale the
+fit gave the camera's path from the person's body: :func:`tracked_points_world`), interpolated over the image
+(:func:`points_depth`); where the tracker counted the path as a rotation only (no metric depth) or fewer than
+30 of its points are seen, from a floor and a wall: the world's ground plane (y = 0, from the fit's feet)
+where a pixel's ray meets it nearer than ``far`` (the person's distance plus ``wall_margin``), else a wall
+facing the camera at ``far``. It seeds the scene's new Gaussians and is the mapping's depth target (weight
+0.001). Tracking's disparity term (``w_disp``) needs a per-frame depth estimate and is left out.
 
 Ablations (``ablate``): ``human_masked`` (no avatar: the person's pixels left out of every loss, as 001's
-Table 5), ``no_ao``, ``no_deform``, ``no_pose``, ``no_time``, ``no_pretrain`` (Table 7).
+Table 5), ``no_ao``, ``no_deform``, ``no_pose``, ``no_time``, ``no_pretrain`` (Table 7), ``floor_depth``
+(the floor-and-wall depth everywhere, not the triangulated points).
 """
 
 import math
@@ -60,7 +64,7 @@ from monocap.online.losses import center_loss, deform_loss, lbs_label, lbs_loss,
 from monocap.splat.project import project_gaussians, quat_to_matrix
 from monocap.splat.raster import composite
 
-ABLATIONS = ("human_masked", "no_ao", "no_deform", "no_pose", "no_time", "no_pretrain")
+ABLATIONS = ("human_masked", "no_ao", "no_deform", "no_pose", "no_time", "no_pretrain", "floor_depth")
 
 
 class ReconstructError(MonocapError):
@@ -71,7 +75,9 @@ class ReconstructError(MonocapError):
 class ReconstructConfig:
     """Iterations, weights and rates (001's D.3 unless said). ``scene_stride``: pixels between seeded scene
     Gaussians at the working size. ``densify_every``, ``grad_threshold``, ``prune_opacity``: 3DGS's rules in
-    pixels (mean screen-space gradient norm over the steps a Gaussian was seen). ``pretrain_iters`` /
+    pixels (mean screen-space gradient norm over the steps a Gaussian was seen); the avatar's densification
+    (final refinement only) every ``densify_human_every`` steps over its first half, splitting Gaussians
+    larger than ``avatar_split`` metres, up to ``max_avatar`` times the initial count. ``pretrain_iters`` /
     ``pretrain_batch``: the deformation network's pretraining (D.2) steps and Gaussians per step."""
 
     track_iters: int = 100
@@ -106,6 +112,9 @@ class ReconstructConfig:
     grad_threshold: float = 0.0002 * 320
     prune_opacity: float = 0.005
     max_scene: int = 60_000
+    densify_human_every: int = 100
+    avatar_split: float = 0.01
+    max_avatar: float = 1.5
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     avatar: AvatarConfig = field(default_factory=AvatarConfig)
     ablate: tuple[str, ...] = ()
@@ -124,7 +133,8 @@ class Inputs:
     """What the reconstruction works on, at the working size. frames: (T, H, W, 3) uint8 (or a sequence of
     them); masks: (T, H, W) bool person masks; keypoints: (T, 23, 3) pixels + confidence; K (3, 3);
     world_to_cam: (T, 4, 4) the initial camera path; pose (T, J, 3), translation (T, 3): the initial fit in
-    the same world (ground y = 0); fps."""
+    the same world (ground y = 0); fps; points: (P, 3) triangulated background points in that world, metres
+    (:func:`tracked_points_world`), or None."""
 
     frames: object
     masks: object
@@ -135,6 +145,7 @@ class Inputs:
     translation: np.ndarray
     shape: np.ndarray
     fps: float
+    points: np.ndarray | None = None
 
 
 class Scene:
@@ -269,6 +280,53 @@ def floor_wall_depth(K: np.ndarray, world_to_cam: np.ndarray, width: int, height
     return np.where(np.isfinite(d) & (d > 0) & (d < far), d, far).astype(np.float32)
 
 
+def tracked_points_world(track, camera) -> np.ndarray | None:
+    """The camera tracker's triangulated background points (its unit, the first camera's frame) in the run's
+    metric world: the run's camera is ``[R_c R | R_c t + s c]`` per frame for the tracker's ``[R_c | c]``, so
+    frame 0 (the tracker's identity) gives ``R, t`` and a least-squares fit over the other frames the scale
+    ``s``; a tracker's point ``X`` is then ``R^T (s X - t)``. None when the tracker counted the path as a
+    rotation only (its points have no metric depth) or holds no points."""
+    if track is None or track.rotation_only or len(track.points) == 0:
+        return None
+    if not (np.allclose(track.rotation[0], np.eye(3), atol=1e-6) and np.allclose(track.translation[0], 0)):
+        return None
+    rot, t = camera.rotation[0], camera.translation[0]
+    pred = camera.translation - np.einsum("tij,j->ti", track.rotation, t)  # = s c_t
+    denom = float((track.translation**2).sum())
+    if denom < 1e-12:
+        return None
+    s = float((pred * track.translation).sum() / denom)
+    if not np.isfinite(s) or s <= 0:
+        return None
+    return (s * track.points - t) @ rot
+
+
+def points_depth(points: np.ndarray, K: np.ndarray, world_to_cam: np.ndarray, width: int, height: int,
+                 mask: np.ndarray, far: float, min_points: int = 30) -> np.ndarray | None:  # fmt: skip
+    """(H, W) depth interpolated (linear inside the points' hull, nearest outside) from the triangulated points
+    seen in this view away from the person (``mask`` dilated); None with fewer than ``min_points``."""
+    from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
+
+    cam = points @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+    z = cam[:, 2]
+    ok = z > 0.1
+    uv = cam[ok, :2] / z[ok, None] * np.diag(K)[:2] + K[:2, 2]
+    z = z[ok]
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] <= width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= height - 1)
+    uv, z = uv[inside], z[inside]
+    person = _dilate(mask, 5)
+    away = ~person[np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)]
+    uv, z = uv[away], np.minimum(z[away], 2 * far)
+    if len(z) < min_points:
+        return None
+    ys, xs = np.mgrid[0:height, 0:width]
+    grid = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float64)
+    depth = LinearNDInterpolator(uv, z)(grid)
+    hole = ~np.isfinite(depth)
+    depth[hole] = NearestNDInterpolator(uv, z)(grid[hole])
+    return depth.reshape(height, width).astype(np.float32)
+
+
 def seed_points(image: np.ndarray, depth: np.ndarray, K: np.ndarray, world_to_cam: np.ndarray, keep: np.ndarray,
                 stride: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """World points, sigmas and colours of one Gaussian per ``stride`` block where ``keep`` (H, W) is True."""
@@ -320,6 +378,7 @@ class OnlineReconstruction:
         self.translations = np.zeros_like(inputs.translation)
         self.keyframes = KeyframeWindow(config.keyframes)
         self.kf_data: dict[int, KeyframeData] = {}
+        self.depth_sources: dict[int, str] = {}
         self.prior = prior
         self.stage_two = False  # the deformation network joins after the first mapping's first stage
         self.concurrent = config.concurrent
@@ -328,9 +387,9 @@ class OnlineReconstruction:
         self.seconds = {"pretrain": 0.0, "tracking": 0.0, "mapping": 0.0, "final": 0.0}
         self.losses: dict[str, list[float]] = {"tracking": [], "mapping": [], "final": []}
         self._prev_gray = None
-        v = len(rig.canonical)
         self.avatar_neighbours = None
-        self._v = v
+        self._initial_avatar = len(self.avatar)
+        self.avatar_grad = (torch.zeros(len(self.avatar)), torch.zeros(len(self.avatar)))
         self._opt_avatar = self._avatar_optimizer()
         far = float(np.median(np.linalg.norm(
             np.einsum("tij,tj->ti", inputs.world_to_cam[:, :3, :3], inputs.translation)
@@ -569,10 +628,15 @@ class OnlineReconstruction:
             o.step()
         n = len(self.scene)
         with torch.no_grad():
-            g = proj.means2d.grad[:n].norm(dim=-1)
-            seen = out.pixels_touched[:n] > 0
-            self.scene.grad_sum += torch.where(seen, g, 0.0)
-            self.scene.grad_count += seen.float()
+            g = proj.means2d.grad.norm(dim=-1)
+            seen = out.pixels_touched > 0
+            self.scene.grad_sum += torch.where(seen[:n], g[:n], 0.0)
+            self.scene.grad_count += seen[:n].float()
+            if self.human and len(g) > n:
+                if len(self.avatar_grad[0]) != len(g) - n:
+                    self.avatar_grad = (torch.zeros(len(g) - n), torch.zeros(len(g) - n))
+                self.avatar_grad[0].add_(torch.where(seen[n:], g[n:], 0.0))
+                self.avatar_grad[1].add_(seen[n:].float())
         return float(loss.detach())
 
     def _densify_prune(self) -> None:
@@ -601,10 +665,29 @@ class OnlineReconstruction:
                 s.next_id += fresh
             s.set([torch.cat(x) for x in zip(*parts, strict=True)], np.concatenate(ids))
 
+    def _densify_avatar(self) -> None:
+        """The avatar's densification (final refinement): clone or split where the mean screen-space gradient
+        exceeds 3DGS's threshold, split when larger than ``avatar_split`` metres, within ``max_avatar`` times
+        the initial count."""
+        c, a = self.config, self.avatar
+        total, count = self.avatar_grad
+        with torch.no_grad():
+            grow = (total / count.clamp_min(1)) > c.grad_threshold / self.width
+            big = a.log_scales.exp().max(-1).values > c.avatar_split
+            clone, split = grow & ~big, grow & big
+            room = int(c.max_avatar * self._initial_avatar) - len(a)
+            if not grow.any() or int(clone.sum()) + int(split.sum()) > room:
+                self.avatar_grad = (torch.zeros(len(a)), torch.zeros(len(a)))
+                return
+        a.densify(clone, split, seed=len(a))
+        self.avatar_grad = (torch.zeros(len(a)), torch.zeros(len(a)))
+        self.avatar_neighbours = None
+        self._opt_avatar = self._avatar_optimizer()
+
     def map(self, iters: int, keyframes: list[KeyframeData], optimise_views: bool, label: str) -> None:
         c = self.config
         extent = self.far
-        views = [kf for kf in keyframes if optimise_views and kf.frame != self.keyframes.window[0].frame]
+        views = [kf for kf in keyframes[1:] if optimise_views]  # the window's oldest camera stays: the gauge
         view_opt = None
         if views:
             view_opt = torch.optim.Adam(
@@ -621,7 +704,10 @@ class OnlineReconstruction:
             if (it + 1) % c.densify_every == 0 and it + 1 < iters:
                 self._densify_prune()
                 scene_opt = self._scene_optimizer(extent)
-            if (it + 1) % c.sync_every == 0:
+                self.avatar_neighbours = None  # the LBS label's neighbours follow the moving centres
+            if label == "final" and self.human and (it + 1) % c.densify_human_every == 0 and it + 1 <= iters // 2:
+                self._densify_avatar()
+            if label == "mapping" and (it + 1) % c.sync_every == 0:
                 self._publish()
             self.progress(label, it, iters, self.losses[label][-1])
         self.stage_two = True
@@ -629,7 +715,8 @@ class OnlineReconstruction:
             for kf in views:
                 self.cameras[kf.frame] = kf.camera.matrix()
                 self.poses[kf.frame], self.translations[kf.frame] = kf.pose.arrays()
-        self._publish()
+        if label == "mapping":
+            self._publish()
 
     # ---------------------------------------------------------------- the loop
     def visible_ids(self, t: int, m: MapView | None = None) -> np.ndarray:
@@ -702,7 +789,13 @@ class OnlineReconstruction:
         """Seed the scene where the new keyframe's view is uncovered, then map the window."""
         start = _time.perf_counter()
         t = item.frame
-        depth = floor_wall_depth(self.inputs.K, item.camera, self.width, self.height, self.far)
+        depth = None
+        if self.inputs.points is not None and "floor_depth" not in self.config.ablate:
+            depth = points_depth(self.inputs.points, self.inputs.K, item.camera, self.width, self.height, item.mask,
+                                 self.far)  # fmt: skip
+        self.depth_sources[t] = "points" if depth is not None else "floor"
+        if depth is None:
+            depth = floor_wall_depth(self.inputs.K, item.camera, self.width, self.height, self.far)
         covered = None
         if self.kf_data:
             with torch.no_grad():
