@@ -1119,6 +1119,7 @@ def bench_reconstruct(
     replicas: int | None = None,
     concurrent: bool = False,
     no_colmap: bool = False,
+    colmap_stride: int = 1,
 ) -> None:
     """Score the online reconstruction (001) on a synthetic moving-camera suite against the moving-camera pipeline
     and pycolmap: ATE, PA-MPJPE, MPJPE, MVE, jitter, W-/WA-MPJPE, held-out PSNR/SSIM; prints the table, writes
@@ -1140,6 +1141,7 @@ def bench_reconstruct(
         replicas: Avatar Gaussians per vertex (default 3).
         concurrent: Tracking and mapping in two threads.
         no_colmap: Skip pycolmap.
+        colmap_stride: Give pycolmap every N-th frame (1: all; short clips need them all).
     """
     from dataclasses import replace
 
@@ -1157,7 +1159,7 @@ def bench_reconstruct(
     if replicas is not None:
         config = replace(config, avatar=replace(config.avatar, replicas=replicas))
     report = benchmark_reconstruct(suite, seed, synth_dir, out, _size(size), frames, tuple(sequences),
-                                   tuple(ablations), config, not no_colmap)  # fmt: skip
+                                   tuple(ablations), config, not no_colmap, colmap_stride)  # fmt: skip
     print(write_reconstruct_report(report, out).read_text())
 
 

@@ -71,7 +71,7 @@ def benchmark_reconstruct(
     ablations: tuple[str, ...] = (),
     config=None,
     colmap: bool = True,
-    colmap_stride: int = 3,
+    colmap_stride: int = 1,
 ) -> dict:
     """The report (module docstring): per sequence, per method (pipeline, reconstruct, reconstruct_ABLATION,
     colmap) and the means."""
