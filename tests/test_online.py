@@ -259,3 +259,15 @@ def test_tracked_points_come_to_the_metric_world_and_give_a_depth_map():
     depth = points_depth(out, K, w2c, 160, 120, np.zeros((120, 160), bool), far=5.0)
     np.testing.assert_allclose(depth, 3.0, atol=1e-6)
     assert points_depth(out[:10], K, w2c, 160, 120, np.zeros((120, 160), bool), far=5.0) is None
+
+
+def test_keyframes_kept_for_the_final_refinement_are_bounded():
+    from types import SimpleNamespace
+
+    from monocap.online.system import OnlineReconstruction
+
+    stub = SimpleNamespace(config=SimpleNamespace(max_keyframes=4), kf_data={k: k for k in range(0, 30, 3)})
+    OnlineReconstruction._thin_keyframes(stub, {24, 27})
+    assert sorted(stub.kf_data) == [3, 9, 15, 21, 24, 27]  # every other one outside the window let go
+    OnlineReconstruction._thin_keyframes(stub, {24, 27})
+    assert sorted(stub.kf_data) == [9, 21, 24, 27]

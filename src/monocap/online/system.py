@@ -79,7 +79,9 @@ class ReconstructConfig:
     Gaussians at the working size. ``densify_every``, ``grad_threshold``, ``prune_opacity``: 3DGS's rules in
     pixels (mean screen-space gradient norm over the steps a Gaussian was seen); the avatar's densification
     (final refinement only) every ``densify_human_every`` steps over its first half, splitting Gaussians
-    larger than ``avatar_split`` metres, up to ``max_avatar`` times the initial count. ``pretrain_iters`` /
+    larger than ``avatar_split`` metres, up to ``max_avatar`` times the initial count. ``max_keyframes``: the
+    keyframes whose images are kept for the final refinement (beyond it every other one outside the window is
+    let go: memory bounded on long clips). ``pretrain_iters`` /
     ``pretrain_batch``: the deformation network's pretraining (D.2) steps and Gaussians per step."""
 
     track_iters: int = 100
@@ -119,6 +121,7 @@ class ReconstructConfig:
     densify_human_every: int = 100
     avatar_split: float = 0.01
     max_avatar: float = 1.5
+    max_keyframes: int = 300
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     avatar: AvatarConfig = field(default_factory=AvatarConfig)
     ablate: tuple[str, ...] = ()
@@ -267,6 +270,9 @@ class NewKeyframe:
 
 @dataclass
 class KeyframeData:
+    """A keyframe as mapping uses it: image (H, W, 3) uint8, mask (H, W) bool, keypoints (23, 3), depth (H, W)
+    the initial depth (metres), its camera and pose (learnable)."""
+
     frame: int
     image: torch.Tensor
     mask: torch.Tensor
@@ -620,7 +626,8 @@ class OnlineReconstruction:
         rgb, depth, alpha, sil, _, out, proj = self.render(kf.camera.viewmat(), posed)
         proj.means2d.retain_grad()
         keep = 1.0 if self.human else (~kf.mask).float()
-        loss = c.m_rgb * ((rgb - kf.image).abs().sum(-1) * keep).mean()
+        image = kf.image.float() / 255.0
+        loss = c.m_rgb * ((rgb - image).abs().sum(-1) * keep).mean()
         if self.human:
             loss = loss + c.m_sil * (sil - kf.mask.float()).abs().mean()
             loss = loss + self._regularisers(deform)
@@ -808,10 +815,21 @@ class OnlineReconstruction:
             covered = alpha.numpy() > 0.5
         self._seed_scene(t, item.image, item.mask, depth, item.camera, covered)
         pose = PoseParam(self.poses[t], self.translations[t])
-        self.kf_data[t] = KeyframeData(t, item.image_t, item.mask_t, item.keypoints, torch.tensor(depth),
+        self.kf_data[t] = KeyframeData(t, torch.from_numpy(item.image.copy()), item.mask_t, item.keypoints,
+                                       torch.tensor(depth),
                                        CameraParam(item.camera), pose)  # fmt: skip
         self.map(self.config.map_iters, [self.kf_data[k] for k in item.window], optimise_views=True, label="mapping")
+        self._thin_keyframes(set(item.window))
         self.seconds["mapping"] += _time.perf_counter() - start
+
+    def _thin_keyframes(self, window: set[int]) -> None:
+        """Bounded memory on long clips: over ``max_keyframes`` kept for the final refinement, every other one
+        outside the window is dropped (its images and depth; the frame stays a keyframe in ``keyframes.json``)."""
+        kept = sorted(self.kf_data)
+        if len(kept) <= self.config.max_keyframes:
+            return
+        for k in [k for k in kept if k not in window][::2]:
+            del self.kf_data[k]
 
     def _run_concurrent(self) -> None:
         import queue
@@ -852,7 +870,7 @@ class OnlineReconstruction:
         if c.final_epochs <= 0:
             return
         start = _time.perf_counter()
-        kfs = [self.kf_data[k] for k in self.keyframes.all]
+        kfs = [self.kf_data[k] for k in sorted(self.kf_data)]
         self.map(c.final_epochs * len(kfs), kfs, optimise_views=False, label="final")
         self.seconds["final"] += _time.perf_counter() - start
 
