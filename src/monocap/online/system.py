@@ -137,11 +137,11 @@ class ReconstructConfig:
 
 @dataclass
 class Inputs:
-    """What the reconstruction works on, at the working size. frames: (T, H, W, 3) uint8 (or a sequence of
-    them); masks: (T, H, W) bool person masks; keypoints: (T, 23, 3) pixels + confidence; K (3, 3);
-    world_to_cam: (T, 4, 4) the initial camera path; pose (T, J, 3), translation (T, 3): the initial fit in
-    the same world (ground y = 0); fps; points: (P, 3) triangulated background points in that world, metres
-    (:func:`tracked_points_world`), or None."""
+    """What the reconstruction works on, at the working size. frames: (T, H, W, 3) uint8 (anything indexable by
+    frame: an array, or frames decoded on demand); masks: (T, H, W) bool person masks, likewise; keypoints:
+    (T, 23, 3) pixels + confidence; K (3, 3); world_to_cam: (T, 4, 4) the initial camera path; pose (T, J, 3),
+    translation (T, 3): the initial fit in the same world (ground y = 0); shape (S,); fps; points: (P, 3)
+    triangulated background points in that world, metres (:func:`tracked_points_world`), or None."""
 
     frames: object
     masks: object
@@ -371,14 +371,14 @@ class OnlineReconstruction:
     def __init__(self, inputs: Inputs, model, config: ReconstructConfig, prior=None, progress=None) -> None:
         self.inputs, self.model, self.config = inputs, model, config
         self.progress = progress or (lambda *a, **k: None)
-        self.height, self.width = _frame(inputs.frames, 0).shape[:2]
+        self.height, self.width = inputs.frames[0].shape[:2]
         self.K = torch.tensor(inputs.K, dtype=torch.float32)
         self.num_frames = len(inputs.world_to_cam)
         torch.manual_seed(config.seed)
         self.rng = np.random.default_rng(config.seed)
         self.human = "human_masked" not in config.ablate
         rig = Rig.from_model(model, inputs.shape)
-        first = _frame(inputs.frames, 0)
+        first = inputs.frames[0]
         colors = self._vertex_colors(rig, first)
         self.avatar = Avatar(rig, config.avatar, colors)
         self.scene = Scene()
@@ -418,7 +418,7 @@ class OnlineReconstruction:
         x = np.clip(np.round(uv[:, 0]).astype(int), 0, self.width - 1)
         y = np.clip(np.round(uv[:, 1]).astype(int), 0, self.height - 1)
         col = image[y, x].astype(np.float32) / 255.0
-        mask = np.asarray(_frame(self.inputs.masks, 0))[y, x]
+        mask = np.asarray(self.inputs.masks[0])[y, x]
         col[~mask] = 0.5
         return torch.tensor(col)
 
@@ -474,14 +474,14 @@ class OnlineReconstruction:
             d.ao = torch.ones_like(d.ao)
         return d
 
-    def render(self, viewmat: torch.Tensor, posed, flow_from=None, scene_only: bool = False, scene=None):
+    def render(self, viewmat: torch.Tensor, posed, flow_from=None, scene=None):
         """Render the scene (the live one, or ``scene``) and the posed avatar. Returns (rgb (H, W, 3), depth
         (H, W) expected, alpha (H, W), silhouette (H, W) or None, flow (H, W, 2) or None, the render, the
         projection)."""
         s = self.scene if scene is None else scene
         parts = [(s.means, quat_to_matrix(s.quats), s.log_scales.exp(),
                   torch.sigmoid(s.logits), s.colors.clamp(0, 1))]  # fmt: skip
-        human = posed is not None and not scene_only
+        human = posed is not None
         if human:
             parts.append((posed.means, posed.rotations, posed.scales, posed.opacities, posed.colors))
         means, rotations, scales, opac, colors = (torch.cat(x) for x in zip(*parts, strict=True))
@@ -618,7 +618,7 @@ class OnlineReconstruction:
         loss = loss + c.m_center * center_loss(mu, a.rig.canonical[a.vertex], a.rig.canonical[nb[:, 0]])
         return loss + c.m_deform * deform_loss(deform.d_mu, deform.d_rot, deform.ao)
 
-    def _map_step(self, kf: KeyframeData, stage_two: bool, opts, optimise_views: bool) -> float:
+    def _map_step(self, kf: KeyframeData, stage_two: bool, opts) -> float:
         c = self.config
         pose = kf.pose.pose()
         deform = self._deform(kf.frame, pose, stage_two) if self.human else None
@@ -712,7 +712,7 @@ class OnlineReconstruction:
             stage_two = it >= iters // 2
             kf = keyframes[it % len(keyframes)] if len(keyframes) > 1 else keyframes[0]
             opts = [scene_opt, self._opt_avatar] + ([view_opt] if view_opt is not None else [])
-            self.losses[label].append(self._map_step(kf, stage_two, opts, optimise_views))
+            self.losses[label].append(self._map_step(kf, stage_two, opts))
             if (it + 1) % c.densify_every == 0 and it + 1 < iters:
                 self._densify_prune()
                 scene_opt = self._scene_optimizer(extent)
@@ -744,8 +744,8 @@ class OnlineReconstruction:
         return np.sort(ids[seen])
 
     def _tensors(self, t: int):
-        image = _frame(self.inputs.frames, t)
-        mask = np.asarray(_frame(self.inputs.masks, t)).astype(bool)
+        image = self.inputs.frames[t]
+        mask = np.asarray(self.inputs.masks[t]).astype(bool)
         return (image, mask, torch.tensor(image, dtype=torch.float32) / 255.0, torch.tensor(mask),
                 torch.tensor(self.inputs.keypoints[t], dtype=torch.float32))  # fmt: skip
 
@@ -884,10 +884,6 @@ class OnlineReconstruction:
             rgb, _, _, sil, *_ = self.render(torch.tensor(self.cameras[t], dtype=torch.float32), posed)
         img = (rgb.clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8)
         return img, (np.zeros(img.shape[:2]) if sil is None else sil.numpy())
-
-
-def _frame(frames, t: int) -> np.ndarray:
-    return frames[t]
 
 
 def _dilate(mask: np.ndarray, radius: int) -> np.ndarray:
