@@ -1027,6 +1027,27 @@ def _size(text: str | None) -> tuple[int, int] | None:
     return int(parts[0]), int(parts[1])
 
 
+def _reconstruct_config(ablate, concurrent, track_iters, map_iters, final_epochs, pretrain_iters, replicas):
+    """The :class:`monocap.online.system.ReconstructConfig` of the reconstruct commands' options (None: 001's)."""
+    from dataclasses import replace
+
+    from monocap.online.system import ReconstructConfig
+
+    config = ReconstructConfig(ablate=tuple(ablate), concurrent=concurrent)
+    counts = (("track_iters", track_iters), ("map_iters", map_iters), ("final_epochs", final_epochs),
+              ("pretrain_iters", pretrain_iters))  # fmt: skip
+    for name, value in counts:
+        if value is not None:
+            if value < 0:
+                raise MonocapError(f"--{name.replace('_', '-')} must be >= 0, got {value}")
+            config = replace(config, **{name: value})
+    if replicas is not None:
+        if replicas < 1:
+            raise MonocapError(f"--replicas must be at least 1, got {replicas}")
+        config = replace(config, avatar=replace(config.avatar, replicas=replicas))
+    return config
+
+
 def reconstruct(
     video: Pos[Path],
     out: Path = Path("out/reconstruct"),
@@ -1066,21 +1087,10 @@ def reconstruct(
     from dataclasses import replace
 
     from monocap.online.run import ReconstructOptions, reconstruct_run
-    from monocap.online.system import ReconstructConfig
 
-    config = ReconstructConfig(ablate=tuple(ablate), concurrent=concurrent)
-    for name, value in (("track_iters", track_iters), ("map_iters", map_iters), ("final_epochs", final_epochs),
-                        ("pretrain_iters", pretrain_iters)):  # fmt: skip
-        if value is not None:
-            if value < 0:
-                raise MonocapError(f"--{name.replace('_', '-')} must be >= 0, got {value}")
-            config = replace(config, **{name: value})
+    config = _reconstruct_config(ablate, concurrent, track_iters, map_iters, final_epochs, pretrain_iters, replicas)
     if no_final_refine:
         config = replace(config, final_epochs=0)
-    if replicas is not None:
-        if replicas < 1:
-            raise MonocapError(f"--replicas must be at least 1, got {replicas}")
-        config = replace(config, avatar=replace(config.avatar, replicas=replicas))
     options = ReconstructOptions(config, None if size == "full" else _size(size))
     run_dir = Path(video)
     if not (run_dir.is_dir() and (run_dir / "motion.json").is_file()):
@@ -1143,21 +1153,13 @@ def bench_reconstruct(
         no_colmap: Skip pycolmap.
         colmap_stride: Give pycolmap every N-th frame (1: all; short clips need them all).
     """
-    from dataclasses import replace
-
     from monocap.evaluate.reconstruct_bench import benchmark_reconstruct, write_reconstruct_report
-    from monocap.online.system import ABLATIONS, ReconstructConfig
+    from monocap.online.system import ABLATIONS
 
     bad = [a for a in ablations if a not in ABLATIONS]
     if bad:
         raise MonocapError(f"unknown ablations {bad}; choose from {', '.join(ABLATIONS)}")
-    config = ReconstructConfig(concurrent=concurrent)
-    for name, value in (("track_iters", track_iters), ("map_iters", map_iters), ("final_epochs", final_epochs),
-                        ("pretrain_iters", pretrain_iters)):  # fmt: skip
-        if value is not None:
-            config = replace(config, **{name: value})
-    if replicas is not None:
-        config = replace(config, avatar=replace(config.avatar, replicas=replicas))
+    config = _reconstruct_config((), concurrent, track_iters, map_iters, final_epochs, pretrain_iters, replicas)
     report = benchmark_reconstruct(suite, seed, synth_dir, out, _size(size), frames, tuple(sequences),
                                    tuple(ablations), config, not no_colmap, colmap_stride)  # fmt: skip
     print(write_reconstruct_report(report, out).read_text())

@@ -129,12 +129,16 @@ def _refine_section(refine: dict, detections: Detections) -> list[str]:
     title = "<h3>Overlap of the body with the person mask per frame</h3>"
     parts = ['<section id="refine"><h2>Refinement (002): before and after</h2>',
              f'<figure class="plot">{title}{_svg(fig)}</figure>']  # fmt: skip
-    sheet = refine.get("sheet")
-    if sheet is not None and Path(sheet).is_file():
-        parts.append(f"<figure><h3>Fit (top, orange) and refined (bottom, blue)</h3>"
-                     f"{_png_img(Path(sheet), 'before and after')}</figure>")  # fmt: skip
+    parts.extend(_sheet(refine.get("sheet"), "Fit (top, orange) and refined (bottom, blue)", "before and after"))
     parts.append("</section>")
     return parts
+
+
+def _sheet(path, title: str, alt: str) -> list[str]:
+    """A section's embedded PNG sheet, when there is one."""
+    if path is None or not Path(path).is_file():
+        return []
+    return [f"<figure><h3>{html.escape(title)}</h3>{_png_img(Path(path), alt)}</figure>"]
 
 
 def _reconstruct_section(rec: dict, fps: float) -> list[str]:
@@ -164,10 +168,8 @@ def _reconstruct_section(rec: dict, fps: float) -> list[str]:
              f"{rec['scene_gaussians']} scene and {rec['avatar_gaussians']} avatar Gaussians; online "
              f"{rec['online_frames_per_second']:.3f} frames/s.</p>",
              f'<figure class="plot"><h3>Rendering against the input per frame</h3>{_svg(fig)}</figure>']  # fmt: skip
-    sheet = rec.get("sheet")
-    if sheet is not None and Path(sheet).is_file():
-        parts.append(f"<figure><h3>Input (left) and rendering from the tracked camera (right)</h3>"
-                     f"{_png_img(Path(sheet), 'input and rendering')}</figure>")  # fmt: skip
+    parts.extend(_sheet(rec.get("sheet"), "Input (left) and rendering from the tracked camera (right)",
+                        "input and rendering"))  # fmt: skip
     parts.append("</section>")
     return parts
 
