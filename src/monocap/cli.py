@@ -1027,25 +1027,46 @@ def _size(text: str | None) -> tuple[int, int] | None:
     return int(parts[0]), int(parts[1])
 
 
-def _reconstruct_config(ablate, concurrent, track_iters, map_iters, final_epochs, pretrain_iters, replicas):
-    """The :class:`monocap.online.system.ReconstructConfig` of the reconstruct commands' options (None: 001's)."""
-    from dataclasses import replace
+@dataclass(frozen=True)
+class ReconstructFlags:
+    """The online reconstruction's settings (001's where left out)."""
 
-    from monocap.online.system import ReconstructConfig
+    track_iters: int | None = None
+    """Tracking steps per frame (001: 100)."""
+    map_iters: int | None = None
+    """Mapping steps per new keyframe (default 40)."""
+    final_epochs: int | None = None
+    """Passes over every keyframe in the final refinement (001: 100)."""
+    pretrain_iters: int | None = None
+    """Pretraining steps of the deformation network (001: 5000)."""
+    replicas: int | None = None
+    """Avatar Gaussians per body-model vertex (001: 3 to 5; default 3)."""
+    concurrent: bool = False
+    """Run mapping in a second thread beside tracking (001's design), synchronised every 20 mapping steps;
+    default: one thread, each keyframe mapped before the next frame is tracked."""
 
-    config = ReconstructConfig(ablate=tuple(ablate), concurrent=concurrent)
-    counts = (("track_iters", track_iters), ("map_iters", map_iters), ("final_epochs", final_epochs),
-              ("pretrain_iters", pretrain_iters))  # fmt: skip
-    for name, value in counts:
-        if value is not None:
-            if value < 0:
-                raise MonocapError(f"--{name.replace('_', '-')} must be >= 0, got {value}")
-            config = replace(config, **{name: value})
-    if replicas is not None:
-        if replicas < 1:
-            raise MonocapError(f"--replicas must be at least 1, got {replicas}")
-        config = replace(config, avatar=replace(config.avatar, replicas=replicas))
-    return config
+    def config(self, ablate: tuple[str, ...] = ()):
+        """The :class:`monocap.online.system.ReconstructConfig` these flags ask for."""
+        from dataclasses import replace
+
+        from monocap.online.system import ReconstructConfig
+
+        config = ReconstructConfig(ablate=tuple(ablate), concurrent=self.concurrent)
+        for name in ("track_iters", "map_iters", "final_epochs", "pretrain_iters"):
+            value = getattr(self, name)
+            if value is not None:
+                if value < 0:
+                    raise MonocapError(f"--{name.replace('_', '-')} must be >= 0, got {value}")
+                config = replace(config, **{name: value})
+        if self.replicas is not None:
+            if self.replicas < 1:
+                raise MonocapError(f"--replicas must be at least 1, got {self.replicas}")
+            config = replace(config, avatar=replace(config.avatar, replicas=self.replicas))
+        return config
+
+
+RecFlags = Annotated[ReconstructFlags, tyro.conf.OmitArgPrefixes]
+DEFAULT_REC_FLAGS = ReconstructFlags()
 
 
 def reconstruct(
@@ -1056,12 +1077,7 @@ def reconstruct(
     size: str | None = "320x240",
     no_final_refine: bool = False,
     ablate: tuple[str, ...] = (),
-    track_iters: int | None = None,
-    map_iters: int | None = None,
-    final_epochs: int | None = None,
-    pretrain_iters: int | None = None,
-    replicas: int | None = None,
-    concurrent: bool = False,
+    settings: RecFlags = DEFAULT_REC_FLAGS,
 ) -> None:
     """Reconstruct scene and person online from a moving camera (001): VIDEO (or a `monocap run` folder) ->
     OUT/ camera.npz/.json, camera_tum.txt, motion.npz/.json (world frame), scene.ply, avatar.ply, avatar_net.pt,
@@ -1075,20 +1091,14 @@ def reconstruct(
         fov: Horizontal field of view in degrees (when VIDEO is a video and --intrinsics is not given).
         size: Working size WIDTHxHEIGHT (the video's intrinsics scaled to it); "full" for the video's own.
         no_final_refine: Skip the final refinement over every keyframe.
-        ablate: Ablations: human_masked, no_ao, no_deform, no_pose, no_time, no_pretrain.
-        track_iters: Tracking steps per frame (001: 100).
-        map_iters: Mapping steps per new keyframe (default 40).
-        final_epochs: Passes over every keyframe in the final refinement (001: 100).
-        pretrain_iters: Pretraining steps of the deformation network (001: 5000).
-        replicas: Avatar Gaussians per body-model vertex (001: 3 to 5; default 3).
-        concurrent: Run mapping in a second thread beside tracking (001's design), synchronised every 20
-            mapping steps; default: one thread, each keyframe mapped before the next frame is tracked.
+        ablate: Ablations: human_masked, no_ao, no_deform, no_pose, no_time, no_pretrain, floor_depth.
+        settings: The reconstruction's settings.
     """
     from dataclasses import replace
 
     from monocap.online.run import ReconstructOptions, reconstruct_run
 
-    config = _reconstruct_config(ablate, concurrent, track_iters, map_iters, final_epochs, pretrain_iters, replicas)
+    config = settings.config(ablate)
     if no_final_refine:
         config = replace(config, final_epochs=0)
     options = ReconstructOptions(config, None if size == "full" else _size(size))
@@ -1122,14 +1132,9 @@ def bench_reconstruct(
     frames: int = 40,
     sequences: tuple[str, ...] = (),
     ablations: tuple[str, ...] = (),
-    track_iters: int | None = None,
-    map_iters: int | None = None,
-    final_epochs: int | None = None,
-    pretrain_iters: int | None = None,
-    replicas: int | None = None,
-    concurrent: bool = False,
     no_colmap: bool = False,
     colmap_stride: int = 1,
+    settings: RecFlags = DEFAULT_REC_FLAGS,
 ) -> None:
     """Score the online reconstruction (001) on a synthetic moving-camera suite against the moving-camera pipeline
     and pycolmap: ATE, PA-MPJPE, MPJPE, MVE, jitter, W-/WA-MPJPE, held-out PSNR/SSIM; prints the table, writes
@@ -1143,15 +1148,11 @@ def bench_reconstruct(
         size: Working and rendering size WIDTHxHEIGHT.
         frames: Frames per sequence.
         sequences: Only these sequences (default: all).
-        ablations: Also these ablations (human_masked, no_ao, no_deform, no_pose, no_time, no_pretrain).
-        track_iters: Tracking steps per frame (001: 100).
-        map_iters: Mapping steps per keyframe (default 40).
-        final_epochs: Final refinement passes (001: 100).
-        pretrain_iters: Pretraining steps (001: 5000).
-        replicas: Avatar Gaussians per vertex (default 3).
-        concurrent: Tracking and mapping in two threads.
+        ablations: Also these ablations (human_masked, no_ao, no_deform, no_pose, no_time, no_pretrain,
+            floor_depth).
         no_colmap: Skip pycolmap.
         colmap_stride: Give pycolmap every N-th frame (1: all; short clips need them all).
+        settings: The reconstruction's settings.
     """
     from monocap.evaluate.reconstruct_bench import benchmark_reconstruct, write_reconstruct_report
     from monocap.online.system import ABLATIONS
@@ -1159,7 +1160,7 @@ def bench_reconstruct(
     bad = [a for a in ablations if a not in ABLATIONS]
     if bad:
         raise MonocapError(f"unknown ablations {bad}; choose from {', '.join(ABLATIONS)}")
-    config = _reconstruct_config((), concurrent, track_iters, map_iters, final_epochs, pretrain_iters, replicas)
+    config = settings.config()
     report = benchmark_reconstruct(suite, seed, synth_dir, out, _size(size), frames, tuple(sequences),
                                    tuple(ablations), config, not no_colmap, colmap_stride)  # fmt: skip
     print(write_reconstruct_report(report, out).read_text())
