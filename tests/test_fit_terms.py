@@ -375,8 +375,9 @@ def test_torso_length_sets_the_robust_scale():
 def test_train_prior_end_to_end_reproduces_the_shipped_prior(train_clips, tmp_path, capsys):
     """`monocap train-prior` on the split's train clips (the clone's and the Character Creator clips beside
     it: retarget, mirror, EM with the shipped prior's ridge, 0.03, the default) gives
-    the prior the package ships, to rounding; without the clips it names the missing files and writes
-    nothing."""
+    the prior the package ships, to rounding (relative to each array's scale: numpy and BLAS builds sum in
+    different orders, and inverting the covariances amplifies that to a few 1e-6 of the precisions' entries,
+    which reach 1e1-1e2); without the clips it names the missing files and writes nothing."""
     from conftest import CMU_CC
     from monocap.cli import main
 
@@ -389,7 +390,8 @@ def test_train_prior_end_to_end_reproduces_the_shipped_prior(train_clips, tmp_pa
     trained, shipped = GMMPrior.load(out), GMMPrior.load(default_prior_path("anny"))
     assert trained.source == shipped.source and trained.joint_names == shipped.joint_names
     for field in ("weights", "means", "precisions", "log_normalizers"):
-        np.testing.assert_allclose(getattr(trained, field), getattr(shipped, field), rtol=1e-5, atol=1e-6)
+        want = getattr(shipped, field)
+        np.testing.assert_allclose(getattr(trained, field), want, rtol=1e-5, atol=1e-6 * max(1.0, np.abs(want).max()))
 
 
 @pytest.mark.slow
