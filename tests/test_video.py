@@ -123,3 +123,27 @@ def test_prefetched_keeps_order_raises_the_producers_error_and_stops_when_closed
     it.close()
     count = len(produced)
     assert count <= 5 and not any(t.name == "monocap-prefetch" for t in threading.enumerate())
+
+
+def test_encoding_is_bit_exact_whatever_the_heap_holds(tmp_path):
+    """The same frames give the same file, even when freed memory holds garbage (x264's macroblock-tree rate
+    control read uninitialised memory here, so identical renders decoded up to 40 grey levels apart)."""
+    rng = np.random.default_rng(0)
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (120, 100, 3), dtype=np.uint8), (5, 5), 0)
+    frames = []
+    for i in range(20):  # a textured patch sliding over grey, with sensor noise, like the synthetic renders
+        frame = np.full((240, 320, 3), 128.0)
+        frame[60:180, 40 + 8 * i : 140 + 8 * i] = texture
+        frames.append(np.clip(frame + rng.normal(0, 4, frame.shape), 0, 255).astype(np.uint8))
+    files = []
+    for k in range(5):
+        # Freed blocks full of random bytes, which the encoder's next allocations reuse (one large block first
+        # raises glibc's mmap threshold, so the smaller ones come from the heap and are not zeroed on reuse).
+        big = rng.random(4 * 10**6)
+        del big
+        garbage = [rng.random(10**5 * (1 + i % 7)) for i in range(60)]
+        del garbage
+        path = tmp_path / f"clip{k}.mp4"
+        write_video(path, iter(frames), fps=30.0, crf=23)
+        files.append(path.read_bytes())
+    assert all(f == files[0] for f in files[1:])

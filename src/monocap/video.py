@@ -247,11 +247,13 @@ def write_video(
                     stream = container.add_stream("libx264", rate=rate)
                     stream.width, stream.height = w + w % 2, h + h % 2
                     stream.pix_fmt = "yuv420p"
-                    # One encoder thread: multi-threaded x264 is not bit-exact between runs here.
+                    # No macroblock-tree rate control: with it, x264 read uninitialised memory here, so the
+                    # same frames gave different files (up to 40 grey levels apart) depending on what the
+                    # heap held (tests/test_video.py). One encoder thread, to keep the file bit-exact.
                     stream.options = {
                         "crf": str(crf),
                         "preset": preset,
-                        "x264-params": "threads=1:lookahead-threads=1:sliced-threads=0",
+                        "x264-params": "threads=1:lookahead-threads=1:sliced-threads=0:mbtree=0",
                     }
                     stream.codec_context.thread_count = 1
                     stream.codec_context.time_base = 1 / rate
