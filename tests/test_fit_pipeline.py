@@ -188,3 +188,17 @@ def test_camera_motion_check_tells_a_still_camera_from_a_shaking_one(smoke):
     assert verdicts["walk_static"].static and np.nanmedian(verdicts["walk_static"].motion_px) < 0.2
     assert not verdicts["mocap_shake_pillar"].static and np.nanmedian(verdicts["mocap_shake_pillar"].motion_px) > 1
     assert verdicts["mocap_shake_pillar"].as_dict()["decision"].startswith("moving (")
+
+
+def test_resized_intrinsics_map_pixel_edges_to_pixel_edges():
+    from monocap.geometry import project_points, resized_intrinsics
+
+    K = np.array([[800.0, 0, 639.5], [0, 790.0, 359.5], [0, 0, 1]])
+    small = resized_intrinsics(K, (1280, 720), (320, 240))
+    point = np.array([[0.3, -0.2, 2.5]])
+    u, v = project_points(point, K)[0]
+    us, vs = project_points(point, small)[0]
+    # pixel i covers [i - 0.5, i + 0.5): edges scale, so u + 0.5 scales by each axis's own factor
+    assert us + 0.5 == pytest.approx((u + 0.5) * 320 / 1280)
+    assert vs + 0.5 == pytest.approx((v + 0.5) * 240 / 720)
+    assert small[0, 2] == pytest.approx(159.5) and small[1, 2] == pytest.approx(119.5)

@@ -33,6 +33,18 @@ def project_points(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     return points_cam[..., :2] / z * K[[0, 1], [0, 1]] + K[:2, 2]
 
 
+def resized_intrinsics(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:
+    """(3, 3) intrinsics of an image of ``from_size`` = (width, height) resized to ``to_size``, each axis by
+    its own factor, pixel centres at integer coordinates (pixel i covers [i - 0.5, i + 0.5))."""
+    sx, sy = to_size[0] / from_size[0], to_size[1] / from_size[1]
+    out = np.asarray(K, dtype=np.float64).copy()
+    out[0] *= sx
+    out[1] *= sy
+    out[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    out[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return out
+
+
 def min_rotation_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(..., 3) directions a, b (numpy, any length) -> (..., 3, 3) the smallest rotation taking a onto b (about
     a x b; about an axis perpendicular to a when they are opposite)."""

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from monocap.errors import FormatError
+from monocap.geometry import resized_intrinsics
 from monocap.online.system import Inputs, OnlineReconstruction, ReconstructConfig, ReconstructError
 
 #: The smallest clip the reconstruction takes (frames).
@@ -54,17 +55,6 @@ def working_size(video_size: tuple[int, int], size: tuple[int, int] | None) -> t
     if w < 32 or h < 32:
         raise ReconstructError(f"--size {w}x{h}: too small (at least 32x32)")
     return int(w), int(h)
-
-
-def scaled_camera(K: np.ndarray, video_size: tuple[int, int], size: tuple[int, int]) -> np.ndarray:
-    """The intrinsics of the video's frames resized to ``size`` (pixel centres at integer coordinates)."""
-    sx, sy = size[0] / video_size[0], size[1] / video_size[1]
-    out = K.astype(np.float64).copy()
-    out[0] *= sx
-    out[1] *= sy
-    out[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    out[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    return out
 
 
 class _Resized:
@@ -217,7 +207,7 @@ def reconstruct_run(run_dir: Path, out: Path | None = None, options: Reconstruct
 
     tracker = CameraTrack.load(run_dir / "camera_tracker") if (run_dir / "camera_tracker.npz").is_file() else None
     points = tracked_points_world(tracker, camera)
-    inputs = Inputs(frames, masks, kp, scaled_camera(camera.K, camera.image_size, size), camera.world_to_cam,
+    inputs = Inputs(frames, masks, kp, resized_intrinsics(camera.K, camera.image_size, size), camera.world_to_cam,
                     motion.pose, motion.translation, motion.shape[0], motion.fps, points)  # fmt: skip
     bars: dict[str, tqdm] = {}
 

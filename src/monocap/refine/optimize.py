@@ -39,6 +39,7 @@ import numpy as np
 import torch
 
 from monocap.errors import RefineError
+from monocap.geometry import resized_intrinsics
 from monocap.refine.background import Background, ModeConfig, dilate_masks, frame_subset, scene_mode
 from monocap.refine.depth import DepthEvidence, GeometricDepthConfig, calibrate_polyline
 from monocap.refine.human import HumanGaussians
@@ -99,17 +100,6 @@ class RefineResult:
     visible: np.ndarray
     depth_summary: dict
     seconds: dict
-
-
-def scaled_intrinsics(K: np.ndarray, scale: float) -> np.ndarray:
-    """K of the image resized by ``scale`` (pixel centres at integer coordinates)."""
-    out = K.astype(np.float64).copy()
-    out[0, 0] *= scale
-    out[1, 1] *= scale
-    out[0, 1] *= scale
-    out[0, 2] = (K[0, 2] + 0.5) * scale - 0.5
-    out[1, 2] = (K[1, 2] + 0.5) * scale - 0.5
-    return out
 
 
 def _resize(img: np.ndarray, size: tuple[int, int], nearest: bool = False) -> np.ndarray:
@@ -383,7 +373,7 @@ def refine_motion(
     K = np.asarray(camera.K, dtype=np.float64)
     view_np = camera.world_to_cam[0]
     w, h = max(1, round(width * config.scale)), max(1, round(height * config.scale))
-    Kw = scaled_intrinsics(K, w / width)
+    Kw = resized_intrinsics(K, (width, height), (w, h))
     dtype = model.dtype
     shape_t = torch.as_tensor(motion.shape[:1], dtype=dtype)
     pose0 = torch.as_tensor(motion.pose, dtype=torch.float64)
