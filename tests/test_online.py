@@ -84,7 +84,7 @@ def test_avatar_densification_clones_and_splits(anny_body):
     clone[:5] = True
     split[10:13] = True
     weights = avatar.lbs_weights().detach()
-    start_scale = float(avatar.log_scales[10, 0])
+    start_scale = float(avatar.log_scales[10, 0].detach())
     avatar.densify(clone, split)
     assert len(avatar) == n + 5 + 3 and len(avatar.anchors) == len(avatar.vertex) == len(avatar)
     kids = avatar.lbs_weights()[n - 3 + 5 :].detach()  # the split ones' children come last, twice
