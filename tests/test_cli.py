@@ -213,28 +213,3 @@ def test_run_without_the_detector_stops_before_any_work(tmp_path, clip, monkeypa
     assert main(["run", str(clip), "--out", str(tmp_path / "out")]) == 1
     assert install in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
-
-
-def test_run_with_a_missing_body_model_or_prior_stops_before_any_work(tmp_path, clip, capsys):
-    """The body model loads beside the detector; what it needs is checked first, so a missing SMPL file or
-    prior still ends the run before anything is written."""
-    from monocap.errors import BodyModelError, MissingDataError
-    from monocap.pipeline import Background, BodyChoice
-
-    out = tmp_path / "out"
-    assert main(["run", str(clip), "--out", str(out), "--body-model", "smpl"]) == 1
-    assert "--model-path is required" in capsys.readouterr().err
-    assert main(["run", str(clip), "--out", str(out), "--prior", str(tmp_path / "none.npz")]) == 1
-    assert "pose prior file not found" in capsys.readouterr().err
-    assert not out.exists()
-    with pytest.raises(BodyModelError, match="not found"):
-        BodyChoice("smplx", tmp_path / "missing").check()
-    with pytest.raises(MissingDataError, match="no pose prior shipped"):
-        BodyChoice("smpl", tmp_path).check()
-
-    def fails():
-        raise MissingDataError("broken file")
-
-    with pytest.raises(MissingDataError, match="broken file"):
-        Background(fails).result()
-    assert Background(lambda: 42).result() == 42

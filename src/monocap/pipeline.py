@@ -42,59 +42,8 @@ class BodyChoice:
         from monocap.body import load_body_model
         from monocap.priors.gmm import load_prior
 
-        self.check()
         model = load_body_model(self.name, self.model_path)
         return model, load_prior(model, self.prior)
-
-    def check(self) -> None:
-        """What :meth:`load` needs, checked without loading anything (no PyTorch): the body model's name, the
-        user's model files and prior where they are needed. Raises :class:`BodyModelError` or
-        :class:`MissingDataError` (what :meth:`load` would raise for them)."""
-        from monocap.errors import BodyModelError, MissingDataError
-
-        if self.name not in ("anny", "smpl", "smplx"):
-            raise BodyModelError(f"unknown body model {self.name!r}; choose one of anny, smpl, smplx")
-        if self.name != "anny":
-            if self.model_path is None:
-                raise BodyModelError(f"--model-path is required for the {self.name} body model (licensed files)")
-            if not Path(self.model_path).exists():
-                raise BodyModelError(f"{self.model_path}: {self.name} model file or folder not found")
-        if self.prior is not None:
-            if not Path(self.prior).is_file():
-                raise MissingDataError(f"{self.prior}: pose prior file not found")
-        elif self.name != "anny":
-            from monocap.priors.gmm import default_prior_path
-
-            default_prior_path(self.name)  # raises: SMPL and SMPL-X take SMPLify's file (--prior)
-
-
-class Background:
-    """``fn()`` run in a thread from the moment this is made; :meth:`result` waits for it and returns its
-    value or raises its exception. What a run loads (PyTorch, the body model) while the detector works."""
-
-    def __init__(self, fn: Callable[[], object]) -> None:
-        import threading
-
-        self._value: object = None
-        self._error: BaseException | None = None
-        self.seconds = 0.0
-
-        def work() -> None:
-            t0 = time.perf_counter()
-            try:
-                self._value = fn()
-            except BaseException as err:  # handed to the caller of result()
-                self._error = err
-            self.seconds = time.perf_counter() - t0
-
-        self._thread = threading.Thread(target=work, name="monocap-load", daemon=True)
-        self._thread.start()
-
-    def result(self):
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
-        return self._value
 
 
 @dataclass(frozen=True)
@@ -180,8 +129,8 @@ class StageResult:
 class RunResult:
     """stages: {stage: :class:`StageResult`} in the order they ran (``detect``, ``camera``, ``fit``, then the
     exports); notes: lines for the user: the camera check's decision (and a warning when the camera moves),
-    exports left out for a reason other than ``skip``; load_seconds: opening the video before the first
-    stage, and the wait for the body model and its priors after the detector (they load beside it)."""
+    exports left out for a reason other than ``skip``; load_seconds: loading the body model, its priors and
+    the video's header before the first stage."""
 
     stages: dict[str, StageResult]
     notes: tuple[str, ...] = ()
@@ -330,9 +279,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
 
         raise FormatError(f"{config.refine.depth}: depth folder not found")
     v = open_video(video, fps=config.fps)  # a missing or unreadable video fails here, before anything is written
-    config.body.check()  # and a missing body model or prior here
-    # The body model and its prior load in a thread while the detector works (it needs neither).
-    loading = Background(lambda: loaded if loaded is not None else config.body.load())
+    model, prior = loaded if loaded is not None else config.body.load()  # and a missing body model or prior here
     load_seconds = time.perf_counter() - started
     out = Path(out)
     ledger = Ledger(out, run_key(video, config), resume)
@@ -402,9 +349,6 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
         return det.save(out / "detections")
 
     stage("detect", detect, lambda memo: choose(Tracks.load(out / "tracks")))
-    waited = time.perf_counter()
-    model, prior = loading.result()
-    load_seconds += time.perf_counter() - waited  # what the load cost beyond the detector's time
     camera_decision = {"static": "static (not checked: --camera static)", "moving": "moving (--camera moving)"}.get(
         config.camera, ""
     )
