@@ -213,3 +213,12 @@ def test_run_without_the_detector_stops_before_any_work(tmp_path, clip, monkeypa
     assert main(["run", str(clip), "--out", str(tmp_path / "out")]) == 1
     assert install in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_run_with_a_missing_body_model_or_prior_stops_before_any_work(tmp_path, clip, capsys):
+    out = tmp_path / "out"
+    assert main(["run", str(clip), "--out", str(out), "--body-model", "smpl"]) == 1
+    assert "--model-path is required" in capsys.readouterr().err
+    assert main(["run", str(clip), "--out", str(out), "--prior", str(tmp_path / "none.npz")]) == 1
+    assert "none.npz" in capsys.readouterr().err
+    assert not out.exists()
