@@ -73,6 +73,14 @@ class ReconstructError(MonocapError):
     """The online reconstruction cannot run on this input (static camera, too short, no person)."""
 
 
+def _adam(params, **kwargs) -> torch.optim.Adam:
+    """Adam with PyTorch's fused CPU kernel (one pass over each parameter per step): a pretraining step, whose
+    Adam runs over the hash tables' 8.4M entries, 0.32 s against 0.40 s (one thread, the other core busy),
+    the same losses to 6 digits over 7 steps. A lazy Adam over the rows a step looks up (``SparseAdam``) was
+    slower: 0.62 s, most of it coalescing the sparse gradient."""
+    return torch.optim.Adam(params, fused=True, **kwargs)
+
+
 @dataclass(frozen=True)
 class ReconstructConfig:
     """Iterations, weights and rates (001's D.3 unless said). ``scene_stride``: pixels between seeded scene
@@ -424,7 +432,7 @@ class OnlineReconstruction:
 
     def _avatar_optimizer(self) -> torch.optim.Optimizer:
         c, a = self.config, self.avatar
-        return torch.optim.Adam([
+        return _adam([
             {"params": [a.means], "lr": c.lr_means}, {"params": [a.log_scales], "lr": c.lr_scales},
             {"params": [a.quats], "lr": c.lr_quats}, {"params": [a.opacity_logits], "lr": c.lr_opacity},
             {"params": [a.colors], "lr": c.lr_colors}, {"params": [a.lbs_offset], "lr": c.lr_lbs},
@@ -439,7 +447,7 @@ class OnlineReconstruction:
             return
         start = _time.perf_counter()
         net, a = self.avatar.net, self.avatar
-        opt = torch.optim.Adam(net.parameters(), lr=1e-4)
+        opt = _adam(net.parameters(), lr=1e-4)
         j = self.model.num_joints
         pool = self.inputs.pose[:1]
         if self.prior is not None:
@@ -549,7 +557,7 @@ class OnlineReconstruction:
         step = init[t] @ np.linalg.inv(init[t - 1])
         cam = CameraParam(step @ self.cameras[t - 1])
         pp = PoseParam(self.inputs.pose[t], self.inputs.translation[t])
-        opt = torch.optim.Adam([
+        opt = _adam([
             {"params": [cam.d_rot], "lr": c.lr_track[0]}, {"params": [cam.d_t], "lr": c.lr_track[1]},
             {"params": [pp.root, pp.transl], "lr": c.lr_track[2]}, {"params": [pp.local], "lr": c.lr_track[3]},
         ])  # fmt: skip
@@ -590,7 +598,7 @@ class OnlineReconstruction:
     # ---------------------------------------------------------------- mapping
     def _scene_optimizer(self, extent: float) -> torch.optim.Optimizer:
         c, s = self.config, self.scene
-        return torch.optim.Adam([
+        return _adam([
             {"params": [s.means], "lr": c.lr_means * extent}, {"params": [s.log_scales], "lr": c.lr_scales},
             {"params": [s.quats], "lr": c.lr_quats}, {"params": [s.colors], "lr": c.lr_colors},
             {"params": [s.logits], "lr": c.lr_opacity},
@@ -702,7 +710,7 @@ class OnlineReconstruction:
         views = [kf for kf in keyframes[1:] if optimise_views]  # the window's oldest camera stays: the gauge
         view_opt = None
         if views:
-            view_opt = torch.optim.Adam(
+            view_opt = _adam(
                 [{"params": [kf.camera.d_rot for kf in views], "lr": c.lr_map[0]},
                  {"params": [kf.camera.d_t for kf in views], "lr": c.lr_map[1]},
                  {"params": [p for kf in views for p in (kf.pose.root, kf.pose.transl)], "lr": c.lr_map[2]},
