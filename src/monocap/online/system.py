@@ -13,9 +13,7 @@ Per frame t (after the first):
    camera of t - 1, the avatar posed as tracked at t - 1), blended like colour, against OpenCV's DIS flow
    from frame t to t - 1 where the rendering covers the pixel; L_kp the confidence-weighted squared pixel
    error of the body model's keypoints. The camera starts from the last tracked pose moved by the initial
-   camera path's step (the moving-camera pipeline's track), the pose from the initial fit; with ``keep_best``
-   the step of lowest loss is kept instead of the last (off by default: on the walk with a shaking camera it
-   tripled the jitter). On the CPU the
+   camera path's step (the moving-camera pipeline's track), the pose from the initial fit. On the CPU the
    deformation network is evaluated once per frame at the initial pose and held fixed while the pose is
    tracked (its gradient with respect to the pose is not followed).
 2. **Keyframes** (:mod:`monocap.online.keyframes`).
@@ -103,8 +101,6 @@ class ReconstructConfig:
     w_disp: float = 0.001
     w_sil: float = 0.1
     w_kp: float = 1e-4
-    keep_best: bool = False
-    kp_sum: bool = False
     m_rgb: float = 1.0
     m_sil: float = 1.0
     m_depth: float = 0.001
@@ -527,8 +523,7 @@ class OnlineReconstruction:
         out = self.model(pose[None].to(self.model.dtype), self.shape_t, transl[None].to(self.model.dtype))
         cam = out.keypoints[0].float() @ viewmat[:3, :3].T + viewmat[:3, 3]
         uv = cam[:, :2] / cam[:, 2:].clamp_min(0.05) * torch.diagonal(self.K)[:2] + self.K[:2, 2]
-        err = (kp[:, 2] * ((uv - kp[:, :2]) ** 2).sum(-1)).sum()
-        return err if self.config.kp_sum else err / kp[:, 2].sum().clamp_min(1.0)
+        return (kp[:, 2] * ((uv - kp[:, :2]) ** 2).sum(-1)).sum() / kp[:, 2].sum().clamp_min(1.0)
 
     def _flow(self, gray: np.ndarray) -> np.ndarray | None:
         import cv2
@@ -568,8 +563,7 @@ class OnlineReconstruction:
         flow_from = self._previous_means2d(t, m) if flow_cv is not None else None
         flow_t = None if flow_cv is None else torch.tensor(flow_cv)
         keep = torch.ones_like(mask, dtype=torch.float32) if self.human else (~mask).float()
-        leaves = [cam.d_rot, cam.d_t, pp.root, pp.local, pp.transl]
-        best, best_loss, value = [x.detach().clone() for x in leaves], float("inf"), float("nan")
+        value = float("nan")
         for _ in range(c.track_iters):
             view = cam.viewmat()
             posed = pose_state(self.avatar.rig, state, pp.pose(), pp.transl) if self.human else None
@@ -582,18 +576,12 @@ class OnlineReconstruction:
                 cover = ((alpha > 0.5).float() * keep)[..., None]
                 loss = loss + c.w_flow * ((flow - alpha[..., None] * flow_t).abs() * cover).mean()
             value = float(loss.detach())
-            if c.keep_best and value < best_loss:
-                best, best_loss = [x.detach().clone() for x in leaves], value
             opt.zero_grad()
             loss.backward()
             opt.step()
-        if c.keep_best and np.isfinite(best_loss):
-            with torch.no_grad():
-                for x, b in zip(leaves, best, strict=True):
-                    x.copy_(b)
         self.cameras[t] = cam.matrix()
         self.poses[t], self.translations[t] = pp.arrays()
-        return best_loss if c.keep_best else value
+        return value
 
     # ---------------------------------------------------------------- mapping
     def _scene_optimizer(self, extent: float) -> torch.optim.Optimizer:
