@@ -292,8 +292,34 @@ def test_denoise_keeps_the_motion_type_and_checks_its_input(motion_prior, bend, 
         denoise_pose(motion_prior, bad, bend.translation)
     from dataclasses import replace
 
-    with pytest.raises(ValueError, match="30 frames/s"):
-        denoise(replace(bend, fps=60.0), prior=motion_prior)
+    with pytest.raises(ValueError, match="10-240 frames/s"):
+        denoise(replace(bend, fps=5.0), prior=motion_prior)
+
+
+def test_denoising_a_clip_at_another_rate_gives_the_same_motion(motion_prior, bend):
+    """Every other frame of the score clip (15 frames/s), denoised (resampled to the prior's 30 and back), is
+    the clip denoised at 30 on the frames both have; resampling there and back alone changes nearly nothing."""
+    from dataclasses import replace
+
+    from monocap.priors.motion import denoise_pose_at_rate, resample_motion, resampling_matrix
+
+    def degrees(a, b):
+        turn = Rotation.from_rotvec(a.reshape(-1, 3)).inv() * Rotation.from_rotvec(b.reshape(-1, 3))
+        return np.degrees(np.linalg.norm(turn.as_rotvec(), axis=1)).mean()
+
+    pose, path = bend.pose[:240], bend.translation[:240]
+    at30 = denoise(replace(bend, pose=pose, translation=path), prior=motion_prior)
+    at15 = denoise(replace(bend, pose=pose[::2], translation=path[::2], fps=15.0), prior=motion_prior)
+    assert at15.pose.shape == pose[::2].shape and at15.fps == 15.0
+    assert degrees(at15.pose, at30.pose[::2]) < 0.5
+    assert np.linalg.norm(at15.translation - at30.translation[::2], axis=1).mean() < 0.003
+    assert degrees(at15.pose, pose[::2]) > 2  # and it did denoise
+    # 24 frames/s: there (192 -> 240 frames, the last one past the clip's end holding its last) and back
+    back = resample_motion(*resample_motion(pose[:192], path[:192], resampling_matrix(192, 24, 30, count=240)),
+                           resampling_matrix(240, 30, 24, count=192))  # fmt: skip
+    assert degrees(back[0], pose[:192]) < 0.5 and np.abs(back[1] - path[:192]).max() < 0.005
+    with pytest.raises(ValueError, match="10-240 frames/s"):
+        denoise_pose_at_rate(motion_prior, pose, path, 300.0)
 
 
 def test_prior_file_round_trips_and_bad_files_are_named(motion_prior, tmp_path):

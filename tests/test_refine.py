@@ -343,6 +343,28 @@ def test_refine_command_writes_every_output(smoke_run, anny_body, tmp_path, caps
     np.testing.assert_allclose(Motion.load(out / "motion_fit").pose, fitted.pose)
 
 
+def test_refine_uses_the_motion_prior_at_the_clips_own_rate(smoke_run, tmp_path):
+    """A clip at 24 frames/s (the sample's rate) is refined with L_ref, its reference denoised at the prior's
+    30 frames/s; at 5 frames/s, outside the prior's range, without it, and refine.json says which."""
+    import shutil
+    from dataclasses import replace
+
+    from monocap.refine.optimize import RefineConfig
+    from monocap.refine.run import RefineOptions, refine_run
+    from monocap.types import Motion
+
+    for fps, used in ((24.0, True), (5.0, False)):
+        run = tmp_path / f"run{fps:g}"
+        shutil.copytree(smoke_run, run)
+        for name in ("motion_fit.npz", "motion_fit.json"):
+            (run / name).unlink(missing_ok=True)
+        replace(Motion.load(smoke_run / "motion_fit"), fps=fps).save(run / "motion")
+        options = RefineOptions(RefineConfig(epochs=1), overlay=False, report=False)
+        record = refine_run(run, options=options, progress=False)
+        assert record["motion_prior"] is used, record["notes"]
+        assert any(("denoised at the prior's" if used else "without L_ref") in n for n in record["notes"])
+
+
 def test_refine_command_errors(smoke_run, tmp_path, capsys):
     from monocap.cli import main
 

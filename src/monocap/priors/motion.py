@@ -338,13 +338,15 @@ class MotionPrior:
         return (z - target.to(z.dtype)).square().mean()
 
 
-def resampling_matrix(frames: int, fps: float, to_fps: float) -> np.ndarray:
+def resampling_matrix(frames: int, fps: float, to_fps: float, count: int | None = None) -> np.ndarray:
     """(T', T) linear interpolation in time: row k blends the two frames of a ``frames``-frame clip at ``fps``
-    around time k / ``to_fps``, over the clip's duration (T' = floor((T - 1) to_fps / fps) + 1)."""
-    if frames < 1 or fps <= 0 or to_fps <= 0:
+    around time k / ``to_fps``, over the clip's duration (T' = floor((T - 1) to_fps / fps) + 1), or ``count``
+    rows, those past the clip's end holding its last frame."""
+    if frames < 1 or fps <= 0 or to_fps <= 0 or (count is not None and count < 1):
         raise ValueError(f"resampling needs frames >= 1 and positive rates, got {frames}, {fps}, {to_fps}")
-    count = int(np.floor((frames - 1) * to_fps / fps + 1e-9)) + 1
-    position = np.arange(count) * fps / to_fps
+    if count is None:
+        count = int(np.floor((frames - 1) * to_fps / fps + 1e-9)) + 1
+    position = np.minimum(np.arange(count) * fps / to_fps, frames - 1)
     low = np.minimum(np.floor(position).astype(int), frames - 1)
     high = np.minimum(low + 1, frames - 1)
     weight = position - low
@@ -352,6 +354,12 @@ def resampling_matrix(frames: int, fps: float, to_fps: float) -> np.ndarray:
     np.add.at(out, (np.arange(count), low), 1 - weight)
     np.add.at(out, (np.arange(count), high), weight)
     return out
+
+
+def blend_rotations(weights: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
+    """(T', T) weights (rows summing to 1) and (T, J, 3, 3) rotation matrices -> (T', J, 3, 3): each output
+    frame's blend of the input's matrices brought back onto SO(3) by Gram-Schmidt (differentiable)."""
+    return sixd_to_matrix(matrix_to_sixd(torch.einsum("st,tjab->sjab", weights, rotations)))
 
 
 class MotionPriorAtRate:
@@ -375,8 +383,7 @@ class MotionPriorAtRate:
     def features(self, pose: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
         """(T, J, 3), (T, 3) at ``fps`` -> (T', D) standardized features at the prior's rate."""
         a = self._weights(len(pose), pose.dtype)
-        blended = torch.einsum("st,tjab->sjab", a, rotvec_to_matrix(pose))
-        rot = sixd_to_matrix(matrix_to_sixd(blended))
+        rot = blend_rotations(a, rotvec_to_matrix(pose))
         feats = features_from_matrices(rot, a @ translation, self.prior.skeleton, self.prior.fps)
         return self.prior.standardize(feats)
 
@@ -563,12 +570,54 @@ def denoise_pose(
     return out, path
 
 
+def resample_motion(pose: np.ndarray, translation: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(T, J, 3) rotation vectors and (T, 3) path blended in time by ``weights`` (T', T) (rows summing to 1,
+    :func:`resampling_matrix`) -> (T', J, 3), (T', 3): the rotation matrices blended and brought back onto
+    SO(3) by Gram-Schmidt, as :class:`MotionPriorAtRate` does, the path blended linearly."""
+    a = torch.as_tensor(weights, dtype=torch.float64)
+    rot = blend_rotations(a, rotvec_to_matrix(torch.as_tensor(pose, dtype=torch.float64)))
+    return matrix_to_rotvec(rot).numpy(), (a @ torch.as_tensor(translation, dtype=torch.float64)).numpy()
+
+
+def denoise_pose_at_rate(
+    prior: MotionPrior,
+    pose: np.ndarray,
+    translation: np.ndarray,
+    fps: float,
+    observed: np.ndarray | None = None,
+    smooth_frames: float = SMOOTH_FRAMES,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`denoise_pose` for a clip at ``fps`` (:attr:`MotionPriorAtRate.MIN_FPS`-``MAX_FPS``): resampled to
+    the prior's rate (:func:`resample_motion`; a resampled frame observed where every frame it blends is),
+    denoised there (``smooth_frames`` in the prior's frames), and resampled back to the clip's frames. The
+    resampled clip reaches to or just past the clip's last frame (its last frame then holds the clip's: under
+    one prior frame). At the prior's own rate it is :func:`denoise_pose`."""
+    if abs(float(fps) / prior.fps - 1) <= 0.01:
+        return denoise_pose(prior, pose, translation, observed, smooth_frames)
+    if not MotionPriorAtRate.MIN_FPS <= fps <= MotionPriorAtRate.MAX_FPS:
+        raise ValueError(
+            f"the motion prior takes clips of {MotionPriorAtRate.MIN_FPS:g}-{MotionPriorAtRate.MAX_FPS:g} "
+            f"frames/s, got {fps:g}"
+        )
+    t = len(pose)
+    check_shape("pose", pose, (None, prior.num_joints, 3))
+    check_shape("translation", translation, (t, 3))
+    observed = np.ones((t, prior.num_joints), bool) if observed is None else np.asarray(observed, bool)
+    check_shape("observed_mask", observed, (t, prior.num_joints))
+    there = resampling_matrix(t, fps, prior.fps, count=int(np.ceil((t - 1) * prior.fps / fps - 1e-9)) + 1)
+    p, tr = resample_motion(pose, translation, there)
+    seen = ((there > 0).astype(np.float64) @ (~observed).astype(np.float64)) == 0
+    p, tr = denoise_pose(prior, p, tr, seen, smooth_frames)
+    return resample_motion(p, tr, resampling_matrix(len(p), prior.fps, fps, count=t))
+
+
 def denoise(motion, observed_mask: np.ndarray | None = None, prior: MotionPrior | None = None, body=None):
     """A noisy, partly missing motion -> a plausible motion near it, of the same type.
 
     motion: anything with ``pose`` (T, J, 3), ``translation`` (T, 3) and ``fps`` (a
     :class:`~monocap.types.Motion`, a :class:`~monocap.mocap.retarget.RetargetedMotion`) on Anny's fitting
-    skeleton, at the prior's 30 frames/s. observed_mask: (T, J) bool, the joints observed (default: all).
+    skeleton, at 10-240 frames/s (at another rate than the prior's 30, resampled there and back:
+    :func:`denoise_pose_at_rate`). observed_mask: (T, J) bool, the joints observed (default: all).
     prior: default the shipped one. For a :class:`~monocap.types.Motion`, ``body`` (its body model) recomputes
     ``joints_world``; its camera-frame joints and vertices, which would be stale, are dropped.
     """
@@ -577,9 +626,9 @@ def denoise(motion, observed_mask: np.ndarray | None = None, prior: MotionPrior 
     from monocap.types import Motion
 
     prior = load_motion_prior() if prior is None else prior
-    if abs(float(motion.fps) / prior.fps - 1) > 0.01:
-        raise ValueError(f"the motion prior runs at {prior.fps:g} frames/s; the motion has {motion.fps:g}")
-    pose, translation = denoise_pose(prior, np.asarray(motion.pose), np.asarray(motion.translation), observed_mask)
+    pose, translation = denoise_pose_at_rate(
+        prior, np.asarray(motion.pose), np.asarray(motion.translation), float(motion.fps), observed_mask
+    )
     if not isinstance(motion, Motion):
         return replace(motion, pose=pose, translation=translation)
     if body is None:
