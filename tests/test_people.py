@@ -489,3 +489,51 @@ def test_movenet_ahead_in_its_worker_gives_the_same_tracks_as_stepping_alone(cro
     for a, b in zip(ahead.keypoints, alone.keypoints, strict=True):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(np.asarray(ahead.labels), np.asarray(alone.labels.build()))
+
+
+def test_one_person_followed_alone_finds_less_often_and_a_newcomer_is_still_found(crossing):
+    """The crossing with its walker painted out of the first 31 frames: while the subject is alone MoveNet runs
+    every ``alone_every`` frames (fewer finds than every ``find_every``), the walker is found within
+    ``alone_every`` frames of stepping in, and from then on both are found every ``find_every`` frames."""
+    from monocap.detect.people import PeopleConfig, PeopleTracker, _Gathered
+    from monocap.video import iter_frames, open_video
+
+    labels = np.load(crossing / "masks.npz")["labels"]
+    video = open_video(crossing / "frames.mp4")
+    frames = np.stack(list(iter_frames(video)))
+    background = (labels == 0)[..., None]
+    scene = ((frames * background).sum(0) / np.maximum(background.sum(0), 1)).astype(np.uint8)
+    enter = 31
+    for t in range(enter):
+        frames[t][labels[t] == 2] = scene[labels[t] == 2]
+
+    def run(config):
+        tracker = PeopleTracker(config, *video.image_size, video.fps)
+        gathered, cadence = _Gathered(video.image_size, len(frames), config), []
+        try:
+            for t, frame in enumerate(frames):
+                gathered.add(t, tracker.step(frame), len(tracker.tracks))
+                cadence.append(tracker.cadence())
+        finally:
+            tracker.close()
+        first = [int(np.argmax((k[..., 2] > 0).any(-1))) for k in gathered.keypoints]
+        return tracker.finds, first, np.array(cadence)
+
+    config = PeopleConfig()
+    finds, first, cadence = run(config)
+    finds_off, first_off, cadence_off = run(PeopleConfig(alone_every=config.find_every))
+    assert (cadence_off == config.find_every).all() and first_off[0] == 0
+    assert enter <= first_off[1] < enter + config.find_every
+    assert (cadence[config.find_every * config.alone_after : enter] == config.alone_every).all()
+    assert (cadence[enter + config.alone_every :] == config.find_every).all()
+    assert first[0] == 0 and enter <= first[1] < enter + config.alone_every
+    assert finds < finds_off - 5
+
+
+def test_people_config_rejects_an_alone_cadence_off_the_find_cadence():
+    from monocap.detect.people import PeopleConfig
+
+    with pytest.raises(ValueError, match="multiple of find_every"):
+        PeopleConfig(find_every=2, alone_every=5)
+    with pytest.raises(ValueError, match="at least 1"):
+        PeopleConfig(alone_after=0)

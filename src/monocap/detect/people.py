@@ -60,7 +60,7 @@ from monocap.types import Detections, MaskFrames, MaskFramesBuilder, Tracks, Vid
 log = logging.getLogger(__name__)
 
 #: Changes whenever the detections this module gives change (benchmarks keep detections under it).
-DETECTOR_VERSION = "people-1"
+DETECTOR_VERSION = "people-2"
 
 _K = len(COCO23_NAMES)
 _FLIP17 = list(flip_indices(COCO17_NAMES))
@@ -75,6 +75,10 @@ class PeopleConfig:
 
     find_every: MoveNet runs every this many frames (and whenever a track's stream has lost its person); in
     between, the streams follow their people alone;
+    alone_every, alone_after: once ``alone_after`` finds in a row have seen one person, the one tracked, and
+    nobody else, MoveNet runs every ``alone_every`` frames until a find sees anyone else or the person is lost
+    (one person's clip needs MoveNet only to notice someone coming; ``alone_every`` <= ``find_every`` turns
+    it off);
     movenet_size, search_size, search_every, small_fraction: MoveNet's input sides, how often the larger
     runs, and the box height (over the image height, a running mean) of a tracked person under which it runs at
     every find;
@@ -99,6 +103,8 @@ class PeopleConfig:
     movenet_size: int = 256
     search_size: int = 512
     find_every: int = 2
+    alone_every: int = 6
+    alone_after: int = 3
     search_every: int = 15
     small_fraction: float = 0.3
     min_score: float = 0.25
@@ -126,8 +132,10 @@ class PeopleConfig:
     smooth_landmarks: bool = True
 
     def __post_init__(self) -> None:
-        if min(self.search_every, self.min_track_frames) < 1:
-            raise ValueError("search_every and min_track_frames must be at least 1")
+        if min(self.find_every, self.search_every, self.min_track_frames, self.alone_after) < 1:
+            raise ValueError("find_every, search_every, min_track_frames and alone_after must be at least 1")
+        if self.alone_every > self.find_every and self.alone_every % self.find_every:
+            raise ValueError(f"alone_every ({self.alone_every}) must be a multiple of find_every ({self.find_every})")
 
 
 @dataclass(frozen=True)
@@ -237,6 +245,14 @@ class PeopleTracker:
         # this frame's landmarks run here (:meth:`prefetch`). Same calls, same results, in less time.
         self._worker = ThreadPoolExecutor(1, thread_name_prefix="monocap-movenet")
         self._ahead: dict[tuple[str, int], Future] = {}
+        self._alone = 0  # finds in a row that saw one person, the one tracked, and nobody else
+        self.finds = 0  # MoveNet's finds so far (its runs at ``movenet_size``)
+
+    def cadence(self) -> int:
+        """Frames between MoveNet's scheduled finds now: ``alone_every`` while one person is followed alone
+        (``alone_after`` finds in a row saw them and nobody else), else ``find_every``."""
+        c = self.config
+        return c.alone_every if c.alone_every > c.find_every and self._alone >= c.alone_after else c.find_every
 
     def close(self) -> None:
         """Stop the MoveNet worker (the tracker cannot step after this)."""
@@ -247,10 +263,11 @@ class PeopleTracker:
         """Start MoveNet's finds on frame ``index`` (one :meth:`step` will get later; once per frame) when the
         schedule (``find_every``, ``search_every``) has them there; :meth:`step` takes them, or runs its own."""
         c = self.config
-        if index % c.find_every or index < self.frame or ("movenet", index) in self._ahead:
+        every = self.cadence()
+        if index % every or index < self.frame or ("movenet", index) in self._ahead:
             return
         self._ahead[("movenet", index)] = self._worker.submit(self.movenet, frame)
-        if self.search is not None and index % c.search_every < c.find_every:
+        if self.search is not None and index % c.search_every < every:
             self._ahead[("search", index)] = self._worker.submit(self.search, frame)
 
     def _run(self, name: str, detector, frame: np.ndarray) -> list[Candidate]:
@@ -273,8 +290,9 @@ class PeopleTracker:
         better scored is kept."""
         c = self.config
         found = self._run("movenet", self.movenet, frame)
+        self.finds += 1
         small = any(t.lost <= c.recover_frames and t.height < c.small_fraction * self.height for t in self.tracks)
-        if self.search is not None and (small or self.frame % c.search_every < c.find_every):
+        if self.search is not None and (small or self.frame % c.search_every < self.cadence()):
             for extra in self._run("search", self.search, frame):
                 overlap = [i for i, cand in enumerate(found) if box_iou(extra.box, cand.box) >= 0.5]
                 if not overlap:
@@ -443,11 +461,14 @@ class PeopleTracker:
         """One (H, W, 3) uint8 RGB frame -> {track id: its detection}."""
         c = self.config
         live = [t for t in self.tracks if t.lost < c.recover_frames]
-        find = not live or self.frame % c.find_every == 0 or any(t.stream.region is None for t in live)
+        find = not live or self.frame % self.cadence() == 0 or any(t.stream.region is None for t in live)
         found: dict[int, Seen] = {}
         taken: list[np.ndarray] = []
         if find:
-            pairs = self._assign(frame, self._candidates(frame))
+            candidates = self._candidates(frame)
+            pairs = self._assign(frame, candidates)
+            alone = len(live) == 1 and len(candidates) == 1 and list(pairs) == [live[0].id]
+            self._alone = self._alone + 1 if alone else 0
             for track_id, (candidate, look) in pairs.items():
                 track = self.tracks[track_id]
                 found[track_id] = seen = self._landmarks(track, frame, candidate)
