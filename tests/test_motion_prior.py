@@ -412,6 +412,19 @@ def test_the_prior_at_another_rate_sees_the_same_motion(motion_prior, bend):
         motion_prior.at_rate(5.0)
 
 
+def test_the_prior_says_which_clips_it_cannot_take(motion_prior):
+    """One check (``rate_problem``) decides for the fit, the denoiser and the refinement: a known rate of
+    10-240 frames/s and at least one of the prior's frame steps."""
+    assert motion_prior.rate_problem(30.0, 150) is None
+    assert motion_prior.rate_problem(24.0) is None
+    assert motion_prior.rate_problem(10.0, 2) is None  # 0.1 s: three of the prior's frame steps
+    assert "unknown rate" in motion_prior.rate_problem(None, 150)
+    assert "5 frames/s" in motion_prior.rate_problem(5.0, 150)
+    assert motion_prior.rate_problem(float("nan")) is not None
+    assert "lasting 2 of its frames" in motion_prior.rate_problem(240.0, 8)  # 7/240 s, under 1/30 s
+    assert motion_prior.rate_problem(240.0, 9) is None
+
+
 def test_rotation_log_and_exp_match_scipy():
     """The root filter's closed-form rotation log and exp against scipy's (the slow reference), near identity,
     anywhere, and near a half turn."""

@@ -648,14 +648,11 @@ def fit_sequence(
     ``fps``, or outside that range, the prior is left out with a warning."""
     config = config or FitConfig()
     if motion_prior is not None:
-        from monocap.priors.motion import MotionPriorAtRate
-
-        usable = fps is not None and MotionPriorAtRate.MIN_FPS <= fps <= MotionPriorAtRate.MAX_FPS
-        if usable and (len(keypoints) - 1) * motion_prior.fps / fps >= 1:
+        problem = motion_prior.rate_problem(fps, len(keypoints))
+        if problem is None:
             motion_prior = motion_prior.at_rate(fps)
         else:
-            log.warning("motion prior left out: it takes clips of 10-240 frames/s lasting 2 of its frames, the "
-                        "clip has %s frames at %s frames/s", len(keypoints), fps)  # fmt: skip
+            log.warning("motion prior left out: %s", problem)
             motion_prior = None
     start = time.perf_counter()
     t = len(keypoints)

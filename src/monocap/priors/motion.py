@@ -285,6 +285,20 @@ class MotionPrior:
         """This prior for a clip at ``fps`` frames/s: itself at its own rate, else :class:`MotionPriorAtRate`."""
         return self if abs(fps / self.fps - 1) <= 0.01 else MotionPriorAtRate(self, fps)
 
+    def rate_problem(self, fps: float | None, frames: int | None = None) -> str | None:
+        """Why this prior cannot take a clip at ``fps`` frames/s (of ``frames`` frames, when given), or None when
+        it can: the rate must be known and within :attr:`MotionPriorAtRate.MIN_FPS`-``MAX_FPS``, and the clip
+        last at least one of the prior's frame steps. The one check that the fit, the denoiser and the
+        refinement share."""
+        low, high = MotionPriorAtRate.MIN_FPS, MotionPriorAtRate.MAX_FPS
+        rule = f"the motion prior takes clips of {low:g}-{high:g} frames/s"
+        if fps is None or not low <= float(fps) <= high:  # NaN fails this too
+            rate = "an unknown rate" if fps is None else f"{float(fps):g} frames/s"
+            return f"{rule}, the clip is at {rate}"
+        if frames is not None and (frames - 1) * self.fps / float(fps) < 1:
+            return f"{rule} lasting 2 of its frames, the clip has {frames} frames at {float(fps):g} frames/s"
+        return None
+
     @torch.no_grad()
     def denoise_standardized(self, z: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """(T, D) standardized features and (T, J) observed joints -> (T, D) denoised standardized features, by
@@ -373,8 +387,9 @@ class MotionPriorAtRate:
     MIN_FPS, MAX_FPS = 10.0, 240.0
 
     def __init__(self, prior: "MotionPrior", fps: float) -> None:
-        if not self.MIN_FPS <= fps <= self.MAX_FPS:
-            raise ValueError(f"the motion prior takes clips of {self.MIN_FPS:g}-{self.MAX_FPS:g} frames/s, got {fps:g}")
+        problem = prior.rate_problem(fps)
+        if problem is not None:
+            raise ValueError(problem)
         self.prior, self.fps = prior, float(fps)
 
     def _weights(self, frames: int, dtype) -> torch.Tensor:
@@ -594,11 +609,9 @@ def denoise_pose_at_rate(
     one prior frame). At the prior's own rate it is :func:`denoise_pose`."""
     if abs(float(fps) / prior.fps - 1) <= 0.01:
         return denoise_pose(prior, pose, translation, observed, smooth_frames)
-    if not MotionPriorAtRate.MIN_FPS <= fps <= MotionPriorAtRate.MAX_FPS:
-        raise ValueError(
-            f"the motion prior takes clips of {MotionPriorAtRate.MIN_FPS:g}-{MotionPriorAtRate.MAX_FPS:g} "
-            f"frames/s, got {fps:g}"
-        )
+    problem = prior.rate_problem(fps)
+    if problem is not None:
+        raise ValueError(problem)
     t = len(pose)
     check_shape("pose", pose, (None, prior.num_joints, 3))
     check_shape("translation", translation, (t, 3))

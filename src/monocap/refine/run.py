@@ -143,7 +143,6 @@ def refine_run(run_dir: Path, out: Path | None = None, options: RefineOptions | 
 
     from monocap.body import load_body_model
     from monocap.pipeline import shipped_motion_prior
-    from monocap.priors.motion import MotionPriorAtRate
     from monocap.refine.depth import load_depth
     from monocap.splat.ply import save_ply
     from monocap.types import Camera, Detections, Motion, Video
@@ -175,14 +174,9 @@ def refine_run(run_dir: Path, out: Path | None = None, options: RefineOptions | 
     notes = []
     if options.config.prior and prior is None:
         notes.append(f"no motion prior for {model.name}: refined without L_ref")
-    if prior is not None and not (
-        MotionPriorAtRate.MIN_FPS <= motion.fps <= MotionPriorAtRate.MAX_FPS
-        and (motion.num_frames - 1) * prior.fps / motion.fps >= 1
-    ):
-        notes.append(
-            f"the motion prior takes clips of {MotionPriorAtRate.MIN_FPS:g}-{MotionPriorAtRate.MAX_FPS:g} frames/s "
-            f"lasting 2 of its frames, the clip has {motion.num_frames} at {motion.fps:g}: without L_ref"
-        )
+    problem = None if prior is None else prior.rate_problem(motion.fps, motion.num_frames)
+    if problem is not None:
+        notes.append(f"{problem}: without L_ref")
         prior = None
     elif prior is not None and abs(motion.fps / prior.fps - 1) > 0.01:
         notes.append(f"L_ref's reference denoised at the prior's {prior.fps:g} frames/s (the clip at {motion.fps:g})")
