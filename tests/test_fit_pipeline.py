@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from monocap.errors import MonocapError
-from monocap.fit.ground import fit_ground_plane, world_from_ground
+from monocap.fit.ground import (
+    depth_scale_on_ground,
+    fit_ground_plane,
+    fit_shared_ground,
+    ground_of_camera,
+    world_from_ground,
+)
 from monocap.fit.pipeline import intrinsics_for
 from monocap.types import Camera, Detections, Motion
 
@@ -69,6 +75,57 @@ def test_ground_plane_and_world_frame():
     assert two @ n + d == pytest.approx([0.0, 0.1])
     with pytest.raises(ValueError, match="up direction"):
         fit_ground_plane(two)
+
+
+def test_a_ground_shared_by_people_fitted_at_wrong_depths():
+    """Two people on one floor, each fitted at a wrong depth (their points scaled about the camera): the
+    shared ground takes its direction from both and gives each their own offset, whose ratio is how much
+    their depths are off; a streak of contacts along one person's line of sight (a squatter's depth noise)
+    does not tilt it, though it would tilt a plane that counted it."""
+    rng = np.random.default_rng(1)
+    tilt = np.deg2rad(12)
+    up = np.array([0, -np.cos(tilt), -np.sin(tilt)])
+    height = 1.6
+    across, ahead = np.cross(up, [0, 0, 1.0]), np.cross(up, [1.0, 0, 0])
+    across, ahead = across / np.linalg.norm(across), ahead / np.linalg.norm(ahead)
+    floor = -height * up  # the point of the floor below the camera
+    walker = floor + 5 * ahead + rng.uniform(-2, 2, (120, 1)) * across + rng.normal(0, 0.1, (120, 1)) * ahead
+    spot = floor + 4 * ahead + 0.5 * across
+    streak = spot * (1 + rng.normal(0, 0.08, (120, 1)))  # along the ray to the spot
+    n, (d_walker, d_squatter) = fit_shared_ground([0.8 * walker, 1.1 * streak], up)
+    assert np.degrees(np.arccos(n @ up)) < 1.0
+    assert d_walker / d_squatter == pytest.approx(0.8 / 1.1, rel=0.02)
+    assert d_squatter == pytest.approx(1.1 * height, rel=0.02)
+    kept, offsets = fit_shared_ground([0.8 * walker, 1.1 * streak], normal=n)  # the direction given: offsets only
+    np.testing.assert_array_equal(kept, n)
+    assert offsets == pytest.approx([d_walker, d_squatter], rel=1e-6)
+    counted, _ = fit_shared_ground([0.8 * walker, 1.1 * streak], up, along_sight=True)
+    assert np.degrees(np.arccos(counted @ up)) > 5
+    with pytest.raises(ValueError, match="3 foot contacts"):
+        fit_shared_ground([walker[:2], streak[:2]])
+    # the factor that puts feet fitted 25% too near onto the floor, and none for feet that never meet it
+    feet = 0.75 * walker[:40].reshape(20, 2, 3)
+    weights = np.ones((20, 2))
+    assert depth_scale_on_ground(feet, weights, up, height) == pytest.approx(1 / 0.75)
+    assert depth_scale_on_ground(feet, np.zeros((20, 2)), up, height) is None
+    assert depth_scale_on_ground(-feet, weights, up, height) is None  # behind the camera
+    # a still camera's world ground, back in its own frame
+    m = world_from_ground(up, height, spot + up)
+    camera = Camera(np.diag([500.0, 500.0, 1.0]), m[None, :3, :3], m[None, :3, 3], (640, 480), True)
+    normal, offset = ground_of_camera(camera)
+    np.testing.assert_allclose(normal, up, atol=1e-12)
+    assert offset == pytest.approx(height)
+
+
+def test_a_known_ground_must_be_a_unit_normal_and_a_finite_offset(anny_body):
+    from monocap.errors import ValueRangeError
+    from monocap.fit.temporal import fit_sequence
+
+    keypoints = np.zeros((4, 23, 3))
+    K = intrinsics_for((640, 480))
+    for ground in ((np.array([0.0, -2.0, 0.0]), 1.5), (np.array([0.0, -1.0, 0.0]), float("nan"))):
+        with pytest.raises(ValueRangeError, match="ground"):
+            fit_sequence(keypoints, K, anny_body, None, ground=ground)
 
 
 def test_run_on_one_image(tmp_path, capsys):

@@ -376,7 +376,7 @@ def test_crowd_sequence_ground_truth_per_person(crossing):
 def test_detect_tracks_and_run_every_person(crossing, tmp_path, capsys):
     """`monocap detect --people all`, `monocap tracks` and `monocap run --person all` on the crowd sequence:
     both people found with the subject as main, each fitted into people/ID/, the overlay, GLB and report show
-    both; a --person that does not exist lists the ids found."""
+    both, on one floor; a --person that does not exist lists the ids found."""
     from monocap.cli import main
     from monocap.evaluate.tracking import tracking_report
     from monocap.types import Detections, Motion, Tracks
@@ -403,6 +403,11 @@ def test_detect_tracks_and_run_every_person(crossing, tmp_path, capsys):
         assert Detections.load(out / "people" / str(pid) / "detections").num_frames == 60
     main_motion = Motion.load(out / "motion")
     assert np.allclose(main_motion.joints_world, Motion.load(out / "people" / str(tracks.main) / "motion").joints_world)
+    # one floor for everyone: its direction from every person's feet, each person's planted feet held on it
+    for pid in tracks.track_ids:
+        motion = Motion.load(out / "people" / str(pid) / "motion")
+        lowest = motion.joints_world[motion.observed][:, 15:23, 1].min(axis=1)
+        assert abs(np.median(lowest)) < 0.15  # the walker's: 7 cm below it; 25 cm with the main subject's plane
     glb = (out / "motion.glb").read_bytes()
     doc = json.loads(glb[20 : 20 + int.from_bytes(glb[12:16], "little")])
     assert (

@@ -399,6 +399,8 @@ def bench_detect(
     speed_frames: int = 150,
     people: bool = False,
     no_fit: bool = False,
+    true_intrinsics: bool = False,
+    no_floor: bool = False,
     out: Path | None = None,
 ) -> None:
     """Measure 2D detection on a synthetic suite (rendered first if missing) and its speed on a video; prints
@@ -418,12 +420,15 @@ def bench_detect(
         people: The multi-person benchmark on the crowd suite (--suite is not used), with each person's fit
             (MPJPE, PA-MPJPE against their ground truth).
         no_fit: With --people: leave the fits out (detection and tracking only).
+        true_intrinsics: With --people: fit with each sequence's true intrinsics instead of guessing them.
+        no_floor: With --people: fit each person alone, without the floor everyone shares (an ablation).
         out: Also write the JSON report to this file.
     """
     from monocap.evaluate.detect_bench import benchmark_detection, benchmark_people
 
     if people:
-        _print_json(benchmark_people(seed, synth_dir, fit=not no_fit), out)
+        report = benchmark_people(seed, synth_dir, fit=not no_fit, true_intrinsics=true_intrinsics, floor=not no_floor)
+        _print_json(report, out)
         return
     report = benchmark_detection(suite, seed, synth_dir, crop_ablation, speed_video, speed_frames)
     _print_json(report, out)

@@ -169,16 +169,73 @@ def write_timings(out: Path, result: RunResult, frames: int, start_up: float | N
     return path
 
 
-def fit_detections_with(detections, options: FitOptions, model, prior, track=None):
+def fit_detections_with(detections, options: FitOptions, model, prior, track=None, ground=None):
     """The fit stage: (Motion, Camera) of ``detections`` with ``options``' intrinsics and mode, in the world of
-    a moving camera's ``track`` (:class:`monocap.camera.track.CameraTrack`) when one is given."""
+    a moving camera's ``track`` (:class:`monocap.camera.track.CameraTrack`) when one is given. ``ground``: a still
+    :class:`~monocap.types.Camera` of the same video (:func:`fit_people_with`'s), whose world's ground (y = 0)
+    this person's planted feet are held on (``monocap.fit.pipeline.fit_detections``)."""
+    from monocap.fit.ground import ground_of_camera
     from monocap.fit.pipeline import fit_detections, intrinsics_for
     from monocap.fit.temporal import FitConfig
 
     K = intrinsics_for(detections.image_size, options.fov, options.intrinsics)
     config = FitConfig(temporal=not options.per_frame)
     motion_prior = shipped_motion_prior(model) if options.motion_prior and not options.per_frame else None
-    return fit_detections(detections, K, model, prior, config, options.save_vertices, track, motion_prior)
+    plane = None if ground is None or not ground.static or track is not None else ground_of_camera(ground)
+    return fit_detections(detections, K, model, prior, config, options.save_vertices, track, motion_prior, plane)
+
+
+def fit_people_with(tracks, main_id: int, main_fit, options: FitOptions, model, prior, track=None, floor=True):
+    """Every person of ``tracks`` in one world (``monocap run --person all``). ``main_fit``: (Motion, Camera) of
+    person ``main_id`` (the fit stage's). Returns (the main subject's Motion and Camera in that world, {id:
+    (Detections, Motion)} of everyone fitted, in track order, and warnings for people who could not be).
+
+    A still camera: everyone stands on one floor. The others are fitted alone first, as the main subject was;
+    the floor is then found from all of them (:func:`monocap.fit.pipeline.shared_ground`: its direction from
+    everyone's foot contacts, its height the mean of everyone's), and everyone, the main subject too, is fitted
+    again with their planted feet held on it; the world's floor is last set at the height their feet then give
+    (its direction kept). Two fits per person. A moving camera: each person is fitted once in the tracked
+    world, which they share; so is a clip too short for a floor. ``floor`` False (an ablation): everyone fitted
+    alone, re-expressed in the main subject's world."""
+    from monocap.fit.pipeline import camera_on_ground, reexpress_motion, shared_ground
+
+    main_motion, main_camera = main_fit
+    warnings: list[str] = []
+    alone: dict[int, tuple] = {}  # id -> (detections, motion, camera)
+    for pid in tracks.track_ids.tolist():
+        if pid == main_id:
+            alone[pid] = (tracks.person(pid), main_motion, main_camera)
+            continue
+        person = tracks.person(pid)
+        try:
+            alone[pid] = (person, *fit_detections_with(person, options, model, prior, track))
+        except MonocapError as err:
+            warnings.append(f"warning: person {pid} could not be fitted: {err}")
+    still = floor and track is None and main_camera.static and not options.per_frame and len(alone) > 1
+    if still:
+        try:
+            ground = shared_ground([m for _, m, _ in alone.values()])
+        except ValueError as err:  # too few contacts (a clip of a frame or two): the main subject's ground
+            warnings.append(f"warning: no floor shared by everyone ({err}): the main subject's")
+            still = False
+    if not still:
+        people = {
+            pid: (d, m if pid == main_id else reexpress_motion(m, c, main_camera)) for pid, (d, m, c) in alone.items()
+        }
+        return main_motion, main_camera, people, warnings
+    on_floor = camera_on_ground(main_camera, main_motion, ground)
+    held = {}
+    for pid, (person, motion, fitted_camera) in alone.items():
+        try:  # again, their planted feet held on the floor
+            held[pid] = (person, *fit_detections_with(person, options, model, prior, None, on_floor))
+        except MonocapError as err:
+            warnings.append(f"warning: person {pid} could not be fitted on the shared floor ({err}): fitted alone")
+            held[pid] = (person, motion, fitted_camera)
+    # the world's floor where the feet now stand
+    ground = shared_ground([m for _, m, _ in held.values()], normal=ground[0])
+    camera = camera_on_ground(main_camera, held[main_id][1], ground)
+    people = {pid: (d, reexpress_motion(m, c, camera)) for pid, (d, m, c) in held.items()}
+    return people[main_id][1], camera, people, warnings
 
 
 def shipped_motion_prior(model):
@@ -431,21 +488,17 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
     if config.person == "all":
 
         def fit_people() -> Path:
+            nonlocal motion, camera
             from monocap.export.bvh import export_bvh
-            from monocap.fit.pipeline import reexpress_motion
 
-            for pid in tracks.track_ids.tolist():
+            motion, camera, fitted, warnings = fit_people_with(tracks, main_id, (motion, camera), config.fit, model,
+                                                               prior, track)  # fmt: skip
+            notes.extend(warnings)
+            # the main subject in the shared world (a still camera's ground from everyone's feet)
+            write_camera(camera, v, out)
+            motion.save(out / "motion")
+            for pid, (person_det, person_motion) in fitted.items():
                 folder = out / "people" / str(pid)
-                if pid == main_id:
-                    person_det, person_motion = det, motion
-                else:
-                    person_det = tracks.person(pid)
-                    try:
-                        fitted, fitted_camera = fit_detections_with(person_det, config.fit, model, prior, track)
-                    except MonocapError as err:
-                        notes.append(f"warning: person {pid} could not be fitted: {err}")
-                        continue
-                    person_motion = reexpress_motion(fitted, fitted_camera, camera)
                 person_det.save(folder / "detections")
                 person_motion.save(folder / "motion")
                 if "bvh" not in config.skip:
@@ -454,6 +507,8 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
             return out / "people"
 
         def restore_people(memo: dict) -> None:
+            nonlocal motion, camera
+            motion, camera = Motion.load(out / "motion"), Camera.load(out / "camera")
             for pid in memo["ids"]:
                 folder = out / "people" / str(pid)
                 people[pid] = (Detections.load(folder / "detections"), Motion.load(folder / "motion"))

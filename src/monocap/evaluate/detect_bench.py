@@ -104,37 +104,80 @@ def _scaled_frames(path: Path, size: tuple[int, int]) -> list[np.ndarray]:
     return [cv2.resize(f, size, interpolation=cv2.INTER_LINEAR) for f in iter_frames(open_video(path))]
 
 
-def fit_people_errors(tracks, gt, report, model, prior) -> dict[str, dict[str, float]]:
-    """Each ground-truth person's fit from the track they matched most (``report.matched_track``), fitted as
-    ``monocap run`` fits one person (guessed intrinsics, the shipped priors): MPJPE, PA-MPJPE (mm) and the
-    acceleration error over the frames where the person is present (4 visible keypoints) and the track saw
-    them, camera frame, about the hips, on the fitting joints."""
-    from monocap.evaluate.metrics3d import hip_indices, joint_metrics
-    from monocap.pipeline import FitOptions, fit_detections_with
+def fit_people_errors(
+    tracks, gt, report, model, prior, true_intrinsics: bool = False, floor: bool = True
+) -> dict[str, dict[str, float]]:
+    """Each ground-truth person's fit from the track they matched most (``report.matched_track``), everyone
+    fitted as ``monocap run --person all`` fits them (:func:`monocap.pipeline.fit_people_with`: guessed
+    intrinsics unless ``true_intrinsics``, the shipped priors, one floor for everyone unless not ``floor``):
+    MPJPE, PA-MPJPE (mm) and the acceleration error over the frames where the person is present (4 visible keypoints) and the track saw them, camera
+    frame, about the hips, on the fitting joints; and where they stand, against the main subject:
+    ``depth_ratio_error``, the median of |(z / z_main) / (z* / z*_main) - 1| over the frames both are seen
+    (z the pelvis's depth, * the truth: free of the guessed focal length's scale), and ``foot_height_mm``,
+    the median height of their lowest foot point over the main subject's ground in the shared world (the
+    truth's feet lie on one floor)."""
+    from monocap.evaluate.metrics3d import hip_indices, hip_midpoint, joint_metrics
+    from monocap.pipeline import FitOptions, fit_detections_with, fit_people_with
 
     names = [str(n) for n in gt["joint_names"]]
     joints = [n for n in names if n.endswith("_joint")]
+    main_id = tracks.main
+    K = gt["K"]
+    options = FitOptions(intrinsics=(K[0, 0], K[1, 1], K[0, 2], K[1, 2])) if true_intrinsics else FitOptions()
+    main_fit = fit_detections_with(tracks.person(main_id), options, model, prior)
+    _, _, fitted, _ = fit_people_with(tracks, main_id, main_fit, options, model, prior, floor=floor)
+    hips = hip_indices(joints)
+    truth_of = {row: person for person, row in enumerate(report.matched_track) if row >= 0}
+
+    def present(person: int) -> np.ndarray:
+        return (gt["keypoints2d"][person, ..., 2] > 0).sum(axis=1) >= 4
+
+    def depth(x: np.ndarray) -> np.ndarray:  # (T, J, 3) -> (T,) the pelvis's depth
+        return hip_midpoint(x, hips)[:, 2]
+
+    main_row = tracks.index(main_id)
+    main_motion = fitted[main_id][1]
+    pred_index = [main_motion.joint_names.index(n) for n in joints]
+    truth_index = [names.index(n) for n in joints]
     out = {}
     for person, row in enumerate(report.matched_track):
-        if row < 0:
+        tid = int(tracks.track_ids[row]) if row >= 0 else None
+        if tid not in fitted:
             continue
-        motion, _ = fit_detections_with(tracks.person(int(tracks.track_ids[row])), FitOptions(), model, prior)
-        frames = ((gt["keypoints2d"][person, ..., 2] > 0).sum(axis=1) >= 4) & motion.observed
+        motion = fitted[tid][1]
+        frames = present(person) & motion.observed
         if frames.sum() < 3:
             continue
-        pred = motion.joints_cam[frames][:, [motion.joint_names.index(n) for n in joints]]
-        truth = gt["joints_cam"][person][frames][:, [names.index(n) for n in joints]]
-        m = joint_metrics(pred, truth, hip_indices(joints), motion.fps)
+        pred = motion.joints_cam[:, pred_index]
+        truth = gt["joints_cam"][person][:, truth_index]
+        m = joint_metrics(pred[frames], truth[frames], hips, motion.fps)
         out[str(person)] = {k: round(m[k], 2) for k in ("mpjpe_mm", "pa_mpjpe_mm", "accel_error_ms2")}
         out[str(person)]["frames"] = int(frames.sum())
+        lowest = motion.joints_world[frames][:, 15:23, 1].min(axis=1)
+        out[str(person)]["foot_height_mm"] = round(float(np.median(lowest)) * 1000, 1)
+        if row != main_row and main_row in truth_of:
+            main_person = truth_of[main_row]
+            both = frames & present(main_person) & main_motion.observed
+            if both.any():
+                main_pred = depth(main_motion.joints_cam[:, pred_index])
+                main_truth = depth(gt["joints_cam"][main_person][:, truth_index])
+                ratio = (depth(pred) / main_pred) / (depth(truth) / main_truth)
+                out[str(person)]["depth_ratio_error"] = round(float(np.median(np.abs(ratio[both] - 1))), 4)
     return out
 
 
-def benchmark_people(seed: int, synth_dir: Path, speed_size: tuple[int, int] = (1280, 720), fit: bool = True) -> dict:
+def benchmark_people(
+    seed: int,
+    synth_dir: Path,
+    speed_size: tuple[int, int] = (1280, 720),
+    fit: bool = True,
+    true_intrinsics: bool = False,
+    floor: bool = True,
+) -> dict:
     """``monocap bench detect --people``: the multi-person detector on the ``crowd`` suite, against each
     person's ground truth (:mod:`monocap.evaluate.tracking`), the main-subject choice, each person's fit
-    (``fit``: :func:`fit_people_errors`), and the speed at ``speed_size`` (each sequence's frames scaled to it,
-    the scaling not timed)."""
+    (``fit``: :func:`fit_people_errors`, with ``true_intrinsics`` and ``floor``), and the speed at
+    ``speed_size`` (each sequence's frames scaled to it, the scaling not timed)."""
     from monocap.detect.people import PeopleConfig, detect_people, track_frames
     from monocap.evaluate.tracking import tracking_report
     from monocap.synth.suites import ensure_suite
@@ -178,7 +221,7 @@ def benchmark_people(seed: int, synth_dir: Path, speed_size: tuple[int, int] = (
             "frames_per_second": round(video.num_frames / seconds, 2),
         }
         if fit:
-            errors = fit_people_errors(tracks, gt, report, model, prior)
+            errors = fit_people_errors(tracks, gt, report, model, prior, true_intrinsics, floor)
             sequences[name]["fit"] = errors
             fitted += [dict(e, subject=int(p) == subject) for p, e in errors.items()]
     pf = max(totals["person_frames"], 1)
@@ -197,6 +240,13 @@ def benchmark_people(seed: int, synth_dir: Path, speed_size: tuple[int, int] = (
                 k: round(float(np.average([f[k] for f in rows], weights=weights)), 2)
                 for k in ("mpjpe_mm", "pa_mpjpe_mm", "accel_error_ms2")
             } | {"people": len(rows), "frames": int(sum(weights))}
+        others = [f for f in fitted if "depth_ratio_error" in f]
+        if others:
+            pooled["placement_of_others"] = {
+                "people": len(others),
+                "depth_ratio_error_median": round(float(np.median([f["depth_ratio_error"] for f in others])), 4),
+                "abs_foot_height_mm_median": round(float(np.median([abs(f["foot_height_mm"]) for f in others])), 1),
+            }
     speed = {}
     for name in info["sequences"]:
         frames = _scaled_frames(folder / name / "frames.mp4", speed_size)

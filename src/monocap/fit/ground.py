@@ -20,21 +20,63 @@ def fit_ground_plane(
     """(N, 3) points -> unit normal n and offset d of the plane n . x + d = 0 (n has a negative y component:
     it points up in an OpenCV camera frame). ``up_hint``: (3,) rough up direction for degenerate contacts.
     With fewer than 3 points (a clip of one or two frames) the plane is normal to ``up_hint``, through the
-    lowest point."""
+    lowest point. One group of :func:`fit_shared_ground`."""
     if len(points) < 3:
         if up_hint is None or len(points) == 0:
             raise ValueError("need at least 3 foot contacts, or an up direction, to fit a ground plane")
         n = up_hint / np.linalg.norm(up_hint)
         n = -n if n[1] > 0 else n
         return n, -float((points @ n).min())
-    w = np.ones(len(points))
+    n, offsets = fit_shared_ground([points], up_hint, iterations, scale, along_sight=True)
+    return n, offsets[0]
+
+
+def fit_shared_ground(
+    groups: list[np.ndarray],
+    up_hint: np.ndarray | None = None,
+    iterations: int = 20,
+    scale: float = 0.03,
+    along_sight: bool = False,
+    normal: np.ndarray | None = None,
+) -> tuple[np.ndarray, list[float]]:
+    """The ground's direction from several people's foot contacts, each person's known only up to a scale
+    about the camera (monocular depth: their size is guessed). groups: (N_i, 3) contact points of each person,
+    camera frame -> the unit normal n (negative y: up) shared by every group and each group's offset d_i of
+    the plane n . x + d_i = 0.
+
+    Scaling a person's points about the camera (x -> s x) moves their plane (d -> s d) but keeps its normal,
+    so the normal is the direction of least spread of the pooled within-group scatter (each group about its
+    own centroid; a person whose contacts hardly move adds nothing to it), with Cauchy weights of each point's
+    distance to its group's plane (``scale`` metres), and ``d_i / d_j`` is how much farther person i's feet
+    are than person j's plane puts them. Unless ``along_sight``, each group's spread along its line of sight
+    (the camera's ray to its centroid) is left out of the scatter: that is where a monocular fit's depth
+    errors put a person's feet (someone squatting in place leaves a streak of contacts along the ray, which
+    would tilt the plane to contain it), while the floor's direction shows in the spread across it.
+    Contacts spread along one line only: as the module docstring describes. Groups with fewer than 3 points
+    count in the offsets, not in the direction; at least one group needs 3. A given ``normal`` (unit, up) is kept:
+    only the offsets are fitted, robustly as above."""
+    groups = [np.asarray(g, dtype=np.float64).reshape(-1, 3) for g in groups]
+    if not groups or max(len(g) for g in groups) < 3:
+        raise ValueError("need at least 3 foot contacts of one person to fit a ground plane")
+    weights = [np.ones(len(g)) for g in groups]
     n = np.array([0.0, -1.0, 0.0])
-    d = 0.0
+    offsets = [0.0] * len(groups)
     for _ in range(iterations):
-        c = (w[:, None] * points).sum(0) / w.sum()
-        cov = (w[:, None] * (points - c)).T @ (points - c)
+        cov = np.zeros((3, 3))
+        centres = []
+        for g, w in zip(groups, weights, strict=True):
+            c = (w[:, None] * g).sum(0) / max(w.sum(), 1e-12) if len(g) else np.zeros(3)
+            centres.append(c)
+            if len(g) >= 3:
+                scatter = (w[:, None] * (g - c)).T @ (g - c)
+                if not along_sight:
+                    across = np.eye(3) - np.outer(c, c) / max(float(c @ c), 1e-12)
+                    scatter = across @ scatter @ across
+                cov += scatter
         values, vectors = np.linalg.eigh(cov)
-        if values[1] < 0.02 * values[2]:  # contacts along a line
+        if normal is not None:
+            n = np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
+        elif values[1] < 0.02 * values[2]:  # contacts along a line
             line = vectors[:, 2]
             if up_hint is not None:
                 n = up_hint - (up_hint @ line) * line
@@ -45,10 +87,9 @@ def fit_ground_plane(
             n = vectors[:, 0]
         if n[1] > 0:
             n = -n
-        d = -float(n @ c)
-        r = points @ n + d
-        w = 1.0 / (1.0 + (r / scale) ** 2)
-    return n, d
+        offsets = [-float(n @ c) for c in centres]
+        weights = [1.0 / (1.0 + ((g @ n + d) / scale) ** 2) for g, d in zip(groups, offsets, strict=True)]
+    return n, offsets
 
 
 def world_from_ground(normal: np.ndarray, offset: float, origin_hint: np.ndarray) -> np.ndarray:
@@ -63,3 +104,31 @@ def world_from_ground(normal: np.ndarray, offset: float, origin_hint: np.ndarray
     out[:3, :3] = cam_from_world_rot
     out[:3, 3] = origin
     return out
+
+
+def depth_scale_on_ground(
+    feet: np.ndarray, weights: np.ndarray, normal: np.ndarray, offset: float, least: int = 5
+) -> float | None:
+    """The factor s that moves a body along the camera's rays (every point x -> s x, its image unchanged) so
+    that its planted feet meet a known ground plane n . x + d = 0 (camera frame, metres).
+
+    feet: (T, P, 3) foot points of the body now (camera frame); weights: (T, P) which of them are planted and
+    seen (> 0). Each such point x meets the plane at s x with s = -d / (n . x); the factor is their median.
+    None with fewer than ``least`` points whose rays meet the plane in front of the camera, or a factor
+    outside 1/3-3 (the feet are then not on that plane)."""
+    n = np.asarray(normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    along = feet.reshape(-1, 3) @ n
+    use = (weights.reshape(-1) > 0) & (along * -offset > 0)  # the ray meets the plane at s > 0
+    if use.sum() < least:
+        return None
+    found = float(np.median(-offset / along[use]))
+    return found if 1 / 3 <= found <= 3 else None
+
+
+def ground_of_camera(camera) -> tuple[np.ndarray, float]:
+    """A static :class:`monocap.types.Camera`'s world ground (the plane y = 0 of a world frame described above,
+    +Y up) in its camera frame: ``(normal (3,), offset)`` with n . x + d = 0 and n up (negative y)."""
+    rotation, translation = camera.rotation[0], camera.translation[0]
+    normal = rotation[:, 1]  # the world's +Y in camera coordinates
+    return normal / np.linalg.norm(normal), -float(normal @ translation) / float(np.linalg.norm(normal))

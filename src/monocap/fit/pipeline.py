@@ -7,7 +7,7 @@ import torch
 
 from monocap.body.base import BodyModel
 from monocap.errors import MonocapError, ValueRangeError
-from monocap.fit.ground import fit_ground_plane, world_from_ground
+from monocap.fit.ground import fit_ground_plane, fit_shared_ground, world_from_ground
 from monocap.fit.temporal import FitConfig, fit_sequence, observed_frames
 from monocap.layout import COCO23_NAMES
 from monocap.priors.gmm import GMMPrior
@@ -67,6 +67,57 @@ def _posed(model, result, with_vertices: bool):
     return np.concatenate(keypoints), np.concatenate(joints), np.concatenate(vertices) if with_vertices else None
 
 
+#: The foot keypoints of ``coco23`` (ankles, toes, heels): where the ground's contacts are looked for.
+FEET = slice(15, 23)
+
+
+def lowest_feet(feet: np.ndarray) -> np.ndarray:
+    """(T, P, 3) foot points (a still camera's frame) -> (T, 3) each frame's lowest, the one farthest
+    image-down (a camera is seldom far from upright): the ground-contact candidates."""
+    return feet[np.arange(len(feet)), feet[..., 1].argmax(axis=1)]
+
+
+def mean_up(spine: np.ndarray) -> np.ndarray:
+    """(T, 3) pelvis-to-neck vectors -> (3,) their mean direction, normalized: a rough up for the ground."""
+    mean = (spine / np.linalg.norm(spine, axis=1, keepdims=True)).mean(axis=0)
+    return mean / np.linalg.norm(mean)
+
+
+def shared_ground(motions: list[Motion], normal: np.ndarray | None = None, least: int = 10) -> tuple[np.ndarray, float]:
+    """The floor under several people of one still camera (their motions' ``joints_cam``, the frames they were
+    seen). Returns ``(normal (3,), offset)``, the plane n . x + d = 0 in the camera frame.
+
+    Its direction (unless ``normal`` is given) comes from every person's foot contacts together
+    (:func:`monocap.fit.ground.fit_shared_ground`): a person's size, and so their depth, is only guessed, which
+    moves the plane their feet give (d -> s d for feet at s times their true distance) but not its direction.
+    Its height is the geometric mean of each person's own offset along it: each person's guessed size is an
+    independent error on their distance, and the mean of them is nearer the truth than any one (people seen in
+    fewer than ``least`` frames count only when nobody is seen longer)."""
+    groups, spines = [], []
+    for m in motions:
+        seen = np.ones(m.num_frames, bool) if m.observed is None else m.observed
+        joints = m.joints_cam[seen]
+        groups.append(lowest_feet(joints[:, FEET]))
+        spines.append(joints[:, m.joint_names.index("neck_joint")] - joints[:, len(COCO23_NAMES)])
+    normal, offsets = fit_shared_ground(groups, mean_up(np.concatenate(spines)), normal=normal)
+    heights = [d for d, g in zip(offsets, groups, strict=True) if d > 0 and len(g) >= least]
+    heights = heights or [d for d in offsets if d > 0]
+    if not heights:
+        raise ValueError("every person's feet are above the camera: no floor below it")
+    return normal, float(np.exp(np.mean(np.log(heights))))
+
+
+def camera_on_ground(camera: Camera, motion: Motion, ground: tuple[np.ndarray, float]) -> Camera:
+    """A still ``camera`` posed in the world frame that :func:`fit_detections` builds on ``ground`` (normal,
+    offset; camera frame) for ``motion``: origin on the plane below its first frame's pelvis."""
+    root = motion.joints_cam[0, len(COCO23_NAMES)]
+    fit_from_world = world_from_ground(np.asarray(ground[0], dtype=np.float64), float(ground[1]), root)
+    t = camera.num_frames
+    rotation = np.repeat(fit_from_world[None, :3, :3], t, axis=0)
+    translation = np.repeat(fit_from_world[None, :3, 3], t, axis=0)
+    return Camera(camera.K, rotation, translation, camera.image_size, True)
+
+
 def fit_detections(
     detections: Detections,
     K: np.ndarray,
@@ -76,6 +127,7 @@ def fit_detections(
     save_vertices: bool = False,
     track=None,
     motion_prior=None,
+    ground: tuple[np.ndarray, float] | None = None,
 ) -> tuple[Motion, Camera]:
     """Fit and express the result in the camera frame and in a world frame whose ground plane is fitted to
     the feet (see ``monocap.fit.ground``). Without ``track`` the camera is static at the returned pose.
@@ -86,7 +138,12 @@ def fit_detections(
     as the motion.
 
     ``motion_prior``: a :class:`~monocap.priors.motion.MotionPrior` for the temporal fit (its skeleton must be
-    the model's fitting skeleton)."""
+    the model's fitting skeleton).
+
+    ``ground``: a still camera's known ground plane ``(normal (3,), offset)``, metres in the camera frame (another
+    person's of the same video: :func:`monocap.fit.ground.ground_of_camera` of their fit's camera): the temporal
+    fit holds this person's planted feet on it (:func:`monocap.fit.temporal.fit_sequence`), and the world
+    frame is built on it rather than on a plane fitted to this person's feet. Ignored with ``track``."""
     if detections.layout != "coco23":
         raise MonocapError(f"fitting needs coco23 detections, got {detections.layout}")
     if track is not None:
@@ -98,9 +155,12 @@ def fit_detections(
     cameras = None if track is None else (track.rotation, track.translation)
     if motion_prior is not None and motion_prior.skeleton.joint_names != tuple(model.joint_names):
         raise MonocapError(f"the motion prior is for another skeleton than body model {model.name}'s")
+    if track is not None:
+        ground = None
     result = fit_sequence(
-        detections.keypoints, K, model, prior, config, detections.keypoints3d, cameras, motion_prior, detections.fps
-    )
+        detections.keypoints, K, model, prior, config, detections.keypoints3d, cameras, motion_prior, detections.fps,
+        ground,
+    )  # fmt: skip
     kp_fit, joints, vertices = _posed(model, result, save_vertices)
     # the fit's frame: the camera's (static) or the tracked cameras' world (moving; camera 0's axes)
     joints_fit = np.concatenate([kp_fit, joints], axis=1)
@@ -117,11 +177,12 @@ def fit_detections(
 
     joints_cam = to_cameras(joints_fit)
     names = tuple(COCO23_NAMES) + tuple(f"{n}_joint" for n in model.joint_names)
-    feet = kp_fit[:, 15:23]
-    lowest = feet[np.arange(len(feet)), feet[..., 1].argmax(axis=1)]  # (camera 0's) image-down is roughly down
-    spine = joints[:, model.joint_names.index("neck")] - joints[:, 0]
-    up_hint = (spine / np.linalg.norm(spine, axis=1, keepdims=True)).mean(axis=0)
-    normal, offset = fit_ground_plane(lowest, up_hint / np.linalg.norm(up_hint))
+    lowest = lowest_feet(kp_fit[:, FEET])
+    up_hint = mean_up(joints[:, model.joint_names.index("neck")] - joints[:, 0])
+    if ground is None:
+        normal, offset = fit_ground_plane(lowest, up_hint)
+    else:
+        normal, offset = np.asarray(ground[0], dtype=np.float64), float(ground[1])
     fit_from_world = world_from_ground(normal, offset, result.translation[0])
     rot, t = fit_from_world[:3, :3], fit_from_world[:3, 3]
     joints_world = (joints_fit - t) @ rot  # x_w = R^T (x_fit - t)

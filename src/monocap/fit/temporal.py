@@ -48,7 +48,7 @@ import torch
 from tqdm import tqdm
 
 from monocap.body.base import BodyModel
-from monocap.errors import MonocapError
+from monocap.errors import MonocapError, ValueRangeError
 from monocap.fit import lift
 from monocap.fit.contacts import foot_contacts_2d
 from monocap.fit.energy import (
@@ -63,7 +63,7 @@ from monocap.fit.energy import (
     reprojection,
     velocity_friction,
 )
-from monocap.fit.ground import fit_ground_plane
+from monocap.fit.ground import depth_scale_on_ground, fit_ground_plane
 from monocap.fit.limbs import hinges, limb_bones
 from monocap.fit.scale import scale_from_still_points
 from monocap.geometry import slerp_rotvecs
@@ -410,6 +410,7 @@ def _fit_window(
     fit_scale: bool = False,
     stages: int = 4,
     motion_prior=None,
+    ground=None,
 ):
     """One window's staged fit. ``fit_shape`` False holds the shape at ``init_shape`` (a long clip's later
     windows keep the shape the first one fitted).
@@ -421,7 +422,14 @@ def _fit_window(
     the image), and the temporal and contact terms act in the world frame, where the pelvis is
     ``R^T (transl - scale tr)``. With ``fit_scale`` (temporal mode) the scale is found again after each of the
     first three stages from the feet that the fit plants (:mod:`monocap.fit.scale`): they must keep still in
-    the world while the camera moves."""
+    the world while the camera moves.
+
+    ``ground`` (static camera, temporal mode): a known ground plane ``(normal (3,), offset)``, metres in the camera
+    frame (another person's, :func:`monocap.fit.ground.ground_of_camera`): the planted feet are held on it
+    instead of on a plane fitted with this motion, from the first stage on, and after the initialization the
+    body is moved along the camera's rays to the depth where its planted feet meet it
+    (:func:`monocap.fit.ground.depth_scale_on_ground`), so that the fit weighs the body's size in the image
+    against the ground's depth rather than against a guessed size."""
     dtype = model.dtype
     t = observed.shape[0]
     kp_obs = torch.as_tensor(observed, dtype=dtype)
@@ -446,6 +454,9 @@ def _fit_window(
     if config.temporal and contacts is not None and contacts.any():
         planted = torch.as_tensor(np.repeat(contacts, len(SOLE_NAMES[0]), axis=1), dtype=dtype)  # (T, 6)
     plane: list[torch.Tensor] = []
+    fixed = None  # a known ground (normal, offset in metres): used where planted feet are
+    if ground is not None and planted is not None and config.ground > 0 and cameras is None:
+        fixed = (torch.as_tensor(np.asarray(ground[0]), dtype=dtype), float(ground[1]))
     cued = cue is not None and config.depth_cue > 0
     if cued:
         bones = torch.as_tensor(limb_bones())
@@ -515,13 +526,16 @@ def _fit_window(
                     if planted is not None:
                         feet = out.keypoints[:, sole] * u
                         terms["contact_sliding"] = config.contact_sliding * contact_sliding(feet, planted).sum() / t
-                        if plane:
+                        # the plane in the body's units: a metric plane's offset scales like the feet
+                        here = plane if fixed is None else [fixed[0], fixed[1] * u]
+                        if here:
                             terms["ground"] = (
-                                config.ground * ground_distance(feet, planted, *plane, config.ground_sigma).sum() / t
+                                config.ground * ground_distance(feet, planted, *here, config.ground_sigma).sum() / t
                             )
                             terms["balance"] = (
-                                config.balance * balance(out.joints[:, 0] * u, feet, planted, plane[0]).sum() / t
+                                config.balance * balance(out.joints[:, 0] * u, feet, planted, here[0]).sum() / t
                             )
+                        if plane:
                             up = plane[0] / plane[0].norm()
                             terms["level"] = config.level * (1 + up[1]).square()
             if report:
@@ -574,8 +588,16 @@ def _fit_window(
                 cue=cue, cue_weight=config.lift_depth_cue, cue_sigma=config.depth_cue_sigma,
             )  # fmt: skip
             body[lift_frames] = torch.as_tensor(lifted[lift_frames], dtype=dtype)
+    if fixed is not None:
+        with torch.no_grad():
+            kp_now = forward()[2]
+            seen = (kp_obs[:, sole, 2] > config.confidence_threshold).double() * planted.double()
+            found = depth_scale_on_ground(kp_now[:, sole].double().numpy(), seen.numpy(), fixed[0].double().numpy(),
+                                          fixed[1])  # fmt: skip
+            if found is not None:
+                transl.mul_(found)
     for stage in range(stages):
-        if stage == 1 and planted is not None and config.ground > 0:
+        if stage == 1 and planted is not None and config.ground > 0 and fixed is None:
             with torch.no_grad():
                 out_now = forward()[1]
             plane = _initial_plane(out_now.keypoints[:, sole] * unit(out_now.joints), planted)
@@ -633,6 +655,7 @@ def fit_sequence(
     cameras: tuple[np.ndarray, np.ndarray] | None = None,
     motion_prior=None,
     fps: float | None = None,
+    ground: tuple[np.ndarray, float] | None = None,
 ) -> FitResult:
     """Fit ``model`` to (T, 23, 3) ``coco23`` keypoints (pixels + confidence) seen by a camera with intrinsics K;
     ``keypoints3d``: (T, 23, 3) the detector's 3D keypoints, NaN where none (a depth cue, ``FitConfig``).
@@ -645,8 +668,18 @@ def fit_sequence(
     ``motion_prior``: a :class:`~monocap.priors.motion.MotionPrior` whose energy joins the temporal fit
     (``FitConfig.motion_prior``); a clip at another frame rate ``fps`` than the prior's 30 frames/s is resampled
     to it inside the energy (:class:`~monocap.priors.motion.MotionPriorAtRate`, 10-240 frames/s); without
-    ``fps``, or outside that range, the prior is left out with a warning."""
+    ``fps``, or outside that range, the prior is left out with a warning.
+
+    ``ground``: a known ground plane ``(normal (3,), offset)`` of a static camera (metres, camera frame; e.g. the
+    floor that several people of a video share, :func:`monocap.fit.pipeline.shared_ground`): the temporal fit
+    holds this body's planted feet on it (see ``_fit_window``); ignored with ``cameras`` and in the per-frame
+    mode."""
     config = config or FitConfig()
+    if ground is not None:
+        normal = np.asarray(ground[0], dtype=np.float64)
+        check_shape("ground normal", normal, (3,))
+        if not np.isfinite(normal).all() or not np.isfinite(ground[1]) or abs(np.linalg.norm(normal) - 1) > 1e-6:
+            raise ValueRangeError(f"ground: expected a unit normal and a finite offset, got {normal}, {ground[1]}")
     if motion_prior is not None:
         problem = motion_prior.rate_problem(fps, len(keypoints))
         if problem is None:
@@ -737,6 +770,7 @@ def fit_sequence(
             log_scale=log_scale,
             fit_scale=begin == 0,  # and one scale for the camera's path
             motion_prior=motion_prior,
+            ground=ground,
         )
         p[:ov], tr[:ov] = crossfade(pose[begin : begin + ov], transl[begin : begin + ov], p[:ov], tr[:ov])
         pose[begin:end], shape[begin:end], transl[begin:end] = p, s, tr
