@@ -110,12 +110,12 @@ def fit_people_errors(
     """Each ground-truth person's fit from the track they matched most (``report.matched_track``), everyone
     fitted as ``monocap run --person all`` fits them (:func:`monocap.pipeline.fit_people_with`: guessed
     intrinsics unless ``true_intrinsics``, the shipped priors, one floor for everyone unless not ``floor``):
-    MPJPE, PA-MPJPE (mm) and the acceleration error over the frames where the person is present (4 visible keypoints) and the track saw them, camera
-    frame, about the hips, on the fitting joints; and where they stand, against the main subject:
-    ``depth_ratio_error``, the median of |(z / z_main) / (z* / z*_main) - 1| over the frames both are seen
-    (z the pelvis's depth, * the truth: free of the guessed focal length's scale), and ``foot_height_mm``,
-    the median height of their lowest foot point over the main subject's ground in the shared world (the
-    truth's feet lie on one floor)."""
+    MPJPE, PA-MPJPE (mm) and the acceleration error over the frames where the person is present (4 visible
+    keypoints) and the track saw them, camera frame, about the hips, on the fitting joints; and where they
+    stand, against the main subject: ``depth_ratio_error``, the median of |(z / z_main) / (z* / z*_main) - 1|
+    over the frames both are seen (z the pelvis's depth, * the truth: free of the guessed focal length's
+    scale), and ``foot_height_mm``, the median height of their lowest foot point over the floor of the
+    shared world (the truth's feet lie on one floor)."""
     from monocap.evaluate.metrics3d import hip_indices, hip_midpoint, joint_metrics
     from monocap.pipeline import FitOptions, fit_detections_with, fit_people_with
 

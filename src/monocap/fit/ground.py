@@ -9,6 +9,9 @@ line, or without a hint from a level camera's assumption (no roll) when the line
 
 The world frame: origin on the plane below the first frame's pelvis, +Y up, +Z the camera's viewing
 direction projected on the plane, so that world = camera frame up to a rotation and a shift.
+
+Several people of one still camera share a floor (:func:`fit_shared_ground`, the direction from everyone's
+contacts; :func:`depth_scale_on_ground`, how far along the camera's rays a body stands from it).
 """
 
 import numpy as np
