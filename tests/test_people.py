@@ -397,6 +397,8 @@ def test_detect_tracks_and_run_every_person(crossing, tmp_path, capsys):
 
     out = tmp_path / "run"
     assert main(["run", str(video), "--person", "all", "--out", str(out), "--skip", "bvh"]) == 0
+    said = capsys.readouterr().out
+    assert "floor: one for all 2 people, fitted to their feet; the camera" in said
     for pid in tracks.track_ids:
         motion = Motion.load(out / "people" / str(pid) / "motion")
         assert motion.num_frames == 60 and np.isfinite(motion.joints_world).all()

@@ -188,7 +188,8 @@ def fit_detections_with(detections, options: FitOptions, model, prior, track=Non
 def fit_people_with(tracks, main_id: int, main_fit, options: FitOptions, model, prior, track=None, floor=True):
     """Every person of ``tracks`` in one world (``monocap run --person all``). ``main_fit``: (Motion, Camera) of
     person ``main_id`` (the fit stage's). Returns (the main subject's Motion and Camera in that world, {id:
-    (Detections, Motion)} of everyone fitted, in track order, and warnings for people who could not be).
+    (Detections, Motion)} of everyone fitted, in track order, and notes for the user: the floor found, and
+    warnings for people who could not be fitted).
 
     A still camera: everyone stands on one floor. The others are fitted alone first, as the main subject was;
     the floor is then found from all of them (:func:`monocap.fit.pipeline.shared_ground`: its direction from
@@ -197,10 +198,12 @@ def fit_people_with(tracks, main_id: int, main_fit, options: FitOptions, model, 
     (its direction kept). Two fits per person. A moving camera: each person is fitted once in the tracked
     world, which they share; so is a clip too short for a floor. ``floor`` False (an ablation): everyone fitted
     alone, re-expressed in the main subject's world."""
+    import numpy as np
+
     from monocap.fit.pipeline import camera_on_ground, reexpress_motion, shared_ground
 
     main_motion, main_camera = main_fit
-    warnings: list[str] = []
+    notes: list[str] = []
     alone: dict[int, tuple] = {}  # id -> (detections, motion, camera)
     for pid in tracks.track_ids.tolist():
         if pid == main_id:
@@ -210,32 +213,37 @@ def fit_people_with(tracks, main_id: int, main_fit, options: FitOptions, model, 
         try:
             alone[pid] = (person, *fit_detections_with(person, options, model, prior, track))
         except MonocapError as err:
-            warnings.append(f"warning: person {pid} could not be fitted: {err}")
+            notes.append(f"warning: person {pid} could not be fitted: {err}")
     still = floor and track is None and main_camera.static and not options.per_frame and len(alone) > 1
     if still:
         try:
             ground = shared_ground([m for _, m, _ in alone.values()])
         except ValueError as err:  # too few contacts (a clip of a frame or two): the main subject's ground
-            warnings.append(f"warning: no floor shared by everyone ({err}): the main subject's")
+            notes.append(f"warning: no floor shared by everyone ({err}): the main subject's")
             still = False
     if not still:
         people = {
             pid: (d, m if pid == main_id else reexpress_motion(m, c, main_camera)) for pid, (d, m, c) in alone.items()
         }
-        return main_motion, main_camera, people, warnings
+        return main_motion, main_camera, people, notes
     on_floor = camera_on_ground(main_camera, main_motion, ground)
     held = {}
     for pid, (person, motion, fitted_camera) in alone.items():
         try:  # again, their planted feet held on the floor
             held[pid] = (person, *fit_detections_with(person, options, model, prior, None, on_floor))
         except MonocapError as err:
-            warnings.append(f"warning: person {pid} could not be fitted on the shared floor ({err}): fitted alone")
+            notes.append(f"warning: person {pid} could not be fitted on the shared floor ({err}): fitted alone")
             held[pid] = (person, motion, fitted_camera)
     # the world's floor where the feet now stand
     ground = shared_ground([m for _, m, _ in held.values()], normal=ground[0])
     camera = camera_on_ground(main_camera, held[main_id][1], ground)
+    down = float(np.degrees(np.arcsin(np.clip(-ground[0][2], -1.0, 1.0))))  # the optical axis below the floor's level
+    notes.append(
+        f"floor: one for all {len(held)} people, fitted to their feet; the camera {ground[1]:.2f} m above it, "
+        f"looking {abs(down):.0f} degrees {'down' if down >= 0 else 'up'}"
+    )
     people = {pid: (d, reexpress_motion(m, c, camera)) for pid, (d, m, c) in held.items()}
-    return people[main_id][1], camera, people, warnings
+    return people[main_id][1], camera, people, notes
 
 
 def shipped_motion_prior(model):
@@ -491,9 +499,9 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
             nonlocal motion, camera
             from monocap.export.bvh import export_bvh
 
-            motion, camera, fitted, warnings = fit_people_with(tracks, main_id, (motion, camera), config.fit, model,
-                                                               prior, track)  # fmt: skip
-            notes.extend(warnings)
+            motion, camera, fitted, said = fit_people_with(tracks, main_id, (motion, camera), config.fit, model,
+                                                           prior, track)  # fmt: skip
+            notes.extend(said)
             # the main subject in the shared world (a still camera's ground from everyone's feet)
             write_camera(camera, v, out)
             motion.save(out / "motion")
