@@ -8,7 +8,6 @@ from monocap.fit.ground import (
     depth_scale_on_ground,
     fit_ground_plane,
     fit_shared_ground,
-    ground_of_camera,
     world_from_ground,
 )
 from monocap.fit.pipeline import intrinsics_for
@@ -109,10 +108,9 @@ def test_a_ground_shared_by_people_fitted_at_wrong_depths():
     assert depth_scale_on_ground(feet, weights, up, height) == pytest.approx(1 / 0.75)
     assert depth_scale_on_ground(feet, np.zeros((20, 2)), up, height) is None
     assert depth_scale_on_ground(-feet, weights, up, height) is None  # behind the camera
-    # a still camera's world ground, back in its own frame
+    # the world frame built on a plane carries it: world +Y is its normal, the world origin lies on it
     m = world_from_ground(up, height, spot + up)
-    camera = Camera(np.diag([500.0, 500.0, 1.0]), m[None, :3, :3], m[None, :3, 3], (640, 480), True)
-    normal, offset = ground_of_camera(camera)
+    normal, offset = m[:3, 1], -float(m[:3, 1] @ m[:3, 3])
     np.testing.assert_allclose(normal, up, atol=1e-12)
     assert offset == pytest.approx(height)
 

@@ -172,17 +172,15 @@ def write_timings(out: Path, result: RunResult, frames: int, start_up: float | N
 def fit_detections_with(detections, options: FitOptions, model, prior, track=None, ground=None):
     """The fit stage: (Motion, Camera) of ``detections`` with ``options``' intrinsics and mode, in the world of
     a moving camera's ``track`` (:class:`monocap.camera.track.CameraTrack`) when one is given. ``ground``: a still
-    :class:`~monocap.types.Camera` of the same video (:func:`fit_people_with`'s), whose world's ground (y = 0)
-    this person's planted feet are held on (``monocap.fit.pipeline.fit_detections``)."""
-    from monocap.fit.ground import ground_of_camera
+    camera's known floor ``(normal (3,), offset)`` in its frame (:func:`fit_people_with`'s), which this person's
+    planted feet are held on (``monocap.fit.pipeline.fit_detections``; ignored with ``track``)."""
     from monocap.fit.pipeline import fit_detections, intrinsics_for
     from monocap.fit.temporal import FitConfig
 
     K = intrinsics_for(detections.image_size, options.fov, options.intrinsics)
     config = FitConfig(temporal=not options.per_frame)
     motion_prior = shipped_motion_prior(model) if options.motion_prior and not options.per_frame else None
-    plane = None if ground is None or not ground.static or track is not None else ground_of_camera(ground)
-    return fit_detections(detections, K, model, prior, config, options.save_vertices, track, motion_prior, plane)
+    return fit_detections(detections, K, model, prior, config, options.save_vertices, track, motion_prior, ground)
 
 
 def fit_people_with(tracks, main_id: int, main_fit, options: FitOptions, model, prior, track=None, floor=True):
@@ -226,11 +224,10 @@ def fit_people_with(tracks, main_id: int, main_fit, options: FitOptions, model, 
             pid: (d, m if pid == main_id else reexpress_motion(m, c, main_camera)) for pid, (d, m, c) in alone.items()
         }
         return main_motion, main_camera, people, notes
-    on_floor = camera_on_ground(main_camera, main_motion, ground)
     held = {}
     for pid, (person, motion, fitted_camera) in alone.items():
         try:  # again, their planted feet held on the floor
-            held[pid] = (person, *fit_detections_with(person, options, model, prior, None, on_floor))
+            held[pid] = (person, *fit_detections_with(person, options, model, prior, None, ground))
         except MonocapError as err:
             notes.append(f"warning: person {pid} could not be fitted on the shared floor ({err}): fitted alone")
             held[pid] = (person, motion, fitted_camera)

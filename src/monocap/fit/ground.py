@@ -127,11 +127,3 @@ def depth_scale_on_ground(
         return None
     found = float(np.median(-offset / along[use]))
     return found if 1 / 3 <= found <= 3 else None
-
-
-def ground_of_camera(camera) -> tuple[np.ndarray, float]:
-    """A static :class:`monocap.types.Camera`'s world ground (the plane y = 0 of a world frame described above,
-    +Y up) in its camera frame: ``(normal (3,), offset)`` with n . x + d = 0 and n up (negative y)."""
-    rotation, translation = camera.rotation[0], camera.translation[0]
-    normal = rotation[:, 1]  # the world's +Y in camera coordinates
-    return normal / np.linalg.norm(normal), -float(normal @ translation) / float(np.linalg.norm(normal))

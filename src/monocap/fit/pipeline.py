@@ -140,9 +140,9 @@ def fit_detections(
     ``motion_prior``: a :class:`~monocap.priors.motion.MotionPrior` for the temporal fit (its skeleton must be
     the model's fitting skeleton).
 
-    ``ground``: a still camera's known ground plane ``(normal (3,), offset)``, metres in the camera frame (another
-    person's of the same video: :func:`monocap.fit.ground.ground_of_camera` of their fit's camera): the temporal
-    fit holds this person's planted feet on it (:func:`monocap.fit.temporal.fit_sequence`), and the world
+    ``ground``: a still camera's known ground plane ``(normal (3,), offset)``, metres in the camera frame (the
+    floor several people of the video share, :func:`shared_ground`): the temporal fit holds this person's
+    planted feet on it (:func:`monocap.fit.temporal.fit_sequence`), and the world
     frame is built on it rather than on a plane fitted to this person's feet. Ignored with ``track``."""
     if detections.layout != "coco23":
         raise MonocapError(f"fitting needs coco23 detections, got {detections.layout}")

@@ -425,7 +425,7 @@ def _fit_window(
     the world while the camera moves.
 
     ``ground`` (static camera, temporal mode): a known ground plane ``(normal (3,), offset)``, metres in the camera
-    frame (another person's, :func:`monocap.fit.ground.ground_of_camera`): the planted feet are held on it
+    frame (a floor people share, :func:`monocap.fit.pipeline.shared_ground`): the planted feet are held on it
     instead of on a plane fitted with this motion, from the first stage on, and after the initialization the
     body is moved along the camera's rays to the depth where its planted feet meet it
     (:func:`monocap.fit.ground.depth_scale_on_ground`), so that the fit weighs the body's size in the image
