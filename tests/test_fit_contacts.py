@@ -7,7 +7,8 @@ import torch
 
 from monocap.errors import ShapeError
 from monocap.fit.contacts import FOOT_KEYPOINTS, foot_contacts_2d
-from monocap.fit.energy import balance, contact_sliding, ground_distance
+from monocap.fit.energy import balance, contact_sliding, ground_distance, stance_ids, stance_spread
+from monocap.fit.ground import planted_depth_factors
 from monocap.fit.temporal import FitError
 from monocap.layout import COCO23_NAMES
 
@@ -47,6 +48,68 @@ def test_contacts_from_2d_stationarity():
         foot_contacts_2d(np.zeros((5, 17, 3)))
 
 
+def test_a_foot_hidden_between_two_stances_at_one_place_stays_planted():
+    """A still person whose feet are hidden in frames 25-40 (someone walks past in front): planted before and
+    after at the same pixels, so planted while hidden; moved 40 px while hidden (a step), or hidden too long,
+    not; the frames next to the gap, whose windows reach into it, are bridged too."""
+    t = 70
+    kp = _person(t)
+    feet = [COCO23_NAMES.index(n) for side in FOOT_KEYPOINTS for n in side]
+    kp[25:41, feet, 2] = 0.0
+    c = foot_contacts_2d(kp, smooth=0, bridge_unseen=0)
+    assert not c[25:41].any() and not c[22:25].all()  # without the bridge: nothing there
+    c = foot_contacts_2d(kp, smooth=0)
+    assert c.all()
+    assert not foot_contacts_2d(kp, smooth=0, bridge_unseen=10)[25:41].any()  # 16 frames hidden: too long
+    moved = kp.copy()
+    right = [COCO23_NAMES.index(n) for n in FOOT_KEYPOINTS[1]]
+    moved[41:, right, 0] += 40.0  # the right foot stepped while hidden (40 px of a 300 px person)
+    c = foot_contacts_2d(moved, smooth=0)
+    assert c[25:41, 0].all() and not c[25:41, 1].any()
+
+
+def test_stances_and_their_spread_hand_values():
+    planted = np.array([[1, 0], [1, 1], [0, 1], [1, 1], [1, 0]], dtype=bool)
+    ids = stance_ids(planted)
+    # point 0: frames 0-1 (stance 0), frames 3-4 (stance 1); point 1: frames 1-3 (stance 2)
+    np.testing.assert_array_equal(ids, [[0, -1], [0, 2], [-1, 2], [1, 2], [1, -1]])
+    np.testing.assert_array_equal(stance_ids(planted, least=3), [[-1, -1], [-1, 0], [-1, 0], [-1, 0], [-1, -1]])
+    x = torch.zeros(5, 2, 3, dtype=torch.float64)
+    x[0, 0, 2], x[1, 0, 2] = 0.0, 0.2  # stance 0: mean 0.1 -> 2 x 0.01
+    x[3, 0, 0], x[4, 0, 0] = 1.0, 1.0  # stance 1: still -> 0
+    x[1, 1, 1], x[2, 1, 1], x[3, 1, 1] = 0.0, 0.3, 0.6  # stance 2: mean 0.3 -> 0.09 + 0 + 0.09
+    x[2, 0, 0] = 5.0  # not planted: not counted
+    got = stance_spread(x, torch.as_tensor(ids))
+    assert got.item() == pytest.approx(0.02 + 0.18)
+    assert stance_spread(x, torch.full((5, 2), -1)).item() == 0.0
+    # A slow drift costs more than frame to frame: 0.1 m a frame over 10 frames.
+    drift = torch.zeros(10, 1, 3, dtype=torch.float64)
+    drift[:, 0, 2] = torch.arange(10) * 0.1
+    ones = torch.ones(10, 1, dtype=torch.float64)
+    spread = stance_spread(drift, torch.as_tensor(stance_ids(np.ones((10, 1), bool)))).item()
+    assert spread == pytest.approx(((np.arange(10) * 0.1 - 0.45) ** 2).sum())
+    assert spread > 8 * contact_sliding(drift, ones).sum().item()
+
+
+def test_planted_feet_give_each_frame_the_depth_of_its_stance():
+    """Two feet planted over frames 0-9 at 4 m, the initialization putting frames 5-7 (a bow) 20% too far: those
+    frames are brought back so that the feet keep their stance's depth (the pelvis 1 m above them moves along its
+    ray); a frame with no planted foot keeps its factor 1; factors are held within 1 +- clip."""
+    t = 10
+    pelvis = np.tile([0.0, -0.5, 4.0], (t, 1))
+    pelvis[5:8] *= 1.2
+    feet = pelvis[:, None] + np.array([[-0.1, 1.0, 0.0], [0.1, 1.0, 0.0]])  # (T, 2, 3)
+    planted = np.ones((t, 2), bool)
+    planted[9] = False
+    s = planted_depth_factors(feet, planted, pelvis)
+    np.testing.assert_allclose(s[:5], 1.0)
+    np.testing.assert_allclose(s[5:8], 1 + (4.0 - 4.8) / 4.8)  # back to 4 m
+    assert s[9] == 1.0
+    moved = pelvis * s[:, None]
+    np.testing.assert_allclose((feet + (moved - pelvis)[:, None])[:9, :, 2], 4.0)
+    assert planted_depth_factors(feet, planted, pelvis, clip=0.1)[6] == pytest.approx(0.9)
+
+
 def test_contact_terms_hand_values():
     x = torch.tensor([[[0.0, 0, 0], [1.0, 0, 0]], [[0.0, 0.1, 0], [1.0, 0, 2]], [[0.0, 0.4, 0], [1.0, 0, 2]]])
     c = torch.tensor([[1.0, 1.0], [1.0, 0.0], [1.0, 1.0]])
@@ -79,6 +142,8 @@ def test_contact_terms_gradients_float64():
     d = torch.randn((), dtype=torch.float64, requires_grad=True)
     p = (torch.randn(6, 3, dtype=torch.float64) * 2).requires_grad_(True)
     assert torch.autograd.gradcheck(lambda y: contact_sliding(y, c), (x,))
+    ids = torch.as_tensor(stance_ids(c.numpy() > 0))
+    assert torch.autograd.gradcheck(lambda y: stance_spread(y, ids), (x,))
     assert torch.autograd.gradcheck(lambda y, nn, dd: ground_distance(y, c, nn, dd), (x, n, d))
     assert torch.autograd.gradcheck(lambda y, nn, dd: ground_distance(y, c, nn, dd, sigma=0.5), (x, n, d))
     assert torch.autograd.gradcheck(lambda pp, y, nn: balance(pp, y, c, nn, margin=0.1), (p, x, n))

@@ -275,13 +275,13 @@ def test_fitting_without_a_person_fails_clearly(anny_body):
         fit_sequence(empty, K, anny_body, GMMPrior.load(default_prior_path("anny")))
 
 
-def _walk_seen_exactly(anny_body, frames=40):
-    """A procedural walk of the average body seen by a known static camera: (keypoints (T, 23, 3) exact
-    pixels, K, uv (T, 23, 2), joints_cam (T, J, 3), keypoints_cam (T, 23, 3))."""
+def _walk_seen_exactly(anny_body, frames=40, kind="walk"):
+    """A procedural walk (or another ``kind``) of the average body seen by a known static camera: (keypoints
+    (T, 23, 3) exact pixels, K, uv (T, 23, 2), joints_cam (T, J, 3), keypoints_cam (T, 23, 3))."""
     from monocap.synth.motions import procedural_motion
 
     shape = np.full(6, 0.5)
-    pose, tr = procedural_motion("walk", anny_body, shape, frames, 30.0, np.random.default_rng(1))
+    pose, tr = procedural_motion(kind, anny_body, shape, frames, 30.0, np.random.default_rng(1))
     with torch.no_grad():
         out = anny_body(torch.as_tensor(pose, dtype=torch.float32), torch.as_tensor(shape[None], dtype=torch.float32),
                         torch.as_tensor(tr, dtype=torch.float32))  # fmt: skip
@@ -353,6 +353,34 @@ def test_a_person_no_longer_seen_is_held_still(anny_body):
     walked = np.linalg.norm(r.translation[29] - r.translation[14])  # over the last 15 seen frames
     drift = np.linalg.norm(r.translation[30:] - r.translation[29], axis=1).max()
     assert walked > 0.2 and drift < 0.1 * walked, (walked, drift)  # 0.36 walked without root_friction
+
+
+def test_a_squat_keeps_its_planted_feet_at_one_depth(anny_body):
+    """A procedural squat seen from the front, exact 2D: without the stance term and the planted depth the fitted
+    feet slid 0.34 m in depth through each squat (the truth's 0.02 m); with them they keep one depth (measured
+    0.07 m) and PA-MPJPE is lower (48.5 against 52.8 mm). What it costs here: the whole body sits farther
+    (pelvis depth off by 0.25 against 0.05 m at 4 m), as the folded frames' fit prefers a farther, less folded
+    body and the stance now ties the standing frames to them."""
+    from monocap.fit.temporal import FitConfig, fit_sequence
+
+    keypoints, K, _, joints_cam, kp_cam = _walk_seen_exactly(anny_body, frames=60, kind="squat")
+    prior = GMMPrior.load(default_prior_path("anny"))
+    ankles = [COCO23_NAMES.index("left_ankle"), COCO23_NAMES.index("right_ankle")]
+    assert np.ptp(kp_cam[:, ankles, 2], axis=0).max() < 0.1  # the truth's feet stay put
+    found = {}
+    for name, config in (("new", FitConfig(progress=False)), ("old", FitConfig(progress=False, stance=0.0,
+                                                                                planted_depth=False))):  # fmt: skip
+        r = fit_sequence(keypoints, K, anny_body, prior, config)
+        with torch.no_grad():
+            fit = anny_body(torch.as_tensor(r.pose, dtype=torch.float32), torch.as_tensor(r.shape, dtype=torch.float32),
+                            torch.as_tensor(r.translation, dtype=torch.float32))  # fmt: skip
+        m = joint_metrics(fit.joints.double().numpy(), joints_cam, hip_indices(anny_body.joint_names), 30.0)
+        slide = np.ptp(fit.keypoints[:, ankles, 2].double().numpy(), axis=0).max()
+        depth = np.abs(fit.joints[:, 0, 2].double().numpy() - joints_cam[:, 0, 2]).mean()
+        found[name] = (slide, m["pa_mpjpe_mm"], depth)
+    (slide, pa, depth), (slide_old, pa_old, _) = found["new"], found["old"]
+    assert slide < 0.15 and slide < slide_old / 2, found
+    assert pa < pa_old + 2 and depth < 0.4, found
 
 
 def test_torso_length_sets_the_robust_scale():

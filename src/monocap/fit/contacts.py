@@ -7,9 +7,16 @@ person's height in pixels. Taking both halves (not the displacement across the w
 of a jump, where the foot turns around in mid-air, from looking planted. The person's height is the median
 over the clip of the keypoints' vertical extent, so that crouching does not shrink the threshold.
 
-These labels drive the fit's contact terms (``monocap.fit.energy.contact_sliding`` and
-``ground_distance``): planted feet keep still in 3D and lie on a common ground plane, which ties the depth
-of the legs from frame to frame.
+A foot hidden for a while (behind someone passing in front, under a table) gives no evidence, and a fit left
+free there lets the body drift along the camera's rays (a squat behind a passer-by drifted 1.4 m in depth). When
+the foot is planted when last seen and again when next seen, at the same place in the image (within the same
+``threshold``; for a moving camera, the place a still point there would move to), it is taken as planted all
+the while it was hidden (``bridge_unseen`` frames at most): a foot does not leave and come back to the very
+same spot unseen.
+
+These labels drive the fit's contact terms (``monocap.fit.energy.contact_sliding``, ``stance_spread`` and
+``ground_distance``): planted feet keep still in 3D, each at one point over its stance, and lie on a common
+ground plane, which ties the depth of the legs from frame to frame.
 """
 
 from itertools import pairwise
@@ -32,6 +39,7 @@ def foot_contacts_2d(
     smooth: int = 2,
     close_gaps: int = 3,
     camera: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+    bridge_unseen: int = 90,
 ) -> np.ndarray:
     """(T, 23, 3) ``coco23`` keypoints (pixels + confidence) -> (T, 2) bool contacts of the left and right foot.
 
@@ -39,7 +47,8 @@ def foot_contacts_2d(
     ``window``: frames on each side; ``threshold``: displacement over ``window`` frames, as a fraction of
     the person's height in pixels; ``smooth``: the keypoints are first averaged over +-``smooth`` frames
     (confident ones only), against detector jitter; ``close_gaps``: non-contact runs of at most this many
-    frames between two contacts are filled.
+    frames between two contacts are filled; ``bridge_unseen``: a run of at most this many frames where the foot
+    is not seen, between two contacts at the same place in the image, is taken as planted (0: never).
 
     ``camera``: for a moving camera, (K (3, 3), R (T, 3, 3), t (T, 3), depth (T,)): its world-to-camera poses
     and the person's depth in each frame (metres, the pelvis's is close enough); a keypoint of frame a is then
@@ -74,6 +83,38 @@ def foot_contacts_2d(
                     halves.append(float(np.median(np.linalg.norm(xy[b, both] - start, axis=-1))))
             out[i, side] = ok[i].sum() >= 2 and max(halves) < limit
         out[:, side] = _close(out[:, side], close_gaps)
+        if bridge_unseen > 0:
+            out[:, side] = _bridge_unseen(out[:, side], xy, ok, limit, bridge_unseen, window + close_gaps + 1, camera)
+    return out
+
+
+def _bridge_unseen(flags, xy, ok, limit: float, longest: int, reach: int, camera) -> np.ndarray:
+    """(T,) contacts of one foot with each run of frames where it is not seen (fewer than 2 of its (T, P)
+    ``ok`` keypoints) set planted, from the last contact before it to the first after it, when the run is at
+    most ``longest`` frames, those contacts are within ``reach`` frames of it (the frames next to a hidden run
+    are not contacts themselves: their windows reach into it) and the foot's (T, P, 2) keypoints there lie
+    within ``limit`` pixels of each other (median over the keypoints seen in both; carried by a moving
+    ``camera``)."""
+    out = flags.copy()
+    unseen = ok.sum(axis=1) < 2
+    t, i = len(flags), 0
+    while i < t:
+        if not unseen[i]:
+            i += 1
+            continue
+        j = i
+        while j < t and unseen[j]:
+            j += 1
+        before = [a for a in range(i - 1, max(-1, i - 1 - reach), -1) if flags[a]]
+        after = [b for b in range(j, min(t, j + reach)) if flags[b]]
+        if before and after and j - i <= longest:
+            a, b = before[0], after[0]
+            both = ok[a] & ok[b]
+            if both.sum() >= 2:
+                start = xy[a, both] if camera is None else _carry(xy[a, both], a, b, camera)
+                if float(np.median(np.linalg.norm(xy[b, both] - start, axis=-1))) < limit:
+                    out[a:b] = True
+        i = j
     return out
 
 

@@ -3,6 +3,7 @@
 Units: pixels for reprojection, radians for rotations, metres for joints. Frames are the batch dimension T.
 """
 
+import numpy as np
 import torch
 
 from monocap.fit.limbs import Hinge
@@ -80,6 +81,46 @@ def contact_sliding(x: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
         return x.new_zeros(0)
     v = (x[1:] - x[:-1]).square().sum(-1)
     return (contact[1:] * contact[:-1] * v).sum(-1)
+
+
+def stance_ids(planted: np.ndarray, least: int = 2) -> np.ndarray:
+    """(T, P) bool planted flags -> (T, P) int64: each point's stances (runs of consecutive planted frames, at
+    least ``least`` long) numbered 0, 1, ... over all points, -1 elsewhere."""
+    t, n_points = planted.shape
+    out = np.full((t, n_points), -1, dtype=np.int64)
+    count = 0
+    for q in range(n_points):
+        i = 0
+        while i < t:
+            if not planted[i, q]:
+                i += 1
+                continue
+            j = i
+            while j < t and planted[j, q]:
+                j += 1
+            if j - i >= least:
+                out[i:j, q] = count
+                count += 1
+            i = j
+    return out
+
+
+def stance_spread(x: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
+    """(T, P, 3) foot points (static camera or world frame) and (T, P) stance ids (:func:`stance_ids`, -1 where
+    not planted) -> () the summed squared distance of every planted point from its stance's mean position: a
+    planted foot stays at one point for the whole stance. Unlike :func:`contact_sliding` (frame to frame), a slow
+    drift over many frames costs as much as a jump (a foot at (T, 3) positions drifting by D over a stance of L
+    frames costs about L D^2 / 12 here, D^2 / L there)."""
+    flat = ids.reshape(-1)
+    use = flat >= 0
+    if not bool(use.any()):
+        return x.new_zeros(())
+    pts = x.reshape(-1, 3)[use]
+    idx = flat[use]
+    n = int(idx.max()) + 1
+    sums = x.new_zeros(n, 3).index_add(0, idx, pts)
+    counts = x.new_zeros(n).index_add(0, idx, torch.ones_like(pts[:, 0]))
+    return (pts - (sums / counts[:, None])[idx]).square().sum()
 
 
 def ground_distance(

@@ -95,6 +95,60 @@ def fit_shared_ground(
     return n, offsets
 
 
+def planted_depth_factors(
+    feet: np.ndarray,
+    planted: np.ndarray,
+    pelvis: np.ndarray,
+    upright: np.ndarray | None = None,
+    least: int = 3,
+    clip: float = 0.5,
+    share: float = 0.9,
+) -> np.ndarray:
+    """Per frame, the factor s that moves a still camera's body along the ray of its pelvis (pelvis p -> s p,
+    every point x -> x + (s - 1) p) so that its planted feet keep one depth while they stay planted.
+
+    A foot planted in front of a still camera stays at one point, so at one depth; a fit's initialization
+    sizes each frame's body from its torso in the image, and a squat or a bow (the trunk foreshortened) puts
+    those frames too far, never too near. feet: (T, P, 3) foot points (camera frame, metres); planted: (T, P)
+    bool, each point's contacts (its runs of consecutive planted frames are its stances); pelvis: (T, 3);
+    upright: (T,) the torso's length in the image (NaN where not seen), which within a stance (the foot still,
+    so the depth nearly so) shrinks only as the trunk leans towards or away from the camera. Each point's target
+    depth in a stance (of at least ``least`` frames) is its median depth over the stance's frames whose torso is
+    at least ``share`` of the stance's longest (95th percentile; every frame without ``upright``, or when fewer
+    than ``least`` qualify); a frame's factor is the median over its planted points of 1 + (target - z) /
+    z_pelvis, held within 1 +- ``clip``; 1 where no point is planted. Returns (T,)."""
+    t, n_points = planted.shape
+    wanted = [[] for _ in range(t)]
+    for q in range(n_points):
+        on = planted[:, q]
+        i = 0
+        while i < t:
+            if not on[i]:
+                i += 1
+                continue
+            j = i
+            while j < t and on[j]:
+                j += 1
+            if j - i >= least:
+                z = feet[i:j, q, 2]
+                use = np.ones(j - i, bool)
+                if upright is not None:
+                    u = upright[i:j]
+                    if np.isfinite(u).sum() >= least:
+                        tall = np.isfinite(u) & (u >= share * np.nanpercentile(u, 95))
+                        if tall.sum() >= least:
+                            use = tall
+                target = float(np.median(z[use]))
+                for k in range(i, j):
+                    wanted[k].append(1.0 + (target - z[k - i]) / max(float(pelvis[k, 2]), 1e-6))
+            i = j
+    out = np.ones(t)
+    for k, w in enumerate(wanted):
+        if w:
+            out[k] = float(np.clip(np.median(w), 1 - clip, 1 + clip))
+    return out
+
+
 def world_from_ground(normal: np.ndarray, offset: float, origin_hint: np.ndarray) -> np.ndarray:
     """(4, 4) world-to-camera transform of the world frame described in the module docstring."""
     up = normal / np.linalg.norm(normal)

@@ -1,17 +1,17 @@
 """Temporal SMPLify-style fitting of a body model to 2D keypoints from a static camera.
 
-Energy (per frame, summed): confidence-weighted Geman-McClure reprojection of the ``coco23`` keypoints
-+ lambda_pose * GMM pose prior + lambda_shape * |free shape|^2 (``BodyModel.shape_from_free``: Anny's
-phenotype logits, SMPL's betas) + lambda_limits * joint limits, and in temporal mode
-+ lambda_acc * joint acceleration (root-relative) + lambda_vel * velocity friction (larger where a joint's
-2D confidence is under a threshold) + lambda_root * acceleration of the pelvis path, and the contact terms:
-feet found planted from their 2D stationarity (``monocap.fit.contacts``) keep still in 3D, lie on a ground
-plane fitted with the motion, and carry the pelvis over them (static balance), the plane's normal held
-near the camera's up; and where the person is not detected, a velocity friction on the pelvis path that
-holds them still. When the detector gives 3D keypoints (MediaPipe's world landmarks), both modes add
-lambda_depth * the limb bones' disagreement with them about which way, and how steeply, each bone points
-along the camera's axis (``bone_depth``), and the lifting weighs the same cue. The shape is shared by the
-whole clip (the limit of the paper's shape-consistency term).
+Energy (per frame, summed): confidence-weighted Geman-McClure reprojection of the ``coco23`` keypoints +
+lambda_pose * GMM pose prior + lambda_shape * |free shape|^2 (``BodyModel.shape_from_free``: Anny's phenotype
+logits, SMPL's betas) + lambda_limits * joint limits, and in temporal mode + lambda_acc * joint acceleration
+(root-relative) + lambda_vel * velocity friction (larger where a joint's 2D confidence is under a threshold) +
+lambda_root * acceleration of the pelvis path, and the contact terms: feet found planted from their 2D
+stationarity (``monocap.fit.contacts``) keep still in 3D from frame to frame and hold one point over each
+stance (``stance_spread``), lie on a ground plane fitted with the motion, and carry the pelvis over them
+(static balance), the plane's normal held near the camera's up; and where the person is not detected, a
+velocity friction on the pelvis path that holds them still. When the detector gives 3D keypoints (MediaPipe's
+world landmarks), both modes add lambda_depth * the limb bones' disagreement with them about which way, and how
+steeply, each bone points along the camera's axis (``bone_depth``), and the lifting weighs the same cue. The
+shape is shared by the whole clip (the limit of the paper's shape-consistency term).
 With a learned motion prior (``monocap.priors.motion``, temporal mode), its energy joins from the second
 stage: the distance of the motion's features from their denoised version, the denoiser run once at the start
 of each stage with the joints the 2D keypoints see, so that an occluded span is pulled towards what the prior
@@ -25,7 +25,9 @@ standing and squatting, scored in closed form under weak perspective; the torso'
 depth; the temporal mode takes a Viterbi path through them so the heading cannot flip between frames),
 refined on the torso and head with only the global orientation and translation free; then the limbs are
 lifted (``monocap.fit.lift``: each arm and leg put in the depth that fits its 2D keypoints, of the
-candidates the pose prior and joint limits like best; smoothed over time in the temporal mode), and four
+candidates the pose prior and joint limits like best; smoothed over time in the temporal mode), a still
+camera's body is moved along each frame's pelvis ray so that its planted feet keep their stance's depth (the
+torso sizes a folded body too far: ``monocap.fit.ground.planted_depth_factors``), and four
 stages follow with all parameters free, the prior weights relaxed coarse to fine and the smoothness terms
 ramped up (the ground plane joins from the second stage). Long clips are solved in overlapping windows
 (``window`` frames, ``overlap`` shared with the next): each window starts from the previous window's
@@ -61,9 +63,11 @@ from monocap.fit.energy import (
     ground_distance,
     joint_limits,
     reprojection,
+    stance_ids,
+    stance_spread,
     velocity_friction,
 )
-from monocap.fit.ground import depth_scale_on_ground, fit_ground_plane
+from monocap.fit.ground import depth_scale_on_ground, fit_ground_plane, planted_depth_factors
 from monocap.fit.limbs import hinges, limb_bones
 from monocap.fit.scale import scale_from_still_points
 from monocap.geometry import slerp_rotvecs
@@ -135,6 +139,8 @@ class FitConfig:
     #: Contact terms (temporal mode): planted feet (``monocap.fit.contacts``) keep still, and lie on a
     #: ground plane fitted with the motion from the second stage on.
     contact_sliding: float = 1.0e5
+    #: Planted feet stay at one point over each stance (``monocap.fit.energy.stance_spread``).
+    stance: float = 1.0e5
     ground: float = 1.0e5
     #: Scale (metres) of the robust ground distance: contacts farther from the plane are on another level.
     ground_sigma: float = 0.1
@@ -150,6 +156,9 @@ class FitConfig:
     lift_depth_cue: float = 3.0e4
     #: Lift the limbs (``monocap.fit.lift``) after the torso stage: each limb's pose from its 2D keypoints.
     lift_limbs: bool = True
+    #: After the initialization (static camera, temporal mode), move each frame's body along its pelvis's ray
+    #: so that planted feet keep one depth over each stance (``monocap.fit.ground.planted_depth_factors``).
+    planted_depth: bool = True
     init_iterations: int = 20
     stage_iterations: int = 30
     #: Frames per window of a long clip: L-BFGS's cost per evaluation is mostly fixed, so longer windows are
@@ -243,16 +252,20 @@ def _weak_perspective(uv: np.ndarray, w: np.ndarray, points: np.ndarray):
     return s, u_mean[:, None] - s[..., None] * x_mean, cost
 
 
-def torso_length(keypoints: np.ndarray, min_conf: float = 0.2) -> float:
-    """(T, 23, 3) keypoints -> the median, over the frames with the four torso keypoints, of the image
-    distance (pixels) between the shoulders' and the hips' midpoints."""
-    ok = observed_frames(keypoints, min_conf)
-    if not ok.any():
-        raise FitError("cannot fit: no frame has the four torso keypoints (shoulders and hips) detected")
-    kp = keypoints[ok]
+def torso_lengths(keypoints: np.ndarray, min_conf: float = 0.2) -> np.ndarray:
+    """(T, 23, 3) keypoints -> (T,) the image distance (pixels) between the shoulders' and the hips' midpoints,
+    NaN in frames without the four torso keypoints."""
     idx = [COCO23_NAMES.index(n) for n in TORSO]
-    shoulders, hips = kp[:, idx[:2], :2].mean(axis=1), kp[:, idx[2:], :2].mean(axis=1)
-    return float(np.median(np.linalg.norm(shoulders - hips, axis=-1)))
+    shoulders, hips = keypoints[:, idx[:2], :2].mean(axis=1), keypoints[:, idx[2:], :2].mean(axis=1)
+    return np.where(observed_frames(keypoints, min_conf), np.linalg.norm(shoulders - hips, axis=-1), np.nan)
+
+
+def torso_length(keypoints: np.ndarray, min_conf: float = 0.2) -> float:
+    """(T, 23, 3) keypoints -> the median of :func:`torso_lengths` over the frames with the four torso keypoints."""
+    lengths = torso_lengths(keypoints, min_conf)
+    if not np.isfinite(lengths).any():
+        raise FitError("cannot fit: no frame has the four torso keypoints (shoulders and hips) detected")
+    return float(np.nanmedian(lengths))
 
 
 def observed_frames(keypoints: np.ndarray, min_conf: float = 0.2) -> np.ndarray:
@@ -453,6 +466,9 @@ def _fit_window(
     planted = None
     if config.temporal and contacts is not None and contacts.any():
         planted = torch.as_tensor(np.repeat(contacts, len(SOLE_NAMES[0]), axis=1), dtype=dtype)  # (T, 6)
+    stances = None
+    if planted is not None and config.stance > 0:
+        stances = torch.as_tensor(stance_ids(planted.numpy() > 0))
     plane: list[torch.Tensor] = []
     fixed = None  # a known ground (normal, offset in metres): used where planted feet are
     if ground is not None and planted is not None and config.ground > 0 and cameras is None:
@@ -526,6 +542,8 @@ def _fit_window(
                     if planted is not None:
                         feet = out.keypoints[:, sole] * u
                         terms["contact_sliding"] = config.contact_sliding * contact_sliding(feet, planted).sum() / t
+                        if stances is not None:
+                            terms["stance"] = config.stance * stance_spread(feet, stances) / t
                         # the plane in the body's units: a metric plane's offset scales like the feet
                         here = plane if fixed is None else [fixed[0], fixed[1] * u]
                         if here:
@@ -588,6 +606,13 @@ def _fit_window(
                 cue=cue, cue_weight=config.lift_depth_cue, cue_sigma=config.depth_cue_sigma,
             )  # fmt: skip
             body[lift_frames] = torch.as_tensor(lifted[lift_frames], dtype=dtype)
+    if planted is not None and not moving and config.planted_depth:
+        with torch.no_grad():  # planted feet keep one depth (frames a foreshortened trunk sized too far come nearer)
+            kp_now = forward()[2]
+            upright = torso_lengths(kp_obs.double().numpy(), config.confidence_threshold)
+            factors = planted_depth_factors(kp_now[:, sole].double().numpy(), (planted > 0).numpy(),
+                                            transl.double().numpy(), upright)  # fmt: skip
+            transl.mul_(torch.as_tensor(factors, dtype=dtype)[:, None])
     if fixed is not None:
         with torch.no_grad():
             kp_now = forward()[2]
