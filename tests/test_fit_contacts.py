@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from monocap.errors import ShapeError
-from monocap.fit.contacts import FOOT_KEYPOINTS, foot_contacts_2d
+from monocap.fit.contacts import FOOT_KEYPOINTS, foot_contacts_2d, true_runs
 from monocap.fit.energy import balance, contact_sliding, ground_distance, stance_ids, stance_spread
 from monocap.fit.ground import planted_depth_factors
 from monocap.fit.temporal import FitError
@@ -69,6 +69,8 @@ def test_a_foot_hidden_between_two_stances_at_one_place_stays_planted():
 
 
 def test_stances_and_their_spread_hand_values():
+    assert true_runs(np.array([1, 1, 0, 1, 0, 0, 1], bool)) == [(0, 2), (3, 4), (6, 7)]
+    assert true_runs(np.zeros(3, bool)) == [] and true_runs(np.ones(2, bool)) == [(0, 2)]
     planted = np.array([[1, 0], [1, 1], [0, 1], [1, 1], [1, 0]], dtype=bool)
     ids = stance_ids(planted)
     # point 0: frames 0-1 (stance 0), frames 3-4 (stance 1); point 1: frames 1-3 (stance 2)

@@ -88,6 +88,13 @@ def foot_contacts_2d(
     return out
 
 
+def true_runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """The runs of consecutive True values of a (T,) bool array, as (start, end) index pairs (end exclusive), in
+    order."""
+    edges = np.diff(np.concatenate([[0], np.asarray(flags, dtype=np.int8), [0]]))
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(), strict=True))
+
+
 def _bridge_unseen(flags, xy, ok, limit: float, longest: int, reach: int, camera) -> np.ndarray:
     """(T,) contacts of one foot with each run of frames where it is not seen (fewer than 2 of its (T, P)
     ``ok`` keypoints) set planted, from the last contact before it to the first after it, when the run is at
@@ -96,15 +103,8 @@ def _bridge_unseen(flags, xy, ok, limit: float, longest: int, reach: int, camera
     within ``limit`` pixels of each other (median over the keypoints seen in both; carried by a moving
     ``camera``)."""
     out = flags.copy()
-    unseen = ok.sum(axis=1) < 2
-    t, i = len(flags), 0
-    while i < t:
-        if not unseen[i]:
-            i += 1
-            continue
-        j = i
-        while j < t and unseen[j]:
-            j += 1
+    t = len(flags)
+    for i, j in true_runs(ok.sum(axis=1) < 2):
         before = [a for a in range(i - 1, max(-1, i - 1 - reach), -1) if flags[a]]
         after = [b for b in range(j, min(t, j + reach)) if flags[b]]
         if before and after and j - i <= longest:
@@ -114,7 +114,6 @@ def _bridge_unseen(flags, xy, ok, limit: float, longest: int, reach: int, camera
                 start = xy[a, both] if camera is None else _carry(xy[a, both], a, b, camera)
                 if float(np.median(np.linalg.norm(xy[b, both] - start, axis=-1))) < limit:
                     out[a:b] = True
-        i = j
     return out
 
 

@@ -6,6 +6,7 @@ Units: pixels for reprojection, radians for rotations, metres for joints. Frames
 import numpy as np
 import torch
 
+from monocap.fit.contacts import true_runs
 from monocap.fit.limbs import Hinge
 
 
@@ -86,22 +87,13 @@ def contact_sliding(x: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
 def stance_ids(planted: np.ndarray, least: int = 2) -> np.ndarray:
     """(T, P) bool planted flags -> (T, P) int64: each point's stances (runs of consecutive planted frames, at
     least ``least`` long) numbered 0, 1, ... over all points, -1 elsewhere."""
-    t, n_points = planted.shape
-    out = np.full((t, n_points), -1, dtype=np.int64)
+    out = np.full(planted.shape, -1, dtype=np.int64)
     count = 0
-    for q in range(n_points):
-        i = 0
-        while i < t:
-            if not planted[i, q]:
-                i += 1
-                continue
-            j = i
-            while j < t and planted[j, q]:
-                j += 1
+    for q in range(planted.shape[1]):
+        for i, j in true_runs(planted[:, q]):
             if j - i >= least:
                 out[i:j, q] = count
                 count += 1
-            i = j
     return out
 
 

@@ -16,6 +16,8 @@ contacts; :func:`depth_scale_on_ground`, how far along the camera's rays a body 
 
 import numpy as np
 
+from monocap.fit.contacts import true_runs
+
 
 def fit_ground_plane(
     points: np.ndarray, up_hint: np.ndarray | None = None, iterations: int = 20, scale: float = 0.03
@@ -120,28 +122,20 @@ def planted_depth_factors(
     t, n_points = planted.shape
     wanted = [[] for _ in range(t)]
     for q in range(n_points):
-        on = planted[:, q]
-        i = 0
-        while i < t:
-            if not on[i]:
-                i += 1
+        for i, j in true_runs(planted[:, q]):
+            if j - i < least:
                 continue
-            j = i
-            while j < t and on[j]:
-                j += 1
-            if j - i >= least:
-                z = feet[i:j, q, 2]
-                use = np.ones(j - i, bool)
-                if upright is not None:
-                    u = upright[i:j]
-                    if np.isfinite(u).sum() >= least:
-                        tall = np.isfinite(u) & (u >= share * np.nanpercentile(u, 95))
-                        if tall.sum() >= least:
-                            use = tall
-                target = float(np.median(z[use]))
-                for k in range(i, j):
-                    wanted[k].append(1.0 + (target - z[k - i]) / max(float(pelvis[k, 2]), 1e-6))
-            i = j
+            z = feet[i:j, q, 2]
+            use = np.ones(j - i, bool)
+            if upright is not None:
+                u = upright[i:j]
+                if np.isfinite(u).sum() >= least:
+                    tall = np.isfinite(u) & (u >= share * np.nanpercentile(u, 95))
+                    if tall.sum() >= least:
+                        use = tall
+            target = float(np.median(z[use]))
+            for k in range(i, j):
+                wanted[k].append(1.0 + (target - z[k - i]) / max(float(pelvis[k, 2]), 1e-6))
     out = np.ones(t)
     for k, w in enumerate(wanted):
         if w:
