@@ -92,7 +92,7 @@ def test_demo_says_what_it_did(smoke, tmp_path, capsys):
     out = capsys.readouterr().out
     for name in ("detect", "fit", "bvh", "glb", "overlay", "trajectory", "report"):
         assert f"  {name} " in out
-    assert "not built yet" in out
+    assert "monocap refine OUT" in out and "monocap reconstruct VIDEO" in out and "not built" not in out
     assert Video.load(tmp_path / "demo" / "video").num_frames == 30
     for name in ("motion.npz", "camera.npz", "detections.npz", "overlay.mp4", "motion.glb", "report.html"):
         assert (tmp_path / "demo" / name).is_file()

@@ -1222,7 +1222,7 @@ def demo(
     video: Pos[Annotated[Path | None, tyro.conf.arg(metavar="[VIDEO]")]] = None, out: Path = Path("out/demo")
 ) -> None:
     """`monocap run` with every output on a video (default: the sample video shipped with monocap), then a
-    summary of what was done and what is not built yet.
+    summary of what was done and what else monocap does.
 
     Args:
         video: Video file, image folder or image (default: the packaged sample, a tai chi clip).
@@ -1239,7 +1239,8 @@ def demo(
     print(f"monocap demo on {video}: {time.perf_counter() - t0:.1f} s")
     _print_stages(result)
     print("  also: `monocap refine OUT` refines a still camera's fit by the video's pixels (002); "
-          "not built yet: online scene reconstruction (001)")  # fmt: skip
+          "`monocap reconstruct VIDEO` reconstructs a moving camera's scene and person online (001); "
+          "`monocap run --person all` fits everyone")  # fmt: skip
 
 
 def train_prior(
