@@ -117,6 +117,7 @@ def fit_people_errors(
     scale), and ``foot_height_mm``, the median height of their lowest foot point over the floor of the
     shared world (the truth's feet lie on one floor)."""
     from monocap.evaluate.metrics3d import hip_indices, hip_midpoint, joint_metrics
+    from monocap.fit.pipeline import FEET
     from monocap.pipeline import FitOptions, fit_detections_with, fit_people_with
 
     names = [str(n) for n in gt["joint_names"]]
@@ -153,7 +154,7 @@ def fit_people_errors(
         m = joint_metrics(pred[frames], truth[frames], hips, motion.fps)
         out[str(person)] = {k: round(m[k], 2) for k in ("mpjpe_mm", "pa_mpjpe_mm", "accel_error_ms2")}
         out[str(person)]["frames"] = int(frames.sum())
-        lowest = motion.joints_world[frames][:, 15:23, 1].min(axis=1)
+        lowest = motion.joints_world[frames][:, FEET, 1].min(axis=1)
         out[str(person)]["foot_height_mm"] = round(float(np.median(lowest)) * 1000, 1)
         if row != main_row and main_row in truth_of:
             main_person = truth_of[main_row]

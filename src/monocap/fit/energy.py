@@ -101,8 +101,8 @@ def stance_spread(x: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
     """(T, P, 3) foot points (static camera or world frame) and (T, P) stance ids (:func:`stance_ids`, -1 where
     not planted) -> () the summed squared distance of every planted point from its stance's mean position: a
     planted foot stays at one point for the whole stance. Unlike :func:`contact_sliding` (frame to frame), a slow
-    drift over many frames costs as much as a jump (a foot at (T, 3) positions drifting by D over a stance of L
-    frames costs about L D^2 / 12 here, D^2 / L there)."""
+    drift over many frames costs as much as a jump (a foot drifting steadily by D over a stance of L frames costs
+    about L D^2 / 12 here, D^2 / L there)."""
     flat = ids.reshape(-1)
     use = flat >= 0
     if not bool(use.any()):

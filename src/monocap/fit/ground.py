@@ -12,6 +12,9 @@ direction projected on the plane, so that world = camera frame up to a rotation 
 
 Several people of one still camera share a floor (:func:`fit_shared_ground`, the direction from everyone's
 contacts; :func:`depth_scale_on_ground`, how far along the camera's rays a body stands from it).
+
+A planted foot keeps one depth over its stance (:func:`planted_depth_factors`: each frame's body moved along its
+pelvis's ray to it).
 """
 
 import numpy as np
@@ -111,7 +114,7 @@ def planted_depth_factors(
 
     A foot planted in front of a still camera stays at one point, so at one depth; a fit's initialization
     sizes each frame's body from its torso in the image, and a squat or a bow (the trunk foreshortened) puts
-    those frames too far, never too near. feet: (T, P, 3) foot points (camera frame, metres); planted: (T, P)
+    those frames too far. feet: (T, P, 3) foot points (camera frame, metres); planted: (T, P)
     bool, each point's contacts (its runs of consecutive planted frames are its stances); pelvis: (T, 3);
     upright: (T,) the torso's length in the image (NaN where not seen), which within a stance (the foot still,
     so the depth nearly so) shrinks only as the trunk leans towards or away from the camera. Each point's target
