@@ -236,6 +236,37 @@ def test_initialization_tells_squatting_from_standing(anny_body):
     assert abs(alone[0, 2] - 4.0) > 2 * abs(transl[0, 2] - 4.0)  # measured: 4.31 m alone, 4.00 m with the squat
 
 
+def test_initialization_tells_sitting_from_squatting(anny_body):
+    """Keypoints of a seated body (thighs level, shins down, a little off the hypothesis), seen from the side
+    and at three quarters at 4 m: the hypotheses pick the sitting posture and the depth within 5%; without it
+    (standing and squatting only) the body is started as neither and farther off."""
+    from scipy.spatial.transform import Rotation
+
+    from monocap.fit.temporal import POSTURES, posture_body, torso_init
+
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    names = anny_body.joint_names
+    sit = posture_body(POSTURES[2], names) * 0.9
+    pose = np.zeros((2, len(names), 3))
+    for i, yaw in enumerate((np.pi / 2, np.pi / 4)):
+        pose[i, 0] = (Rotation.from_rotvec([np.pi, 0, 0]) * Rotation.from_rotvec([0, yaw, 0])).as_rotvec()
+        pose[i, 1:] = sit
+    with torch.no_grad():
+        cam = anny_body(torch.as_tensor(pose, dtype=torch.float32), translation=torch.tensor([[0.1, 0.2, 4.0]] * 2))
+    kp_cam = cam.keypoints.double().numpy()
+    uv = kp_cam[..., :2] / kp_cam[..., 2:] * 600 + [320, 240]
+    kp = np.concatenate([uv, np.ones(uv.shape[:2] + (1,))], -1)
+    _, transl, body = torso_init(kp, K, anny_body)
+    hip, knee = names.index("left_hip") - 1, names.index("left_knee") - 1
+    np.testing.assert_allclose(body[:, hip, 0], -np.pi / 2)  # sitting, both views
+    np.testing.assert_allclose(body[:, knee, 0], np.pi / 2)
+    np.testing.assert_allclose(transl[:, 2], 4.0, rtol=0.05)
+    _, without, started = torso_init(kp, K, anny_body, postures=POSTURES[:2])
+    assert (started[:, hip, 0] == 0).all()  # started standing
+    # measured: 3.98 / 3.91 m with the sitting posture, 4.57 / 4.34 m without
+    assert (np.abs(without[:, 2] - 4.0) > 2 * np.abs(transl[:, 2] - 4.0)).all()
+
+
 def test_procedural_motions_keep_the_stance_foot_planted(anny_body):
     from monocap.synth.motions import procedural_motion
 

@@ -20,8 +20,8 @@ The metric terms (smoothness, friction, contacts, balance) are measured in units
 (``body_size``): in metres they would favour a smaller body nearer the camera, which moves less in metres
 and looks the same, and the fit would shrink the body the longer it runs.
 
-Schedule: an initialization from the torso, head and legs (``torso_init``: 24 orientations x 2 postures,
-standing and squatting, scored in closed form under weak perspective; the torso's pixel size gives the
+Schedule: an initialization from the torso, head and legs (``torso_init``: 24 orientations x 3 postures,
+standing, squatting and sitting, scored in closed form under weak perspective; the torso's pixel size gives the
 depth; the temporal mode takes a Viterbi path through them so the heading cannot flip between frames),
 refined on the torso and head with only the global orientation and translation free; then the limbs are
 lifted (``monocap.fit.lift``: each arm and leg put in the depth that fits its 2D keypoints, of the
@@ -286,7 +286,7 @@ def torso_init(
     """Per-frame global orientation (T, 3) and pelvis translation (T, 3), camera frame, and body pose
     (T, J - 1, 3), from the torso, head and legs.
 
-    Hypotheses: each of ``postures`` (default ``POSTURES``: standing and squatting) under each orientation of
+    Hypotheses: each of ``postures`` (default ``POSTURES``: standing, squatting and sitting) under each orientation of
     ``_hypotheses`` (12 headings x 2 trunk leans; a lean bends the body at the hips, ``leaning_body``, so
     the legs keep their posture). A weak-perspective fit in closed form (scale s and image offset,
     confidence-weighted) of the ``INIT_KEYPOINTS`` (and the knees and ankles, with several postures) scores
@@ -362,8 +362,12 @@ def torso_init(
     return orient, transl, body
 
 
-#: Postures of the initialization (leg joint -> rotation vector, radians): standing, and squatting as in the
-#: training clips (the mean of their 42 frames with both knees bent over 70 degrees, left and right averaged).
+#: Postures of the initialization (leg joint -> rotation vector, radians): standing; squatting as in the
+#: training clips (the mean of their 42 frames with both knees bent over 70 degrees, left and right averaged);
+#: and sitting, by definition (thighs at right angles to an upright trunk, shins at right angles to the
+#: thighs): the train clips hold almost no sitting (their frames with both knees bent over 70 degrees crouch,
+#: the pelvis tilted 14-49 degrees), and without it a seated body was started as a standing or squatting one
+#: far away (the static suite's `06_sit` from MediaPipe, PA-MPJPE 124 mm; 53 mm with it).
 POSTURES = (
     {},
     {
@@ -373,6 +377,7 @@ POSTURES = (
         "spine1": (0.37, 0, 0),
         "spine2": (0.37, 0, 0),
     },
+    {"hip": (-np.pi / 2, 0.0, 0.0), "knee": (np.pi / 2, 0.0, 0.0)},
 )
 LEG_KEYPOINTS = ("left_knee", "right_knee", "left_ankle", "right_ankle")
 
