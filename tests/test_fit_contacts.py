@@ -209,6 +209,15 @@ def test_initialization_gives_no_depth_to_a_torso_it_cannot_size(anny_body):
         torso_init(kp[4:5], K, anny_body)
 
 
+def _seen_at_4m(body, pose: np.ndarray) -> np.ndarray:
+    """(T, J, 3) poses with the pelvis at (0.1, 0.2, 4.0) m -> (T, 23, 3) exact keypoints, f = 600, 640x480."""
+    with torch.no_grad():
+        cam = body(torch.as_tensor(pose, dtype=torch.float32), translation=torch.tensor([[0.1, 0.2, 4.0]] * len(pose)))
+    kp_cam = cam.keypoints.double().numpy()
+    uv = kp_cam[..., :2] / kp_cam[..., 2:] * 600 + [320, 240]
+    return np.concatenate([uv, np.ones(uv.shape[:2] + (1,))], -1)
+
+
 def test_initialization_tells_squatting_from_standing(anny_body):
     """Keypoints of a squat and of a stand, facing the camera at 4 m: the hypotheses pick each posture (the
     knees bent or straight) and the depth within 5%; with the standing posture alone the squat's depth is
@@ -223,11 +232,7 @@ def test_initialization_tells_squatting_from_standing(anny_body):
     pose = np.zeros((2, len(names), 3))
     pose[:, 0] = Rotation.from_rotvec([np.pi, 0, 0]).as_rotvec()
     pose[0, 1:] = squat
-    with torch.no_grad():
-        cam = anny_body(torch.as_tensor(pose, dtype=torch.float32), translation=torch.tensor([[0.1, 0.2, 4.0]] * 2))
-    kp_cam = cam.keypoints.double().numpy()
-    uv = kp_cam[..., :2] / kp_cam[..., 2:] * 600 + [320, 240]
-    kp = np.concatenate([uv, np.ones(uv.shape[:2] + (1,))], -1)
+    kp = _seen_at_4m(anny_body, pose)
     _, transl, body = torso_init(kp, K, anny_body)
     knee = names.index("left_knee") - 1
     assert body[0, knee, 0] > 1.0 and abs(body[1, knee, 0]) < 1e-9  # squatting, then standing
@@ -251,11 +256,7 @@ def test_initialization_tells_sitting_from_squatting(anny_body):
     for i, yaw in enumerate((np.pi / 2, np.pi / 4)):
         pose[i, 0] = (Rotation.from_rotvec([np.pi, 0, 0]) * Rotation.from_rotvec([0, yaw, 0])).as_rotvec()
         pose[i, 1:] = sit
-    with torch.no_grad():
-        cam = anny_body(torch.as_tensor(pose, dtype=torch.float32), translation=torch.tensor([[0.1, 0.2, 4.0]] * 2))
-    kp_cam = cam.keypoints.double().numpy()
-    uv = kp_cam[..., :2] / kp_cam[..., 2:] * 600 + [320, 240]
-    kp = np.concatenate([uv, np.ones(uv.shape[:2] + (1,))], -1)
+    kp = _seen_at_4m(anny_body, pose)
     _, transl, body = torso_init(kp, K, anny_body)
     hip, knee = names.index("left_hip") - 1, names.index("left_knee") - 1
     np.testing.assert_allclose(body[:, hip, 0], -np.pi / 2)  # sitting, both views
