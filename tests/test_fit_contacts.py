@@ -244,7 +244,7 @@ def test_initialization_tells_squatting_from_standing(anny_body):
 def test_initialization_tells_sitting_from_squatting(anny_body):
     """Keypoints of a seated body (thighs level, shins down, a little off the hypothesis), seen from the side
     and at three quarters at 4 m: the hypotheses pick the sitting posture and the depth within 5%; without it
-    (standing and squatting only) the body is started as neither and farther off."""
+    (standing and squatting only) the body is started standing and more than twice as far off."""
     from scipy.spatial.transform import Rotation
 
     from monocap.fit.temporal import POSTURES, posture_body, torso_init
