@@ -268,6 +268,31 @@ def test_initialization_tells_sitting_from_squatting(anny_body):
     assert (np.abs(without[:, 2] - 4.0) > 2 * np.abs(transl[:, 2] - 4.0)).all()
 
 
+def test_initialization_tells_a_deep_squat_from_sitting(anny_body):
+    """Keypoints of a deep squat (a little off the hypothesis), seen from the side and at three quarters at 4 m:
+    the hypotheses pick the deep squat and the depth within 5%; without it (standing, squatting and sitting)
+    the body is started seated (its depth as near: 4.02 / 4.03 m against 4.00 / 3.92 m; what the deep squat
+    changes is where the fit starts the legs from)."""
+    from scipy.spatial.transform import Rotation
+
+    from monocap.fit.temporal import POSTURES, posture_body, torso_init
+
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    names = anny_body.joint_names
+    deep = posture_body(POSTURES[3], names) * 0.95
+    pose = np.zeros((2, len(names), 3))
+    for i, yaw in enumerate((np.pi / 2, np.pi / 4)):
+        pose[i, 0] = (Rotation.from_rotvec([np.pi, 0, 0]) * Rotation.from_rotvec([0, yaw, 0])).as_rotvec()
+        pose[i, 1:] = deep
+    kp = _seen_at_4m(anny_body, pose)
+    _, transl, body = torso_init(kp, K, anny_body)
+    knee = names.index("left_knee") - 1
+    np.testing.assert_allclose(body[:, knee, 0], np.deg2rad(140))  # the deep squat, both views
+    np.testing.assert_allclose(transl[:, 2], 4.0, rtol=0.05)
+    _, _, started = torso_init(kp, K, anny_body, postures=POSTURES[:3])
+    np.testing.assert_allclose(started[:, knee, 0], np.pi / 2)  # seated
+
+
 def test_procedural_motions_keep_the_stance_foot_planted(anny_body):
     from monocap.synth.motions import procedural_motion
 

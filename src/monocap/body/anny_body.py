@@ -191,7 +191,10 @@ class AnnyBody(BodyModel):
         self._regressor = regressor.regression_weights.to(dtype)  # (K, V)
         bones, const, blend, wsum = self._keypoint_bone_terms(model, regressor.regression_weights)
         self._kp_bones = bones
-        self._kp_const, self._kp_blend, self._kp_wsum = const.to(dtype), blend.to(dtype), wsum.to(dtype)
+        self._kp_const, self._kp_wsum = const.to(dtype), wsum.to(dtype)
+        # (S, K * N * 3), shape-major: the offsets are one (Bs, S) @ (S, K N 3) product; the (K, N, S, 3) layout
+        # made einsum copy the whole table (S K N 3 values) on every forward and every backward
+        self._kp_blend = blend.permute(2, 0, 1, 3).reshape(blend.shape[2], -1).to(dtype).contiguous()
         self._lean = _LeanChain(model, self._driven_bones, self._driven_by, self._position_bones, bones, dtype)
 
     # ------------------------------------------------------------------ model data
@@ -315,6 +318,10 @@ class AnnyBody(BodyModel):
         empty = shape.new_zeros(shape.shape[0], 0)
         return self._model._get_phenotype_blendshape_coefficients(shape, empty, empty)
 
+    def _keypoint_offsets(self, coeffs: torch.Tensor) -> torch.Tensor:
+        """(Bs, S) coefficients -> (Bs, K, N, 3) ``c_kb``, each keypoint's term per keypoint bone."""
+        return self._kp_const[None] + (coeffs @ self._kp_blend).reshape(-1, *self._kp_const.shape)
+
     def _rest_bone_poses(self, coeffs: torch.Tensor) -> torch.Tensor:
         """(B, S) coefficients -> (B, 104, 4, 4) rest bone poses, without touching the mesh."""
         m = self._model
@@ -351,7 +358,7 @@ class AnnyBody(BodyModel):
         _, reference = forward_kinematic(
             self._chain, rest, identity, "local-ref", self._model.reference_bone_orientations
         )
-        c = self._kp_const[None] + torch.einsum("bs,knsd->bknd", coeffs, self._kp_blend)  # (Bs, K, N, 3)
+        c = self._keypoint_offsets(coeffs)
         anny_rot = self._c.T @ local_rotmats @ self._c  # (B, J - 1, 3, 3), Anny's axes
         joints, keypoints = self._lean(anny_rot, rest, reference, c, self._kp_wsum)
         return joints @ self._c.T, keypoints @ self._c.T, None
@@ -372,7 +379,7 @@ class AnnyBody(BodyModel):
             transforms, bone_poses = forward_kinematic(
                 self._chain, rest, delta, "local-ref", self._model.reference_bone_orientations
             )
-            c = self._kp_const[None] + torch.einsum("bs,knsd->bknd", coeffs, self._kp_blend)
+            c = self._keypoint_offsets(coeffs)
             t = transforms[:, self._kp_bones]
             keypoints = torch.einsum("bnij,bknj->bki", t[..., :3, :3], c.expand(batch, -1, -1, -1))
             keypoints = keypoints + torch.einsum("bni,kn->bki", t[..., :3, 3], self._kp_wsum)

@@ -286,9 +286,9 @@ def torso_init(
     """Per-frame global orientation (T, 3) and pelvis translation (T, 3), camera frame, and body pose
     (T, J - 1, 3), from the torso, head and legs.
 
-    Hypotheses: each of ``postures`` (default ``POSTURES``: standing, squatting and sitting) under each orientation of
-    ``_hypotheses`` (12 headings x 2 trunk leans; a lean bends the body at the hips, ``leaning_body``, so
-    the legs keep their posture). A weak-perspective fit in closed form (scale s and image offset,
+    Hypotheses: each of ``postures`` (default ``POSTURES``: standing, squatting, sitting and squatting deep)
+    under each orientation of ``_hypotheses`` (12 headings x 2 trunk leans; a lean bends the body at the hips,
+    ``leaning_body``, so the legs keep their posture). A weak-perspective fit in closed form (scale s and image offset,
     confidence-weighted) of the ``INIT_KEYPOINTS`` (and the knees and ankles, with several postures) scores
     each hypothesis by the share of the keypoints' spread it leaves unexplained; the same fit on the
     ``INIT_KEYPOINTS`` alone, for the chosen hypothesis, gives the depth f / s and the pelvis position (a
@@ -367,7 +367,10 @@ def torso_init(
 #: and sitting, by definition (thighs at right angles to an upright trunk, shins at right angles to the
 #: thighs): the train clips hold almost no sitting (their frames with both knees bent over 70 degrees crouch,
 #: the pelvis tilted 14-49 degrees), and without it a seated body was started as a standing or squatting one
-#: far away (the static suite's `06_sit` from MediaPipe, PA-MPJPE 124 mm; 53 mm with it).
+#: far away (the static suite's `06_sit` from MediaPipe, PA-MPJPE 124 mm; 53 mm with it); and a deep squat, by
+#: definition too (hips flexed 110 degrees, knees 140, ankles dorsiflexed 30: a full squat's textbook joint
+#: angles; the train clips' 64 frames with both knees past 110 degrees are a few climbs and crawls, their pelvis
+#: tilted 36-88 degrees), without which a crouched body was started seated.
 POSTURES = (
     {},
     {
@@ -378,6 +381,7 @@ POSTURES = (
         "spine2": (0.37, 0, 0),
     },
     {"hip": (-np.pi / 2, 0.0, 0.0), "knee": (np.pi / 2, 0.0, 0.0)},
+    {"hip": (-np.deg2rad(110), 0.0, 0.0), "knee": (np.deg2rad(140), 0.0, 0.0), "ankle": (-np.deg2rad(30), 0.0, 0.0)},
 )
 LEG_KEYPOINTS = ("left_knee", "right_knee", "left_ankle", "right_ankle")
 
