@@ -218,6 +218,18 @@ def _seen_at_4m(body, pose: np.ndarray) -> np.ndarray:
     return np.concatenate([uv, np.ones(uv.shape[:2] + (1,))], -1)
 
 
+def _side_and_three_quarters_at_4m(body, body_pose: np.ndarray) -> np.ndarray:
+    """(J - 1, 3) body pose -> (2, 23, 3) exact keypoints of it upright, seen from the side and at three quarters
+    (:func:`_seen_at_4m`)."""
+    from scipy.spatial.transform import Rotation
+
+    pose = np.zeros((2, len(body.joint_names), 3))
+    for i, yaw in enumerate((np.pi / 2, np.pi / 4)):
+        pose[i, 0] = (Rotation.from_rotvec([np.pi, 0, 0]) * Rotation.from_rotvec([0, yaw, 0])).as_rotvec()
+        pose[i, 1:] = body_pose
+    return _seen_at_4m(body, pose)
+
+
 def test_initialization_tells_squatting_from_standing(anny_body):
     """Keypoints of a squat and of a stand, facing the camera at 4 m: the hypotheses pick each posture (the
     knees bent or straight) and the depth within 5%; with the standing posture alone the squat's depth is
@@ -245,18 +257,11 @@ def test_initialization_tells_sitting_from_squatting(anny_body):
     """Keypoints of a seated body (thighs level, shins down, a little off the hypothesis), seen from the side
     and at three quarters at 4 m: the hypotheses pick the sitting posture and the depth within 5%; without it
     (standing and squatting only) the body is started standing and more than twice as far off."""
-    from scipy.spatial.transform import Rotation
-
     from monocap.fit.temporal import POSTURES, posture_body, torso_init
 
     K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
     names = anny_body.joint_names
-    sit = posture_body(POSTURES[2], names) * 0.9
-    pose = np.zeros((2, len(names), 3))
-    for i, yaw in enumerate((np.pi / 2, np.pi / 4)):
-        pose[i, 0] = (Rotation.from_rotvec([np.pi, 0, 0]) * Rotation.from_rotvec([0, yaw, 0])).as_rotvec()
-        pose[i, 1:] = sit
-    kp = _seen_at_4m(anny_body, pose)
+    kp = _side_and_three_quarters_at_4m(anny_body, posture_body(POSTURES[2], names) * 0.9)
     _, transl, body = torso_init(kp, K, anny_body)
     hip, knee = names.index("left_hip") - 1, names.index("left_knee") - 1
     np.testing.assert_allclose(body[:, hip, 0], -np.pi / 2)  # sitting, both views
@@ -273,18 +278,11 @@ def test_initialization_tells_a_deep_squat_from_sitting(anny_body):
     the hypotheses pick the deep squat and the depth within 5%; without it (standing, squatting and sitting)
     the body is started seated (its depth as near: 4.02 / 4.03 m against 4.00 / 3.92 m; what the deep squat
     changes is where the fit starts the legs from)."""
-    from scipy.spatial.transform import Rotation
-
     from monocap.fit.temporal import POSTURES, posture_body, torso_init
 
     K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
     names = anny_body.joint_names
-    deep = posture_body(POSTURES[3], names) * 0.95
-    pose = np.zeros((2, len(names), 3))
-    for i, yaw in enumerate((np.pi / 2, np.pi / 4)):
-        pose[i, 0] = (Rotation.from_rotvec([np.pi, 0, 0]) * Rotation.from_rotvec([0, yaw, 0])).as_rotvec()
-        pose[i, 1:] = deep
-    kp = _seen_at_4m(anny_body, pose)
+    kp = _side_and_three_quarters_at_4m(anny_body, posture_body(POSTURES[3], names) * 0.95)
     _, transl, body = torso_init(kp, K, anny_body)
     knee = names.index("left_knee") - 1
     np.testing.assert_allclose(body[:, knee, 0], np.deg2rad(140))  # the deep squat, both views
