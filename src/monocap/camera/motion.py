@@ -6,13 +6,17 @@ makes a slow pan stand out of the noise): corners are found on the earlier frame
 mask from the detections, dilated by ``margin`` pixels, and the box of their keypoints), tracked into the
 later frame (pyramidal Lucas-Kanade, checked forward and backward), and a similarity transform is fitted to
 the tracks (RANSAC). The pair's camera motion is how far that transform moves the image's corners, in pixels
-at the ``width`` scale (median of the four); chaining the pairs gives the drift from the first frame. The
-camera counts as static when the median pair's motion is under ``still_px`` and the drift stays under
-``drift_share`` of the width: a slow pan drifts, a shaking hand moves every pair, while a
-tripod's few pixels of vibration or creep over a long clip (the sample video: 0.45 px per 5 frames, 1.7% of
-the width in 17 s) do neither. Pairs with too few background corners are not counted. (Measuring every
-overlapping pair t -> t + gap instead, as before, gave the same decisions and drifts on the sample and the
-static, occlusion and moving suites at 3 to 5 times the cost.)
+at the ``width`` scale (median of the four). The drift from the first frame is measured against a keyframe:
+each checked frame is registered directly to the keyframe (the first frame at first), and only when it no
+longer registers there, or has moved more than ``rekey_share`` of the width from it, does it become the next
+keyframe, its pose chained from the one before. Chaining every pair instead let the pairs' small estimation
+bias add up with the clip's length: a tripod's hour (the sample looped 210 times) drifted 14.4% of the width
+that way, while each loop alone drifts 1.9%. The camera counts as static when the median pair's motion is
+under ``still_px`` and the drift stays under ``drift_share`` of the width: a slow pan drifts, a shaking hand
+moves every pair, while a tripod's few pixels of vibration or creep over a long clip (the sample video: 0.52 px
+per 5 frames, 1.8% of the width in 17 s) do neither. Pairs with too few background corners are not counted.
+(Measuring every overlapping pair t -> t + gap instead, as before, gave the same decisions and drifts on the
+sample and the static, occlusion and moving suites at 3 to 5 times the cost.)
 """
 
 from dataclasses import dataclass
@@ -29,7 +33,9 @@ class CameraMotionConfig:
     of a pair (or fewer in a shorter clip); margin: person mask dilation
     (pixels at that width); corners / min_corners: corners sought per frame / needed to measure it;
     still_px: the median pair's motion (pixels at ``width``) under which the camera may be static; drift_share:
-    the largest drift from the first frame, as a share of the width, under which it may be static."""
+    the largest drift from the first frame, as a share of the width, under which it may be static; rekey_share:
+    how far (a share of the width) a frame may move from the keyframe it is measured against before it
+    becomes the next keyframe."""
 
     width: int = 640
     gap: int = 5
@@ -38,6 +44,7 @@ class CameraMotionConfig:
     min_corners: int = 25
     still_px: float = 1.0
     drift_share: float = 0.03
+    rekey_share: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -123,9 +130,11 @@ class CameraMotionCheck:
         self._corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], np.float32)
         self.gap = max(1, min(self.config.gap, num_frames - 1))
         self._motion: list[float] = []
-        self._chain = np.eye(3)  # frame 0 -> the latest frame of the chained pairs 0 -> gap -> 2 gap ...
+        self._pose = np.eye(3)  # frame 0 -> the latest checked frame, as measured
         self._drift = 0.0
         self._earlier: tuple[np.ndarray, np.ndarray] | None = None  # the last frame measured, grey, and its mask
+        self._key: tuple[np.ndarray, np.ndarray | None, np.ndarray] | None = None  # grey, its corners, its pose
+        self._last: np.ndarray | None = None  # (3, 3) keyframe -> the last checked frame, None if not measured
 
     def wants(self, t: int) -> bool:
         """Whether frame ``t`` is one of the check's (every ``gap``-th)."""
@@ -137,15 +146,30 @@ class CameraMotionCheck:
         import cv2
 
         c = self.config
-        grey = cv2.cvtColor(cv2.resize(frame, self.size, interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
-        if self._earlier is not None:
-            transform = _pair_transform(self._earlier[0], grey, self._earlier[1], c)
-            self._motion.append(float("nan") if transform is None else _corner_motion(transform, self._corners))
-            if transform is not None:
-                self._chain = np.vstack([transform, [0, 0, 1]]) @ self._chain
-                self._drift = max(self._drift, _corner_motion(self._chain[:2], self._corners))
         w, h = self.size
-        self._earlier = grey, _allowed(mask, keypoints, (h, w), self.scale, c.margin)
+        grey = cv2.cvtColor(cv2.resize(frame, self.size, interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
+        allowed = _allowed(mask, keypoints, (h, w), self.scale, c.margin)
+        if self._earlier is None:
+            self._key, self._last = (grey, _corners_to_track(grey, allowed, c), self._pose), np.eye(3)
+            self._earlier = grey, allowed
+            return
+        key_grey, key_points, key_pose = self._key
+        direct = _tracked_transform(key_grey, grey, key_points, c)
+        direct = None if direct is None else np.vstack([direct, [0, 0, 1]])
+        if direct is not None and self._last is not None:  # both frames measured against the keyframe
+            pair = (direct @ np.linalg.inv(self._last))[:2]
+        else:
+            pair = _pair_transform(self._earlier[0], grey, self._earlier[1], c)
+        self._motion.append(float("nan") if pair is None else _corner_motion(pair, self._corners))
+        if direct is not None:  # measured against the keyframe: no error carried from pair to pair
+            self._pose = direct @ key_pose
+        elif pair is not None:
+            self._pose = np.vstack([pair, [0, 0, 1]]) @ self._pose
+        self._drift = max(self._drift, _corner_motion(self._pose[:2], self._corners))
+        self._last = direct
+        if direct is None or _corner_motion(direct[:2], self._corners) > c.rekey_share * w:
+            self._key, self._last = (grey, _corners_to_track(grey, allowed, c), self._pose), np.eye(3)
+        self._earlier = grey, allowed
 
     def result(self) -> CameraMotion:
         """The decision on the frames added so far."""
@@ -178,12 +202,25 @@ def _corner_motion(transform: np.ndarray, corners_px: np.ndarray) -> float:
     return float(np.median(np.linalg.norm(moved - corners_px, axis=-1)))
 
 
-def _pair_transform(a: np.ndarray, b: np.ndarray, allowed: np.ndarray, config) -> np.ndarray | None:
-    """The (2, 3) similarity taking grey frame a's background onto b's, None when too few corners track."""
+def _corners_to_track(a: np.ndarray, allowed: np.ndarray, config) -> np.ndarray | None:
+    """(N, 1, 2) float32 corners of grey frame ``a`` where ``allowed`` (the background), None when too few."""
     import cv2
 
     points = cv2.goodFeaturesToTrack(a, config.corners, 0.01, 8, mask=allowed)
-    if points is None or len(points) < config.min_corners:
+    return None if points is None or len(points) < config.min_corners else points
+
+
+def _pair_transform(a: np.ndarray, b: np.ndarray, allowed: np.ndarray, config) -> np.ndarray | None:
+    """The (2, 3) similarity taking grey frame a's background onto b's, None when too few corners track."""
+    return _tracked_transform(a, b, _corners_to_track(a, allowed, config), config)
+
+
+def _tracked_transform(a: np.ndarray, b: np.ndarray, points: np.ndarray | None, config) -> np.ndarray | None:
+    """The (2, 3) similarity taking ``points`` (N, 1, 2) of grey frame a onto b (tracked forward and back),
+    None when there are none or too few track."""
+    import cv2
+
+    if points is None:
         return None
     lk = {"winSize": (21, 21), "maxLevel": 3}
     forward, ok, _ = cv2.calcOpticalFlowPyrLK(a, b, points, None, **lk)
