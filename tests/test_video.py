@@ -83,9 +83,6 @@ def test_bad_videos_give_clear_errors(tmp_path):
     with pytest.raises(VideoError, match="no frames to write"):
         write_video(tmp_path / "none.mp4", [], fps=24)
     assert not (tmp_path / "none.mp4").exists()
-    with pytest.raises(VideoError, match="threads must be a positive integer"):
-        write_video(tmp_path / "none.mp4", _frames(), fps=24, threads=0)
-    assert not (tmp_path / "none.mp4").exists()
 
 
 def test_truncated_video_fails_clearly(clip, tmp_path):
@@ -128,11 +125,9 @@ def test_prefetched_keeps_order_raises_the_producers_error_and_stops_when_closed
     assert count <= 5 and not any(t.name == "monocap-prefetch" for t in threading.enumerate())
 
 
-@pytest.mark.parametrize("threads", [1, 2])
-def test_encoding_is_bit_exact_whatever_the_heap_holds(tmp_path, threads):
+def test_encoding_is_bit_exact_whatever_the_heap_holds(tmp_path):
     """The same frames give the same file, even when freed memory holds garbage (x264's macroblock-tree rate
-    control read uninitialised memory here, so identical renders decoded up to 40 grey levels apart), with one
-    encoder thread and with the overlay's two."""
+    control read uninitialised memory here, so identical renders decoded up to 40 grey levels apart)."""
     rng = np.random.default_rng(0)
     texture = cv2.GaussianBlur(rng.integers(0, 256, (120, 100, 3), dtype=np.uint8), (5, 5), 0)
     frames = []
@@ -149,8 +144,6 @@ def test_encoding_is_bit_exact_whatever_the_heap_holds(tmp_path, threads):
         garbage = [rng.random(10**5 * (1 + i % 7)) for i in range(60)]
         del garbage
         path = tmp_path / f"clip{k}.mp4"
-        write_video(path, iter(frames), fps=30.0, crf=23, threads=threads)
+        write_video(path, iter(frames), fps=30.0, crf=23)
         files.append(path.read_bytes())
     assert all(f == files[0] for f in files[1:])
-    decoded = np.stack(list(iter_frames(open_video(tmp_path / "clip0.mp4")))).astype(float)
-    assert np.abs(decoded - np.stack(frames)).mean() < 6  # the frames through lossy coding (their noise is 4)

@@ -222,26 +222,16 @@ def prefetched(items: Iterable, depth: int = 4) -> Iterator:
 
 
 def write_video(
-    path: str | Path,
-    frames: Iterable[np.ndarray],
-    fps: float,
-    crf: int = 20,
-    preset: str = "veryfast",
-    threads: int = 1,
+    path: str | Path, frames: Iterable[np.ndarray], fps: float, crf: int = 20, preset: str = "veryfast"
 ) -> int:
     """Encode (H, W, 3) uint8 RGB frames to an H.264 mp4 (yuv420p; odd sizes are padded by one pixel).
     Written atomically: the file appears only when complete. Returns the number of frames written.
     preset: x264's speed preset (``superfast`` encodes 720p in 9 ms a frame here against 14 ms, the file 1.6
-    times larger at the same quality).
-    threads: x264's frame threads. The file is the same whenever the frames and ``threads`` are (x264 is
-    deterministic unless told otherwise), but it differs between thread counts; 1 (the synthetic suites'
-    renders) keeps every file as it was."""
+    times larger at the same quality)."""
     import av
     import cv2
 
     path = Path(path)
-    if not isinstance(threads, int) or threads < 1:
-        raise VideoError(f"{path}: threads must be a positive integer, got {threads!r}")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.part.mp4")
     count = 0
@@ -259,13 +249,13 @@ def write_video(
                     stream.pix_fmt = "yuv420p"
                     # No macroblock-tree rate control: with it, x264 read uninitialised memory here, so the
                     # same frames gave different files (up to 40 grey levels apart) depending on what the
-                    # heap held (tests/test_video.py).
+                    # heap held (tests/test_video.py). One encoder thread, to keep the file bit-exact.
                     stream.options = {
                         "crf": str(crf),
                         "preset": preset,
-                        "x264-params": f"threads={threads}:lookahead-threads=1:sliced-threads=0:mbtree=0",
+                        "x264-params": "threads=1:lookahead-threads=1:sliced-threads=0:mbtree=0",
                     }
-                    stream.codec_context.thread_count = threads
+                    stream.codec_context.thread_count = 1
                     stream.codec_context.time_base = 1 / rate
                 if (h + h % 2, w + w % 2) != (stream.height, stream.width):
                     raise VideoError(f"{path}: frame {count} is {w}x{h}, the first was {stream.width}x{stream.height}")

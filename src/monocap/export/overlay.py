@@ -174,7 +174,7 @@ def write_overlay(video: Video, motion: Motion | Sequence[Motion], camera, out: 
             yield img
         bar.close()
 
-    return write_video(out, prefetched(frames()), video.fps, preset="superfast", threads=2)
+    return write_video(out, prefetched(frames()), video.fps, preset="superfast")
 
 
 def _tag(img: np.ndarray, skeleton: np.ndarray, text: str, color) -> np.ndarray:
