@@ -150,7 +150,7 @@ class CameraMotionCheck:
         grey = cv2.cvtColor(cv2.resize(frame, self.size, interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
         allowed = _allowed(mask, keypoints, (h, w), self.scale, c.margin)
         if self._earlier is None:
-            self._key, self._last = (grey, _corners_to_track(grey, allowed, c), self._pose), np.eye(3)
+            self._new_key(grey, allowed)
             self._earlier = grey, allowed
             return
         key_grey, key_points, key_pose = self._key
@@ -168,8 +168,12 @@ class CameraMotionCheck:
         self._drift = max(self._drift, _corner_motion(self._pose[:2], self._corners))
         self._last = direct
         if direct is None or _corner_motion(direct[:2], self._corners) > c.rekey_share * w:
-            self._key, self._last = (grey, _corners_to_track(grey, allowed, c), self._pose), np.eye(3)
+            self._new_key(grey, allowed)
         self._earlier = grey, allowed
+
+    def _new_key(self, grey: np.ndarray, allowed: np.ndarray) -> None:
+        """The frame just checked (grey, its background mask) becomes the keyframe, at its measured pose."""
+        self._key, self._last = (grey, _corners_to_track(grey, allowed, self.config), self._pose), np.eye(3)
 
     def result(self) -> CameraMotion:
         """The decision on the frames added so far."""
