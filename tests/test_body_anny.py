@@ -155,3 +155,93 @@ def test_bad_inputs_raise_typed_errors(anny_body):
         anny_body(anny_body.zero_pose(2), torch.full((3, 6), 0.5))
     with pytest.raises(ShapeError, match="empty"):
         anny_body(anny_body.zero_pose(0))
+
+
+def test_data_layer_matches_anny_forward_and_backward(anny_body64):
+    """AnnyData's phenotype coefficients and forward kinematics against Anny's own (the references)."""
+    from anny.utils.kinematics import forward_kinematic
+
+    from monocap.body.anny_body import forward_kinematics_local_ref, phenotype_coefficients
+
+    model = anny_body64
+    anny = model._anny_model()
+    data = model._data
+    pose, shape, _ = _random_inputs(model, 3, seed=21, scale=0.7)
+    results = []
+    for ours in (True, False):
+        p, s = pose.clone().requires_grad_(True), shape.clone().requires_grad_(True)
+        if ours:
+            coeffs = phenotype_coefficients(data, s)
+        else:
+            empty = s.new_zeros(3, 0)
+            coeffs = anny._get_phenotype_blendshape_coefficients(s, empty, empty)
+        rest = model._rest_bone_poses(coeffs)
+        delta = model._delta_transforms(rotvec_to_matrix(p)[:, 1:])
+        delta = delta.clone()
+        delta[:, 0, :3, 3] = p[:, 0]  # a root translation too
+        if ours:
+            transforms, poses = forward_kinematics_local_ref(data, rest, delta)
+        else:
+            chain = (list(data.chain_levels), data.chain_indices)
+            transforms, poses = forward_kinematic(chain, rest, delta, "local-ref", data.reference_bone_orientations)
+        w = torch.randn(*poses.shape, generator=torch.Generator().manual_seed(22), dtype=torch.float64)
+        ((poses * w).sum() + (transforms * w).sum() + coeffs.square().sum()).backward()
+        results.append((coeffs, transforms, poses, p.grad, s.grad))
+    for ours, ref in zip(*results, strict=True):
+        assert torch.allclose(ours, ref, rtol=1e-10, atol=1e-12)
+
+
+def test_cached_data_round_trips_and_bad_files_are_rebuilt(anny_body, tmp_path):
+    from monocap.body.anny_body import DATA_FORMAT, AnnyBody, AnnyData
+
+    path = tmp_path / "data.pt"
+    anny_body._data.save(path)
+    loaded = AnnyData.load(path)
+    body = AnnyBody(loaded)
+    pose, shape, transl = _random_inputs(anny_body, 2, seed=5)
+    assert torch.equal(body(pose, shape, transl).keypoints, anny_body(pose, shape, transl).keypoints)
+    assert (body.faces == anny_body.faces).all() and body.num_vertices == anny_body.num_vertices
+    path.write_bytes(b"not a torch file")
+    assert AnnyData.load(path) is None
+    record = {"format": DATA_FORMAT + 1}
+    torch.save(record, path)
+    assert AnnyData.load(path) is None  # another format: rebuilt by load_anny
+
+
+def test_a_fit_imports_neither_anny_nor_torch_dynamo(smoke, tmp_path):
+    """What makes a fit start 1 s sooner: its body model comes from the cached data, its L-BFGS is monocap's."""
+    import subprocess
+    import sys
+
+    suite, _ = smoke
+    seq = sorted(p for p in suite.iterdir() if (p / "detections_gt.npz").exists())[0]
+    code = (
+        "import sys\n"
+        "from monocap.cli import main\n"
+        f"rc = main(['fit', {str(seq / 'detections_gt.npz')!r}, '--out', {str(tmp_path)!r}])\n"
+        "loaded = [m for m in ('anny', 'roma', 'torch._dynamo') if m in sys.modules]\n"
+        "print('LOADED', loaded)\n"
+        "sys.exit(rc)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert (tmp_path / "motion.npz").exists()
+    assert "LOADED []" in out.stdout, out.stdout[-500:]
+
+
+def test_mesh_from_cached_data_matches_anny_forward_and_backward(anny_body64):
+    """The mesh path (cached data, torch skinning) against Anny's own forward (its Warp skinning)."""
+    model = anny_body64
+    pose, shape, _ = _random_inputs(model, 3, seed=31, scale=0.7)
+    weights = torch.randn(3, model.num_vertices, 3, generator=torch.Generator().manual_seed(32), dtype=torch.float64)
+    results = []
+    for path in (model._forward_mesh, lambda r, s: model._forward_bones(r, s, with_vertices=True)):
+        p, s = pose.clone().requires_grad_(True), shape.clone().requires_grad_(True)
+        joints, keypoints, vertices = path(rotvec_to_matrix(p)[:, 1:], s)
+        ((vertices * weights).sum() + keypoints.square().sum() + joints.sum()).backward()
+        results.append((joints, keypoints, vertices, p.grad, s.grad))
+    for ours, ref in zip(*results, strict=True):
+        # roma's nearest-rotation backward (Anny's) damps 1 / t to t / (t^2 + 1e-10): 1e-10 relative
+        assert torch.allclose(ours, ref, rtol=1e-8, atol=1e-10)
+    one_shape = model._forward_mesh(rotvec_to_matrix(pose)[:, 1:], shape[:1])[2]  # a shape shared by the batch
+    assert one_shape.shape == (3, model.num_vertices, 3)

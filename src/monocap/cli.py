@@ -53,10 +53,10 @@ def body_info(
 
     start = time.perf_counter()
     if body_model == "anny":
-        from monocap.body.anny_body import AnnyBody, anny_cache_dir, build_anny_model
+        from monocap.body.anny_body import AnnyBody, anny_cache_dir, build_anny_model, cache_anny_data
 
         raw, info = build_anny_model()
-        model = AnnyBody(raw)
+        model = AnnyBody(cache_anny_data(raw), model=raw)
         built = info.built_cache
         cache = anny_cache_dir()
     else:

@@ -48,17 +48,19 @@ without skinning the mesh. The bone transforms themselves come from a chain over
 """
 
 import copy
+import os
+import pickle
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
 
 import numpy as np
-import roma
 import torch
 
 from monocap.body.base import BodyModel, SkinRig
 from monocap.errors import BodyModelError
-from monocap.geometry import rigid_to_homogeneous
+from monocap.geometry import rigid_to_homogeneous, special_procrustes
 from monocap.layout import COCO23_NAMES
 from monocap.paths import cache_dir
 from monocap.validate import check_range
@@ -160,23 +162,269 @@ def _dense_skin_weights(model) -> torch.Tensor:
     return dense.scatter_add_(1, model.vertex_bone_indices.long(), model.vertex_bone_weights.to(torch.float64))
 
 
+DATA_FORMAT = 2  # bump when AnnyData's contents or their meaning change: the cached file is then rebuilt
+PHENOTYPE_FEATURES = ("age", "gender", "muscle", "weight", "height", "proportions", "cupsize", "firmness")
+
+
+def _keypoint_bone_terms(model, regression: torch.Tensor):
+    """Precompute, in float64, ``c_kb = c0_kb + sum_s coeff_s c_kbs`` and ``w_kb = sum_v w_kv a_vb``
+    for the bones that influence some keypoint. Returns (bones (N,), c0 (K,N,3), c (K,N,S,3), w (K,N))."""
+    reg = regression.to(torch.float64)
+    n_bones = len(model.bone_labels)
+    dense = _dense_skin_weights(model)
+    template = model.template_vertices.to(torch.float64)
+    blend = model.blendshapes.to(torch.float64)  # (S, V, 3)
+    n_shapes = blend.shape[0]
+    k = reg.shape[0]
+    const = torch.zeros(k, n_bones, 3, dtype=torch.float64)
+    lin = torch.zeros(k, n_bones, n_shapes, 3, dtype=torch.float64)
+    wsum = torch.zeros(k, n_bones, dtype=torch.float64)
+    for i in range(k):
+        nz = torch.nonzero(reg[i]).squeeze(1)
+        p = reg[i, nz, None] * dense[nz]  # (n, bones)
+        wsum[i] = p.sum(0)
+        const[i] = p.T @ template[nz]
+        lin[i] = (p.T @ blend[:, nz].permute(1, 0, 2).reshape(len(nz), -1)).reshape(n_bones, n_shapes, 3)
+    used = torch.nonzero(wsum.abs().sum(0) > 0).squeeze(1)
+    return used, const[:, used], lin[:, used], wsum[:, used]
+
+
+@dataclass(frozen=True)
+class AnnyData:
+    """What :class:`AnnyBody` needs of an ``anny.Anny`` model for joints, keypoints, rig and faces, as plain
+    tensors: built once from the model and cached (``<monocap cache>/anny/monocap_data_v{DATA_FORMAT}.pt``),
+    so that a process loads it without importing Anny (nor roma, which imports ``torch._dynamo``, nor Warp:
+    together about 1 s). Only the reference paths the tests compare with (``AnnyBody._forward_bones``) load
+    Anny itself.
+
+    N = 104 bones, S blendshapes, P phenotype blendshapes, K = 23 keypoints, V vertices; positions in Anny's
+    frame (Z up), metres. ``kp_*``: the keypoints' bone terms (module docstring), float64."""
+
+    template_bone_heads: torch.Tensor  # (N, 3)
+    bone_heads_blendshapes: torch.Tensor  # (S, N, 3)
+    bone_template_orientation_matrices: torch.Tensor  # (N, 3, 3)
+    bone_orientation_blendshapes: torch.Tensor  # (S, N, 3, 3)
+    reference_bone_orientations: torch.Tensor  # (N, 3, 3)
+    chain_indices: torch.Tensor  # (4, N) int64: Anny's kinematic chain (local, order, inverse, parent)
+    phenotype_mask: torch.Tensor  # (P, variations)
+    phenotype_projection: torch.Tensor | None  # (P, S), None when the blendshapes are not compacted
+    anchors: dict  # feature -> (n,) anchor values
+    vertex_bone_indices: torch.Tensor  # (V, k) int64
+    vertex_bone_weights: torch.Tensor  # (V, k)
+    regressor: torch.Tensor  # (K, V) keypoints from vertices
+    template_vertices: torch.Tensor  # (V, 3)
+    blendshapes: torch.Tensor  # (S, V, 3)
+    faces: torch.Tensor  # (F, 3) int64 triangles
+    kp_bones: torch.Tensor  # (Nk,) int64
+    kp_const: torch.Tensor  # (K, Nk, 3)
+    kp_blend: torch.Tensor  # (S, K * Nk * 3)
+    kp_wsum: torch.Tensor  # (K, Nk)
+    chain_levels: tuple  # ((first, last), ...) per depth level
+    bone_labels: tuple
+    bone_parents: tuple
+    phenotype_labels: tuple
+    variations: tuple  # ((feature, (variation, ...)), ...), in the mask's column order
+    extrapolate: bool
+    root_identity_orientation: bool
+    num_vertices: int
+
+    @staticmethod
+    def from_model(model) -> "AnnyData":
+        """From an ``anny.Anny`` model (its default build, :func:`build_anny_model`)."""
+        import anny
+        from anny.models.phenotype import PHENOTYPE_VARIATIONS
+
+        if model.bone_orientation != "cached" or model.rest_orientation_refiner is not None:
+            raise BodyModelError("unsupported Anny build: expected cached bone orientations without refiner")
+        if list(model.facial_action_labels) or list(model.local_change_labels):
+            raise BodyModelError("unsupported Anny build: expected no facial actions and no local changes")
+        regressor = anny.KeypointsRegressor.coco(model, labels=list(COCO23_NAMES)).regression_weights
+        bones, const, blend, wsum = _keypoint_bone_terms(model, regressor)
+        projection = model.phenotype_blendshape_projection
+        return AnnyData(
+            template_bone_heads=model.template_bone_heads.detach().clone(),
+            bone_heads_blendshapes=model.bone_heads_blendshapes.detach().clone(),
+            bone_template_orientation_matrices=model.bone_template_orientation_matrices.detach().clone(),
+            bone_orientation_blendshapes=model.bone_orientation_blendshapes.detach().clone(),
+            reference_bone_orientations=model.reference_bone_orientations.detach().clone(),
+            chain_indices=model.kinematic_chain_indices.detach().clone(),
+            phenotype_mask=model.stacked_phenotype_blend_shapes_mask.detach().clone(),
+            phenotype_projection=None if projection is None else projection.detach().clone(),
+            anchors={f: model.anchors[f].detach().clone() for f in PHENOTYPE_FEATURES},
+            vertex_bone_indices=model.vertex_bone_indices.detach().clone().long(),
+            vertex_bone_weights=model.vertex_bone_weights.detach().clone(),
+            regressor=regressor.detach().clone(),
+            template_vertices=model.template_vertices.detach().clone(),
+            blendshapes=model.blendshapes.detach().clone(),
+            faces=model.get_triangular_faces().detach().cpu().long(),
+            kp_bones=bones,
+            kp_const=const,
+            # (S, K * N * 3), shape-major: the offsets are one (Bs, S) @ (S, K N 3) product; the (K, N, S, 3)
+            # layout made einsum copy the whole table (S K N 3 values) on every forward and every backward
+            kp_blend=blend.permute(2, 0, 1, 3).reshape(blend.shape[2], -1).contiguous(),
+            kp_wsum=wsum,
+            chain_levels=tuple((int(a), int(b)) for a, b in model.kinematic_chain_levels),
+            bone_labels=tuple(model.bone_labels),
+            bone_parents=tuple(int(b) for b in model.bone_parents),
+            phenotype_labels=tuple(model.phenotype_labels),
+            variations=tuple((f, tuple(v)) for f, v in PHENOTYPE_VARIATIONS.items()),
+            extrapolate=bool(model.extrapolate_phenotypes),
+            root_identity_orientation=bool(model.root_identity_orientation),
+            num_vertices=int(model.template_vertices.shape[0]),
+        )
+
+    def to(self, dtype: torch.dtype) -> "AnnyData":
+        """Floating tensors in ``dtype`` (as ``anny.Anny.to``); integer ones, and the float64 keypoint terms'
+        precision, kept (they are cast where used)."""
+
+        def cast(x):
+            if isinstance(x, torch.Tensor) and x.is_floating_point():
+                return x.to(dtype)
+            if isinstance(x, dict):
+                return {k: cast(v) for k, v in x.items()}
+            return x
+
+        keep = {"kp_const", "kp_blend", "kp_wsum"}
+        return replace(self, **{f.name: cast(getattr(self, f.name)) for f in fields(self) if f.name not in keep})
+
+    def save(self, path: Path) -> None:
+        """Written to a temporary file and renamed: a reader never sees half a file."""
+        record = {f.name: getattr(self, f.name) for f in fields(self)}
+        record["format"] = DATA_FORMAT
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        torch.save(record, tmp)
+        os.replace(tmp, path)
+
+    @staticmethod
+    def load(path: Path) -> "AnnyData | None":
+        """The cached data, or None when missing, unreadable or of another format."""
+        try:
+            record = torch.load(path, weights_only=True)
+        except (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError):
+            return None
+        if not isinstance(record, dict) or record.pop("format", None) != DATA_FORMAT:
+            return None
+        try:
+            return AnnyData(**record)
+        except TypeError:
+            return None
+
+
+def _mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) @ (..., 3, 3) as a broadcast sum (the same arithmetic as Anny's chain, so the fast path's
+    values match it bit for bit)."""
+    return (a[..., :, :, None] * b[..., None, :, :]).sum(-2)
+
+
+def _apply(r: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotations applied to (..., 3) vectors, as a broadcast sum."""
+    return (r * v[..., None, :]).sum(-1)
+
+
+def forward_kinematics_local_ref(data: AnnyData, rest: torch.Tensor, delta: torch.Tensor, product=None):
+    """Anny's forward kinematics in its ``local-ref`` parameterization (``anny.utils.kinematics``, the
+    reference in the tests): rest poses P_c = [R_c | h_c] (..., N, 4, 4), deltas [D_c | d_c] (..., N, 4, 4) in
+    world-aligned axes; U_c the reference orientations. W_c = W_p K_c with
+    K_c = [U_p^T D_c U_c | U_p^T (d_c + A_p (h_c - h_p))], A_p = U_p R_p^T (the root's A = I), and
+    W_0 = [U_0^T D_0 U_0 | U_0^T d_0]. Returns (T = W P^-1 (skinning transforms), W (posed poses)).
+
+    ``product``: the chain's 4x4 product; by default a broadcast sum, Anny's own arithmetic (the fit's
+    reference poses then equal Anny's to the bit); ``torch.matmul`` is 5-10x faster on large batches (the mesh)."""
+    local, order, inverse, parent = data.chain_indices
+    u = data.reference_bone_orientations
+    r, h = rest[..., :3, :3], rest[..., :3, 3]
+    d_rot, d_t = delta[..., :3, :3], delta[..., :3, 3]
+    eye = torch.eye(3, dtype=r.dtype).expand_as(r[..., :1, :, :])
+    a = torch.cat([eye, _mm(u[..., 1:, :, :], r[..., 1:, :, :].transpose(-1, -2))], -3)
+    q_offsets = _apply(a[..., parent, :, :], h - h[..., parent, :])
+    m = _mm(d_rot, u)
+    u_pt = u[..., parent, :, :].transpose(-1, -2)
+    k = rigid_to_homogeneous(_mm(u_pt, m), _apply(u_pt, d_t + q_offsets))
+    u0_t = u[..., 0, :, :].transpose(-1, -2)
+    w0 = rigid_to_homogeneous(_mm(u0_t, m[..., 0, :, :]), _apply(u0_t, d_t[..., 0, :]))
+    k = k[..., order, :, :]
+    w = [w0[..., None, :, :]]
+    product = product if product is not None else _mm4
+    for first, last in data.chain_levels[1:]:
+        w.append(product(w[-1][..., local[first:last], :, :], k[..., first:last, :, :]))
+    poses = torch.cat(w, -3)[..., inverse, :, :]
+    t_rot = _mm(poses[..., :3, :3], r.transpose(-1, -2))
+    return rigid_to_homogeneous(t_rot, poses[..., :3, 3] - _apply(t_rot, h)), poses
+
+
+def _mm4(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(..., 4, 4) @ (..., 4, 4) as a broadcast sum (see :func:`_mm`)."""
+    return (a[..., :, :, None] * b[..., None, :, :]).sum(-2)
+
+
+def _interpolation_coefficients(value: torch.Tensor, anchors: torch.Tensor, extrapolate: bool) -> torch.Tensor:
+    """(B,) values, (n,) increasing anchors -> (B, n) weights of piecewise-linear interpolation between the
+    two anchors around each value (clamped to the anchors' range unless ``extrapolate``)."""
+    n = len(anchors)
+    weights = torch.zeros(len(value), n, dtype=anchors.dtype)
+    if not extrapolate:  # torch.where keeps a one-sided gradient at the ends
+        value = torch.where(value < anchors[0], anchors[0], value)
+        value = torch.where(value > anchors[-1], anchors[-1], value)
+    idx = torch.searchsorted(anchors, value.contiguous(), side="left").clamp(1, n - 1)
+    lower, upper = anchors[idx - 1], anchors[idx]
+    alpha = (value - lower) / (upper - lower)
+    rows = torch.arange(len(value))
+    weights[rows, idx - 1] = 1.0 - alpha
+    weights[rows, idx] = alpha
+    return weights
+
+
+def phenotype_coefficients(data: AnnyData, shape: torch.Tensor) -> torch.Tensor:
+    """(B, 6) phenotypes -> (B, S) Anny's blendshape coefficients (MakeHuman's macro targets): each feature's
+    interpolation weights over its anchors, each phenotype blendshape the product of the variations it
+    combines (``phenotype_mask``), projected on the compact basis. Features not exposed are 0.5; the three
+    ancestries, not exposed, weigh 1/3 each. ``anny.Anny._get_phenotype_blendshape_coefficients`` is the
+    reference."""
+    batch = shape.shape[0]
+    labels = data.phenotype_labels
+
+    def value(label: str) -> torch.Tensor:
+        return shape[:, labels.index(label)] if label in labels else shape.new_full((batch,), 0.5)
+
+    variations = dict(data.variations)
+    weights = {}
+    for feature in PHENOTYPE_FEATURES:
+        coeffs = _interpolation_coefficients(value(feature), data.anchors[feature], data.extrapolate)
+        weights.update({key: coeffs[:, i] for i, key in enumerate(variations[feature])})
+    race = torch.stack([value(key) for key in variations["race"]], dim=1)
+    race = torch.nan_to_num(race / race.sum(dim=1, keepdim=True), 1 / 3, 1 / 3, 1 / 3)
+    weights.update({key: race[:, i] for i, key in enumerate(variations["race"])})
+    phens = torch.stack([weights[key] for _, keys in data.variations for key in keys], dim=1)
+    mask = data.phenotype_mask[None]
+    coeffs = torch.prod(phens[:, None] * mask + (1 - mask), dim=-1)
+    return coeffs if data.phenotype_projection is None else coeffs @ data.phenotype_projection
+
+
+def linear_blend_skinning(vertices: torch.Tensor, weights: torch.Tensor, transforms: torch.Tensor) -> torch.Tensor:
+    """Rest vertices (B or 1, V, 3), dense skinning weights (V, N), bone transforms (B, N, 4, 4) -> (B, V, 3)
+    the skinned vertices ``sum_b w_vb T_b [r_v; 1]``. The transforms are blended per vertex by one
+    (V, N) @ (B, N, 12) product (each vertex has at most 9 bones, but a dense product is 10x faster on a CPU
+    than gathering them), then applied once. Anny's Warp kernel is the reference."""
+    batch, n = transforms.shape[0], transforms.shape[1]
+    blended = (weights @ transforms[..., :3, :].reshape(batch, n, 12)).unflatten(-1, (3, 4))  # (B, V, 3, 4)
+    return (blended[..., :3] @ vertices[..., None])[..., 0] + blended[..., 3]
+
+
 class AnnyBody(BodyModel):
     """Anny behind the :class:`BodyModel` interface. Shape: (B, 6) phenotypes in [0, 1], 0.5 average."""
 
     name = "anny"
 
-    def __init__(self, model, dtype: torch.dtype = torch.float32) -> None:
-        import anny
-
-        if model.bone_orientation != "cached" or model.rest_orientation_refiner is not None:
-            raise BodyModelError("unsupported Anny build: expected cached bone orientations without refiner")
-        self._model = model.to(dtype)
+    def __init__(self, data: AnnyData, dtype: torch.dtype = torch.float32, model=None) -> None:
+        """``data`` from :meth:`AnnyData.from_model` (or its cache); ``model``, the ``anny.Anny`` it came from
+        if at hand (else it is built when the mesh is first asked for)."""
+        self._data = data.to(dtype)
+        self._anny = model.to(dtype) if model is not None else None
         self._dtype = dtype
-        self._faces: np.ndarray | None = None
         self.joint_names = tuple(j.name for j in ANNY_FITTING_SKELETON)
         self.joint_parents = tuple(j.parent for j in ANNY_FITTING_SKELETON)
-        self.shape_names = tuple(model.phenotype_labels)
-        labels = list(model.bone_labels)
+        self.shape_names = tuple(data.phenotype_labels)
+        labels = list(data.bone_labels)
         try:
             self._position_bones = torch.tensor([labels.index(j.position_bone) for j in ANNY_FITTING_SKELETON])
             driven = [(labels.index(b), j) for j, fj in enumerate(ANNY_FITTING_SKELETON) for b in fj.driven_bones]
@@ -186,47 +434,25 @@ class AnnyBody(BodyModel):
         # Index into pose[:, 1:], i.e. joint j -> j - 1.
         self._driven_by = torch.tensor([j - 1 for _, j in driven])
         self._c = ANNY_TO_CANONICAL.to(dtype)
-        self._chain = (model.kinematic_chain_levels, model.kinematic_chain_indices)
-        regressor = anny.KeypointsRegressor.coco(model, labels=list(COCO23_NAMES))
-        self._regressor = regressor.regression_weights.to(dtype)  # (K, V)
-        bones, const, blend, wsum = self._keypoint_bone_terms(model, regressor.regression_weights)
-        self._kp_bones = bones
-        self._kp_const, self._kp_wsum = const.to(dtype), wsum.to(dtype)
-        # (S, K * N * 3), shape-major: the offsets are one (Bs, S) @ (S, K N 3) product; the (K, N, S, 3) layout
-        # made einsum copy the whole table (S K N 3 values) on every forward and every backward
-        self._kp_blend = blend.permute(2, 0, 1, 3).reshape(blend.shape[2], -1).to(dtype).contiguous()
-        self._lean = _LeanChain(model, self._driven_bones, self._driven_by, self._position_bones, bones, dtype)
+        self._regressor = self._data.regressor  # (K, V)
+        self._kp_bones = data.kp_bones
+        self._kp_const, self._kp_wsum = data.kp_const.to(dtype), data.kp_wsum.to(dtype)
+        self._kp_blend = data.kp_blend.to(dtype)
+        self._skin_weights = None  # (V, N) dense, built on the first mesh
+        self._lean = _LeanChain(self._data, self._driven_bones, self._driven_by, self._position_bones,
+                                data.kp_bones, dtype)  # fmt: skip
+
+    def _anny_model(self):
+        """The ``anny.Anny`` model itself, built (from Anny's cache) on first use: the reference paths need it."""
+        if self._anny is None:  # built in float32 as the cached data was, then cast: the two agree
+            self._anny = build_anny_model(torch.float32)[0].to(self._dtype)
+        return self._anny
 
     # ------------------------------------------------------------------ model data
-    @staticmethod
-    def _keypoint_bone_terms(model, regression: torch.Tensor):
-        """Precompute, in float64, ``c_kb = c0_kb + sum_s coeff_s c_kbs`` and ``w_kb = sum_v w_kv a_vb``
-        for the bones that influence some keypoint. Returns (bones (N,), c0 (K,N,3), c (K,N,S,3), w (K,N))."""
-        reg = regression.to(torch.float64)
-        n_bones = len(model.bone_labels)
-        dense = _dense_skin_weights(model)
-        template = model.template_vertices.to(torch.float64)
-        blend = model.blendshapes.to(torch.float64)  # (S, V, 3)
-        n_shapes = blend.shape[0]
-        k = reg.shape[0]
-        const = torch.zeros(k, n_bones, 3, dtype=torch.float64)
-        lin = torch.zeros(k, n_bones, n_shapes, 3, dtype=torch.float64)
-        wsum = torch.zeros(k, n_bones, dtype=torch.float64)
-        for i in range(k):
-            nz = torch.nonzero(reg[i]).squeeze(1)
-            p = reg[i, nz, None] * dense[nz]  # (n, bones)
-            wsum[i] = p.sum(0)
-            const[i] = p.T @ template[nz]
-            lin[i] = (p.T @ blend[:, nz].permute(1, 0, 2).reshape(len(nz), -1)).reshape(n_bones, n_shapes, 3)
-        used = torch.nonzero(wsum.abs().sum(0) > 0).squeeze(1)
-        return used, const[:, used], lin[:, used], wsum[:, used]
-
     @property
     def faces(self) -> np.ndarray:
-        """(F, 3) int64, a copy of the triangles built once: Anny splits its quads on every call (55 ms)."""
-        if self._faces is None:
-            self._faces = self._model.get_triangular_faces().cpu().numpy().astype(np.int64)
-        return self._faces.copy()
+        """(F, 3) int64, a copy of the triangles (split from Anny's quads once, in :class:`AnnyData`)."""
+        return self._data.faces.numpy().astype(np.int64)
 
     @property
     def dtype(self) -> torch.dtype:
@@ -234,15 +460,15 @@ class AnnyBody(BodyModel):
 
     @property
     def num_vertices(self) -> int:
-        return int(self._model.template_vertices.shape[0])
+        return self._data.num_vertices
 
     def to(self, dtype: torch.dtype) -> "AnnyBody":
         """A copy of this model in another floating dtype (e.g. float64 for gradcheck)."""
-        return AnnyBody(copy.deepcopy(self._model), dtype)
+        return AnnyBody(self._data, dtype, copy.deepcopy(self._anny) if self._anny is not None else None)
 
     def vertex_bone_labels(self) -> np.ndarray:
         """(V,) name of the Anny bone with the largest skinning weight at each vertex (for body regions)."""
-        m = self._model
+        m = self._data
         best = m.vertex_bone_indices[torch.arange(self.num_vertices), m.vertex_bone_weights.argmax(dim=1)]
         return np.asarray(m.bone_labels, dtype=object)[best.cpu().numpy()]
 
@@ -257,7 +483,7 @@ class AnnyBody(BodyModel):
         its own, a child of the joint's parent, turned by the joint's rotation. Non-driven bones stay at rest
         relative to their driving bone, so skinning with these nodes' rigid transforms is exact.
         """
-        m = self._model
+        m = self._data
         labels = list(m.bone_labels)
         bone_parents = [int(p) for p in m.bone_parents]
         names, parents, source = list(self.joint_names), list(self.joint_parents), list(range(self.num_joints))
@@ -277,14 +503,10 @@ class AnnyBody(BodyModel):
             while a >= 0 and a not in owner:
                 a = bone_parents[a]
             bone_node[b] = owner.get(a, 0)
-        from anny.utils.kinematics import forward_kinematic
-
         with torch.no_grad():
             coeffs = self.blendshape_coefficients(torch.as_tensor(shape[None], dtype=self._dtype))
             delta = self._delta_transforms(torch.eye(3, dtype=self._dtype).repeat(1, self.num_joints - 1, 1, 1))
-            _, bone_poses = forward_kinematic(
-                self._chain, self._rest_bone_poses(coeffs), delta, "local-ref", m.reference_bone_orientations
-            )
+            _, bone_poses = forward_kinematics_local_ref(m, self._rest_bone_poses(coeffs), delta)
             heads = (bone_poses[0, :, :3, 3] @ self._c.T).double().numpy()
         rest = np.zeros((len(names), 3))
         for b, node in owner.items():
@@ -315,8 +537,7 @@ class AnnyBody(BodyModel):
     # ------------------------------------------------------------------ forward
     def blendshape_coefficients(self, shape: torch.Tensor) -> torch.Tensor:
         """(B, 6) phenotypes -> (B, S) Anny blendshape coefficients."""
-        empty = shape.new_zeros(shape.shape[0], 0)
-        return self._model._get_phenotype_blendshape_coefficients(shape, empty, empty)
+        return phenotype_coefficients(self._data, shape)
 
     def _keypoint_offsets(self, coeffs: torch.Tensor) -> torch.Tensor:
         """(Bs, S) coefficients -> (Bs, K, N, 3) ``c_kb``, each keypoint's term per keypoint bone."""
@@ -324,12 +545,12 @@ class AnnyBody(BodyModel):
 
     def _rest_bone_poses(self, coeffs: torch.Tensor) -> torch.Tensor:
         """(B, S) coefficients -> (B, 104, 4, 4) rest bone poses, without touching the mesh."""
-        m = self._model
+        m = self._data
         heads = m.template_bone_heads[None] + torch.einsum("bs,snd->bnd", coeffs, m.bone_heads_blendshapes)
         cross = m.bone_template_orientation_matrices[None] + torch.einsum(
             "bs,snij->bnij", coeffs, m.bone_orientation_blendshapes
         )
-        poses = rigid_to_homogeneous(roma.special_procrustes(cross), heads)
+        poses = rigid_to_homogeneous(special_procrustes(cross), heads)
         if m.root_identity_orientation:
             poses = poses.clone()
             poses[:, 0, :3, :3] = torch.eye(3, dtype=poses.dtype)
@@ -339,25 +560,41 @@ class AnnyBody(BodyModel):
         """(B, J-1, 3, 3) canonical-axes joint rotations -> (B, 104, 4, 4) Anny local-ref deltas."""
         b = local_rotmats.shape[0]
         anny_rot = self._c.T @ local_rotmats @ self._c  # same rotation, in Anny's axes
-        delta = torch.eye(4, dtype=self._dtype).repeat(b, len(self._model.bone_labels), 1, 1)
+        delta = torch.eye(4, dtype=self._dtype).repeat(b, len(self._data.bone_labels), 1, 1)
         delta[:, self._driven_bones, :3, :3] = anny_rot[:, self._driven_by]
         return delta
 
     def _forward_canonical(self, local_rotmats, shape, with_vertices):
         if with_vertices:
-            return self._forward_bones(local_rotmats, shape, with_vertices=True)
+            return self._forward_mesh(local_rotmats, shape)
         return self._forward_lean(local_rotmats, shape)
+
+    def _forward_mesh(self, local_rotmats, shape):
+        """Joints, keypoints (regressed from the mesh, as Anny defines them) and the skinned mesh, from the
+        cached data: Anny's forward over all 104 bones (``_forward_bones(..., with_vertices=True)`` is the
+        reference)."""
+        batch = local_rotmats.shape[0]
+        coeffs = self.blendshape_coefficients(shape)
+        rest = self._rest_bone_poses(coeffs)
+        delta = self._delta_transforms(local_rotmats)
+        if rest.shape[0] != batch:
+            rest = rest.expand(batch, -1, -1, -1)
+        transforms, bone_poses = forward_kinematics_local_ref(self._data, rest, delta, product=torch.matmul)
+        d = self._data
+        rest_vertices = d.template_vertices[None] + torch.einsum("cpd,bc->bpd", d.blendshapes, coeffs)
+        if self._skin_weights is None:
+            self._skin_weights = _dense_skin_weights(d).to(self._dtype)
+        vertices = linear_blend_skinning(rest_vertices, self._skin_weights, transforms)
+        keypoints = torch.einsum("kv,bvd->bkd", self._regressor, vertices)
+        joints = bone_poses[:, self._position_bones, :3, 3]
+        return joints @ self._c.T, keypoints @ self._c.T, vertices @ self._c.T
 
     def _forward_lean(self, local_rotmats, shape):
         """Joints and keypoints through the driven bones only (``_LeanChain``): the fast path."""
         coeffs = self.blendshape_coefficients(shape)
         rest = self._rest_bone_poses(coeffs)
-        from anny.utils.kinematics import forward_kinematic
-
         identity = torch.eye(4, dtype=self._dtype).expand(rest.shape[0], rest.shape[1], 4, 4)
-        _, reference = forward_kinematic(
-            self._chain, rest, identity, "local-ref", self._model.reference_bone_orientations
-        )
+        _, reference = forward_kinematics_local_ref(self._data, rest, identity)
         c = self._keypoint_offsets(coeffs)
         anny_rot = self._c.T @ local_rotmats @ self._c  # (B, J - 1, 3, 3), Anny's axes
         joints, keypoints = self._lean(anny_rot, rest, reference, c, self._kp_wsum)
@@ -367,17 +604,19 @@ class AnnyBody(BodyModel):
         """The reference path: Anny's own forward kinematics over all 104 bones (and its mesh, if asked)."""
         from anny.utils.kinematics import forward_kinematic
 
+        chain = (list(self._data.chain_levels), self._data.chain_indices)
+
         batch = local_rotmats.shape[0]
         delta = self._delta_transforms(local_rotmats)
         coeffs = self.blendshape_coefficients(shape)
         if with_vertices:
-            out = self._model(pose_parameters=delta, phenotype_kwargs=shape)
+            out = self._anny_model()(pose_parameters=delta, phenotype_kwargs=shape)
             bone_poses, vertices = out["bone_poses"], out["vertices"]
             keypoints = torch.einsum("kv,bvd->bkd", self._regressor, vertices)
         else:
             rest = self._rest_bone_poses(coeffs).expand(batch, -1, -1, -1)
             transforms, bone_poses = forward_kinematic(
-                self._chain, rest, delta, "local-ref", self._model.reference_bone_orientations
+                chain, rest, delta, "local-ref", self._data.reference_bone_orientations
             )
             c = self._keypoint_offsets(coeffs)
             t = transforms[:, self._kp_bones]
@@ -488,7 +727,32 @@ class _LeanChain:
         return joints, keypoints
 
 
+def anny_data_path() -> Path:
+    """The cached :class:`AnnyData`: ``<monocap cache>/anny/monocap_data_v{DATA_FORMAT}.pt``."""
+    return anny_cache_dir() / f"monocap_data_v{DATA_FORMAT}.pt"
+
+
+def cache_anny_data(model) -> AnnyData:
+    """:class:`AnnyData` from a built ``anny.Anny`` model, written to :func:`anny_data_path` (older formats'
+    files removed); a cache that cannot be written is a warning, not an error."""
+    data = AnnyData.from_model(model)
+    path = anny_data_path()
+    try:
+        data.save(path)
+        for stale in path.parent.glob("monocap_data_v*.pt"):
+            if stale != path:
+                stale.unlink(missing_ok=True)
+    except OSError as err:
+        print(f"warning: could not cache Anny's data in {path}: {err}", file=sys.stderr)
+    return data
+
+
 def load_anny(dtype: torch.dtype = torch.float32) -> AnnyBody:
-    """Build or load Anny (see :func:`build_anny_model`) and wrap it as a :class:`BodyModel`."""
-    model, _ = build_anny_model(dtype)
-    return AnnyBody(model, dtype)
+    """Anny as a :class:`BodyModel`: from the cached :class:`AnnyData` when there is one (the ``anny`` package
+    is then not imported), else built (see :func:`build_anny_model`) and cached."""
+    path = anny_data_path()
+    data = AnnyData.load(path) if path.exists() else None
+    if data is not None:
+        return AnnyBody(data, dtype)
+    model, _ = build_anny_model(torch.float32)
+    return AnnyBody(cache_anny_data(model), dtype, model)

@@ -409,8 +409,9 @@ def leaning_body(lean: np.ndarray, joint_names: tuple[str, ...]) -> np.ndarray:
 
 
 def _lbfgs(params, closure, iterations: int) -> None:
-    opt = torch.optim.LBFGS(params, lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe", history_size=20)
-    opt.step(closure)
+    from monocap.fit.lbfgs import LbfgsConfig, lbfgs_minimize
+
+    lbfgs_minimize(params, closure, LbfgsConfig(max_iter=iterations, history=20))
 
 
 def _fit_window(

@@ -30,9 +30,9 @@ def face_frames(vertices: torch.Tensor, faces: torch.Tensor) -> tuple[torch.Tens
 
 def matrix_to_quat(m: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3) rotations -> (..., 4) unit quaternions (w, x, y, z), w >= 0."""
-    import roma
+    from monocap.geometry import matrix_to_quaternion_xyzw
 
-    q = roma.rotmat_to_unitquat(m)  # (x, y, z, w)
+    q = matrix_to_quaternion_xyzw(m)
     q = torch.cat([q[..., 3:], q[..., :3]], dim=-1)
     return q * torch.where(q[..., :1] < 0, -1.0, 1.0)
 
