@@ -201,8 +201,9 @@ def test_cached_data_round_trips_and_bad_files_are_rebuilt(anny_body, tmp_path):
     pose, shape, transl = _random_inputs(anny_body, 2, seed=5)
     assert torch.equal(body(pose, shape, transl).keypoints, anny_body(pose, shape, transl).keypoints)
     assert (body.faces == anny_body.faces).all() and body.num_vertices == anny_body.num_vertices
-    path.write_bytes(b"not a torch file")
-    assert AnnyData.load(path) is None
+    for junk in (b"not a torch file", b"junk", b""):
+        path.write_bytes(junk)
+        assert AnnyData.load(path) is None
     record = {"format": DATA_FORMAT + 1}
     torch.save(record, path)
     assert AnnyData.load(path) is None  # another format: rebuilt by load_anny

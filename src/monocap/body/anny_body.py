@@ -49,7 +49,6 @@ without skinning the mesh. The bone transforms themselves come from a chain over
 
 import copy
 import os
-import pickle
 import sys
 import time
 from dataclasses import dataclass, fields, replace
@@ -300,7 +299,7 @@ class AnnyData:
         """The cached data, or None when missing, unreadable or of another format."""
         try:
             record = torch.load(path, weights_only=True)
-        except (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError):
+        except Exception:  # a damaged file fails in many ways (struct, pickle, zip, OS): each means rebuild
             return None
         if not isinstance(record, dict) or record.pop("format", None) != DATA_FORMAT:
             return None
