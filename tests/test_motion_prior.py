@@ -435,3 +435,20 @@ def test_rotation_log_and_exp_match_scipy():
     for r in rots:
         np.testing.assert_allclose(_log(r.as_matrix()), r.as_rotvec(), atol=1e-9)
         np.testing.assert_allclose(_exp(r.as_rotvec()), r.as_matrix(), atol=1e-12)
+
+
+def test_interpolate_frames_is_the_resampling_matrix_product():
+    """The two-tap interpolation the fit uses against the dense resampling matrix (values and gradients)."""
+    from monocap.priors.motion import interpolate_frames, resampling_matrix, resampling_taps
+
+    for frames, fps, to_fps, count in ((50, 23.976, 30, None), (40, 30, 24, 60), (1, 24, 30, None)):
+        x = torch.randn(frames, 4, 3, generator=torch.Generator().manual_seed(frames), dtype=torch.float64)
+        a, b = x.clone().requires_grad_(True), x.clone().requires_grad_(True)
+        ours = interpolate_frames(a, resampling_taps(frames, fps, to_fps, count))
+        dense = torch.einsum("st,tij->sij", torch.as_tensor(resampling_matrix(frames, fps, to_fps, count)), b)
+        assert ours.shape == dense.shape
+        torch.testing.assert_close(ours, dense, rtol=0, atol=1e-12)
+        w = torch.randn(ours.shape, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+        (ours * w).sum().backward()
+        (dense * w).sum().backward()
+        torch.testing.assert_close(a.grad, b.grad, rtol=0, atol=1e-12)

@@ -721,8 +721,15 @@ class _LeanChain:
         a_vec = torch.einsum("bnij,bknj->bkni", q_r, c) + q_t[:, None] * wsum[None, ..., None]
         v = torch.einsum("bkni,nm->bkmi", a_vec, self.kp_onehot)  # (Bs, K, nodes, 3)
         omega = wsum @ self.kp_onehot  # (K, nodes)
-        keypoints = torch.einsum("bmij,bkmj->bki", node_r, v.expand(batch, -1, -1, -1))
-        keypoints = keypoints + torch.einsum("bmi,km->bki", node_t, omega)
+        # sum over nodes m and axes j of node_r[b, m, i, j] v[k, m, j]: one (K, 3M) @ (3M, 3B) product for a
+        # shared shape (einsum made it a batched product per frame, a tenth of a fit's evaluation)
+        k, m = v.shape[1], v.shape[2]
+        if v.shape[0] == 1:
+            flat = node_r.permute(1, 3, 0, 2).reshape(m * 3, batch * 3)  # (m, j) x (b, i)
+            keypoints = (v[0].reshape(k, m * 3) @ flat).reshape(k, batch, 3).transpose(0, 1)
+        else:
+            keypoints = v.reshape(batch, k, m * 3) @ node_r.transpose(-1, -2).reshape(batch, m * 3, 3)
+        keypoints = keypoints + omega @ node_t
         return joints, keypoints
 
 

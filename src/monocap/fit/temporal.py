@@ -578,7 +578,17 @@ def _fit_window(
             with torch.no_grad():
                 pose_now, _, _, root_now = forward()
             motion_target.append(motion_prior.reference(pose_now, root_now, seen_joints))
-        _lbfgs(params, closure, iterations)
+        # leaves this stage holds still get no gradient: their share of the backward pass is skipped
+        held = [
+            x for x in (orient, transl, body, shape_free, *plane) if x.requires_grad and all(x is not p for p in params)
+        ]
+        for x in held:
+            x.requires_grad_(False)
+        try:
+            _lbfgs(params, closure, iterations)
+        finally:
+            for x in held:
+                x.requires_grad_(True)
         with torch.no_grad():
             final_terms.clear()
             final_terms.update(closure(report=True))

@@ -114,13 +114,14 @@ def pelvis_frame_positions(local: torch.Tensor, skeleton: Skeleton) -> torch.Ten
     offsets = torch.as_tensor(skeleton.offsets, dtype=local.dtype)
     rots: list[torch.Tensor] = []
     pos: list[torch.Tensor] = []
+    joints = local.unbind(-3)  # one unbind: a select per joint would fill a whole zero gradient per joint
     for j, p in enumerate(skeleton.parents):
         if p < 0:
-            rots.append(torch.eye(3, dtype=local.dtype).expand_as(local[..., 0, :, :]))
-            pos.append(torch.zeros_like(local[..., 0, :, 0]))
+            rots.append(torch.eye(3, dtype=local.dtype).expand_as(joints[0]))
+            pos.append(torch.zeros_like(joints[0][..., 0]))
         else:
-            pos.append(pos[p] + torch.einsum("...ij,j->...i", rots[p], offsets[j]))
-            rots.append(rots[p] @ local[..., j, :, :])
+            pos.append(pos[p] + rots[p] @ offsets[j])
+            rots.append(rots[p] @ joints[j])
     return torch.stack(pos, dim=-2)
 
 
@@ -352,10 +353,11 @@ class MotionPrior:
         return (z - target.to(z.dtype)).square().mean()
 
 
-def resampling_matrix(frames: int, fps: float, to_fps: float, count: int | None = None) -> np.ndarray:
-    """(T', T) linear interpolation in time: row k blends the two frames of a ``frames``-frame clip at ``fps``
-    around time k / ``to_fps``, over the clip's duration (T' = floor((T - 1) to_fps / fps) + 1), or ``count``
-    rows, those past the clip's end holding its last frame."""
+def resampling_taps(frames: int, fps: float, to_fps: float, count: int | None = None):
+    """Linear interpolation in time, as two taps per output frame: (low, high, weight), each (T',), output
+    frame k being ``(1 - weight_k) x[low_k] + weight_k x[high_k]``, at time k / ``to_fps`` of a ``frames``-frame
+    clip at ``fps``, over the clip's duration (T' = floor((T - 1) to_fps / fps) + 1), or ``count`` frames,
+    those past the clip's end holding its last frame."""
     if frames < 1 or fps <= 0 or to_fps <= 0 or (count is not None and count < 1):
         raise ValueError(f"resampling needs frames >= 1 and positive rates, got {frames}, {fps}, {to_fps}")
     if count is None:
@@ -363,17 +365,39 @@ def resampling_matrix(frames: int, fps: float, to_fps: float, count: int | None 
     position = np.minimum(np.arange(count) * fps / to_fps, frames - 1)
     low = np.minimum(np.floor(position).astype(int), frames - 1)
     high = np.minimum(low + 1, frames - 1)
-    weight = position - low
-    out = np.zeros((count, frames))
-    np.add.at(out, (np.arange(count), low), 1 - weight)
-    np.add.at(out, (np.arange(count), high), weight)
+    return low, high, position - low
+
+
+def resampling_matrix(frames: int, fps: float, to_fps: float, count: int | None = None) -> np.ndarray:
+    """(T', T) the interpolation of :func:`resampling_taps` as a matrix: row k blends the two frames around
+    time k / ``to_fps``."""
+    low, high, weight = resampling_taps(frames, fps, to_fps, count)
+    out = np.zeros((len(low), frames))
+    np.add.at(out, (np.arange(len(low)), low), 1 - weight)
+    np.add.at(out, (np.arange(len(low)), high), weight)
     return out
+
+
+def interpolate_frames(x: torch.Tensor, taps) -> torch.Tensor:
+    """(T, ...) per-frame values and :func:`resampling_taps` -> (T', ...) their linear interpolation: the
+    matrix product by :func:`resampling_matrix` with its two non-zeros a row (a dense product costs T' x T
+    per value, forward and backward)."""
+    low, high, weight = (torch.as_tensor(a) for a in taps)
+    w = weight.to(x.dtype).reshape(-1, *([1] * (x.dim() - 1)))
+    # index_select, not x[low]: its backward is index_add, several times faster than indexing's index_put
+    return x.index_select(0, low) * (1 - w) + x.index_select(0, high) * w
+
+
+def onto_rotations(matrices: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) blended rotation matrices -> the rotations Gram-Schmidt gives from their first two
+    columns (differentiable)."""
+    return sixd_to_matrix(matrix_to_sixd(matrices))
 
 
 def blend_rotations(weights: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
     """(T', T) weights (rows summing to 1) and (T, J, 3, 3) rotation matrices -> (T', J, 3, 3): each output
     frame's blend of the input's matrices brought back onto SO(3) by Gram-Schmidt (differentiable)."""
-    return sixd_to_matrix(matrix_to_sixd(torch.einsum("st,tjab->sjab", weights, rotations)))
+    return onto_rotations(torch.einsum("st,tjab->sjab", weights, rotations))
 
 
 class MotionPriorAtRate:
@@ -392,14 +416,11 @@ class MotionPriorAtRate:
             raise ValueError(problem)
         self.prior, self.fps = prior, float(fps)
 
-    def _weights(self, frames: int, dtype) -> torch.Tensor:
-        return torch.as_tensor(resampling_matrix(frames, self.fps, self.prior.fps), dtype=dtype)
-
     def features(self, pose: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
         """(T, J, 3), (T, 3) at ``fps`` -> (T', D) standardized features at the prior's rate."""
-        a = self._weights(len(pose), pose.dtype)
-        rot = blend_rotations(a, rotvec_to_matrix(pose))
-        feats = features_from_matrices(rot, a @ translation, self.prior.skeleton, self.prior.fps)
+        taps = resampling_taps(len(pose), self.fps, self.prior.fps)
+        rot = onto_rotations(interpolate_frames(rotvec_to_matrix(pose), taps))
+        feats = features_from_matrices(rot, interpolate_frames(translation, taps), self.prior.skeleton, self.prior.fps)
         return self.prior.standardize(feats)
 
     def reference(self, pose: torch.Tensor, translation: torch.Tensor, observed: torch.Tensor | None = None):
