@@ -4,7 +4,7 @@ Shapes use ``...`` for any leading batch dimensions. Rotation vectors (axis-angl
 are (x, y, z, w) where the name says ``xyzw``.
 
 The torch conversions are written here rather than taken from roma: importing roma imports
-``torch._dynamo`` (about 0.8 s on this machine), which a fit does not need. ``tests/test_geometry.py`` checks
+``torch._dynamo`` (about 0.7 s on this machine), which a fit does not need. ``tests/test_geometry.py`` checks
 them against roma (values and gradients) and by float64 gradcheck.
 """
 
