@@ -190,7 +190,7 @@ def _keypoint_bone_terms(model, regression: torch.Tensor):
 
 @dataclass(frozen=True)
 class AnnyData:
-    """What :class:`AnnyBody` needs of an ``anny.Anny`` model for joints, keypoints, rig and faces, as plain
+    """What :class:`AnnyBody` needs of an ``anny.Anny`` model for joints, keypoints, mesh and rig, as plain
     tensors: built once from the model and cached (``<monocap cache>/anny/monocap_data_v{DATA_FORMAT}.pt``),
     so that a process loads it without importing Anny (nor roma, which imports ``torch._dynamo``, nor Warp:
     together about 1 s). Only the reference paths the tests compare with (``AnnyBody._forward_bones``) load
@@ -310,7 +310,7 @@ class AnnyData:
 
 
 def _mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """(..., 3, 3) @ (..., 3, 3) as a broadcast sum (the same arithmetic as Anny's chain, so the fast path's
+    """(..., n, n) @ (..., n, n) as a broadcast sum (the same arithmetic as Anny's chain, so the fast path's
     values match it bit for bit)."""
     return (a[..., :, :, None] * b[..., None, :, :]).sum(-2)
 
@@ -343,17 +343,12 @@ def forward_kinematics_local_ref(data: AnnyData, rest: torch.Tensor, delta: torc
     w0 = rigid_to_homogeneous(_mm(u0_t, m[..., 0, :, :]), _apply(u0_t, d_t[..., 0, :]))
     k = k[..., order, :, :]
     w = [w0[..., None, :, :]]
-    product = product if product is not None else _mm4
+    product = product if product is not None else _mm
     for first, last in data.chain_levels[1:]:
         w.append(product(w[-1][..., local[first:last], :, :], k[..., first:last, :, :]))
     poses = torch.cat(w, -3)[..., inverse, :, :]
     t_rot = _mm(poses[..., :3, :3], r.transpose(-1, -2))
     return rigid_to_homogeneous(t_rot, poses[..., :3, 3] - _apply(t_rot, h)), poses
-
-
-def _mm4(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """(..., 4, 4) @ (..., 4, 4) as a broadcast sum (see :func:`_mm`)."""
-    return (a[..., :, :, None] * b[..., None, :, :]).sum(-2)
 
 
 def _interpolation_coefficients(value: torch.Tensor, anchors: torch.Tensor, extrapolate: bool) -> torch.Tensor:
@@ -416,7 +411,7 @@ class AnnyBody(BodyModel):
 
     def __init__(self, data: AnnyData, dtype: torch.dtype = torch.float32, model=None) -> None:
         """``data`` from :meth:`AnnyData.from_model` (or its cache); ``model``, the ``anny.Anny`` it came from
-        if at hand (else it is built when the mesh is first asked for)."""
+        if at hand (else it is built when a reference path, ``_forward_bones``, first asks for it)."""
         self._data = data.to(dtype)
         self._anny = model.to(dtype) if model is not None else None
         self._dtype = dtype
@@ -756,8 +751,7 @@ def cache_anny_data(model) -> AnnyData:
 def load_anny(dtype: torch.dtype = torch.float32) -> AnnyBody:
     """Anny as a :class:`BodyModel`: from the cached :class:`AnnyData` when there is one (the ``anny`` package
     is then not imported), else built (see :func:`build_anny_model`) and cached."""
-    path = anny_data_path()
-    data = AnnyData.load(path) if path.exists() else None
+    data = AnnyData.load(anny_data_path())
     if data is not None:
         return AnnyBody(data, dtype)
     model, _ = build_anny_model(torch.float32)

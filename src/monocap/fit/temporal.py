@@ -68,6 +68,7 @@ from monocap.fit.energy import (
     velocity_friction,
 )
 from monocap.fit.ground import depth_scale_on_ground, fit_ground_plane, planted_depth_factors
+from monocap.fit.lbfgs import LbfgsConfig, lbfgs_minimize
 from monocap.fit.limbs import hinges, limb_bones
 from monocap.fit.scale import scale_from_still_points
 from monocap.geometry import slerp_rotvecs
@@ -409,8 +410,6 @@ def leaning_body(lean: np.ndarray, joint_names: tuple[str, ...]) -> np.ndarray:
 
 
 def _lbfgs(params, closure, iterations: int) -> None:
-    from monocap.fit.lbfgs import LbfgsConfig, lbfgs_minimize
-
     lbfgs_minimize(params, closure, LbfgsConfig(max_iter=iterations, history=20))
 
 
