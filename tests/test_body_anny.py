@@ -246,3 +246,34 @@ def test_mesh_from_cached_data_matches_anny_forward_and_backward(anny_body64):
         assert torch.allclose(ours, ref, rtol=1e-8, atol=1e-10)
     one_shape = model._forward_mesh(rotvec_to_matrix(pose)[:, 1:], shape[:1])[2]  # a shape shared by the batch
     assert one_shape.shape == (3, model.num_vertices, 3)
+
+
+def test_skinning_from_the_bone_lists_is_the_dense_product(anny_body64):
+    """The no-gradient skinning kernel (each vertex's own bones) against the dense product it replaces, and
+    the mesh with and without a gradient asked for."""
+    from monocap.body.anny_body import _dense_skin_weights, linear_blend_skinning
+    from monocap.body.skinning import skin_from_lists
+
+    model = anny_body64
+    d = model._data
+    gen = torch.Generator().manual_seed(5)
+    bones = len(d.bone_labels)
+    transforms = torch.eye(4, dtype=torch.float64).repeat(4, bones, 1, 1)
+    transforms[:, :, :3, :] += 0.3 * torch.randn(4, bones, 3, 4, generator=gen, dtype=torch.float64)
+    dense = _dense_skin_weights(d)
+    moved = d.template_vertices[None] + 0.01 * torch.randn(4, model.num_vertices, 3, generator=gen, dtype=torch.float64)
+    for rest in (d.template_vertices[None], moved):  # one rest mesh for the batch, and one per frame
+        ours = skin_from_lists(rest, d.vertex_bone_indices, d.vertex_bone_weights, transforms)
+        assert ours.shape == (4, model.num_vertices, 3) and ours.dtype == torch.float64
+        assert torch.allclose(ours, linear_blend_skinning(rest, dense, transforms), rtol=0, atol=1e-12)
+    with pytest.raises(ShapeError, match="rest meshes"):
+        skin_from_lists(rest[:2], d.vertex_bone_indices, d.vertex_bone_weights, transforms)
+    with pytest.raises(ShapeError, match="bone lists"):
+        skin_from_lists(rest, d.vertex_bone_indices[:5], d.vertex_bone_weights, transforms)
+    pose, shape, _ = _random_inputs(model, 3, seed=8, scale=0.7)
+    with torch.no_grad():
+        quick = model._forward_mesh(rotvec_to_matrix(pose)[:, 1:], shape)
+    graded = model._forward_mesh(rotvec_to_matrix(pose)[:, 1:], shape.clone().requires_grad_(True))
+    assert graded[2].requires_grad and not quick[2].requires_grad
+    for a, b in zip(quick, graded, strict=True):
+        assert torch.allclose(a, b.detach(), rtol=0, atol=1e-12)

@@ -125,6 +125,51 @@ def test_prefetched_keeps_order_raises_the_producers_error_and_stops_when_closed
     assert count <= 5 and not any(t.name == "monocap-prefetch" for t in threading.enumerate())
 
 
+def test_beside_calls_in_order_bounds_the_backlog_and_raises_the_first_error():
+    import threading
+    import time
+
+    from monocap.errors import ValueRangeError
+    from monocap.video import Beside
+
+    seen, waiting, worker = [], [], set()
+
+    def slow(i):
+        worker.add(threading.current_thread().name)
+        time.sleep(0.002)
+        seen.append(i)
+
+    with Beside(slow, depth=3) as beside:
+        for i in range(40):
+            beside.submit(i)
+            waiting.append(i + 1 - len(seen))  # submitted, not yet done
+    assert seen == list(range(40)) and max(waiting) <= 3  # in order, at most depth calls unfinished
+    assert worker and not worker & {threading.current_thread().name}
+
+    def failing(i):
+        if i == 2:
+            raise ValueError("frame 2 is corrupt")
+        seen.append(i)
+
+    def feed(beside, count, then=None):
+        for i in range(count):
+            beside.submit(i)
+        if then is not None:
+            raise then
+
+    seen.clear()
+    with pytest.raises(ValueError, match="frame 2 is corrupt"), Beside(failing, depth=1) as beside:
+        feed(beside, 20)
+    assert seen == [0, 1]  # raised at a later submit: nothing after the failure ran
+    # the block's own error wins, and calls not started are dropped
+    seen.clear()
+    with pytest.raises(KeyError), Beside(slow, depth=10) as beside:
+        feed(beside, 10, KeyError("the detector failed"))
+    assert len(seen) < 10
+    with pytest.raises(ValueRangeError, match="depth"):
+        Beside(slow, depth=0)
+
+
 def test_encoding_is_bit_exact_whatever_the_heap_holds(tmp_path):
     """The same frames give the same file, even when freed memory holds garbage (x264's macroblock-tree rate
     control read uninitialised memory here, so identical renders decoded up to 40 grey levels apart)."""

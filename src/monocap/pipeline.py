@@ -396,8 +396,11 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
             scene_det = dataclasses.replace(det, masks=tracks.everyone_masks())
 
     def detect() -> Path:
+        from monocap.video import Beside
+
         v.save(out / "video")
-        found = detect_people(v, observe=observe)
+        with Beside(observe) as beside:  # the view's images and the camera check, in a thread beside
+            found = detect_people(v, observe=None if shots is None and check is None else beside.submit)
         found.save(out / "tracks")  # before choosing: a wrong --person ID can be looked up (`monocap tracks`)
         choose(found)
         notes.append(

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from monocap.errors import VideoError
+from monocap.errors import ValueRangeError, VideoError
 from monocap.types import Video
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -219,6 +219,54 @@ def prefetched(items: Iterable, depth: int = 4) -> Iterator:
                 buffer.get_nowait()
             except queue.Empty:
                 worker.join(timeout=0.05)
+
+
+class Beside:
+    """Calls ``fn(*args)`` in one background thread, in the order submitted, at most ``depth`` calls waiting
+    (a caller that gets further ahead waits), so that work on each decoded frame (OpenCV lets go of the GIL)
+    runs beside the stage that decodes them: prefetched's counterpart, for consumers.
+
+    Use as a context manager. The first exception a call raises is raised in the caller, at a later
+    :meth:`submit` or on leaving the block, and no later call runs; when the block itself raises, the calls
+    not started are dropped and its exception is the one that propagates. ``depth`` bounds the memory: at most
+    that many frames wait.
+    """
+
+    def __init__(self, fn, depth: int = 4, name: str = "monocap-beside") -> None:
+        from collections import deque
+        from concurrent.futures import ThreadPoolExecutor
+
+        if depth < 1:
+            raise ValueRangeError(f"depth must be at least 1, got {depth}")
+        self._fn, self._depth = fn, depth
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix=name)
+        self._pending: deque = deque()
+        self._failed = False
+
+    def _call(self, *args) -> None:
+        if self._failed:  # after a failure the later calls are skipped (the caller gets the failure)
+            return
+        try:
+            self._fn(*args)
+        except BaseException:
+            self._failed = True
+            raise
+
+    def submit(self, *args) -> None:
+        self._pending.append(self._pool.submit(self._call, *args))
+        while self._pending and (len(self._pending) > self._depth or self._pending[0].done()):
+            self._pending.popleft().result()
+
+    def __enter__(self) -> "Beside":
+        return self
+
+    def __exit__(self, kind, err, tb) -> None:
+        try:
+            if kind is None:
+                while self._pending:
+                    self._pending.popleft().result()
+        finally:
+            self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 def write_video(

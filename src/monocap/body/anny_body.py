@@ -576,9 +576,14 @@ class AnnyBody(BodyModel):
         transforms, bone_poses = forward_kinematics_local_ref(self._data, rest, delta, product=torch.matmul)
         d = self._data
         rest_vertices = d.template_vertices[None] + torch.einsum("cpd,bc->bpd", d.blendshapes, coeffs)
-        if self._skin_weights is None:
-            self._skin_weights = _dense_skin_weights(d).to(self._dtype)
-        vertices = linear_blend_skinning(rest_vertices, self._skin_weights, transforms)
+        if torch.is_grad_enabled() and (transforms.requires_grad or rest_vertices.requires_grad):
+            if self._skin_weights is None:
+                self._skin_weights = _dense_skin_weights(d).to(self._dtype)
+            vertices = linear_blend_skinning(rest_vertices, self._skin_weights, transforms)
+        else:  # no gradient asked for: each vertex's own bones (``linear_blend_skinning`` is the reference)
+            from monocap.body.skinning import skin_from_lists
+
+            vertices = skin_from_lists(rest_vertices, d.vertex_bone_indices, d.vertex_bone_weights, transforms)
         keypoints = torch.einsum("kv,bvd->bkd", self._regressor, vertices)
         joints = bone_poses[:, self._position_bones, :3, 3]
         return joints @ self._c.T, keypoints @ self._c.T, vertices @ self._c.T

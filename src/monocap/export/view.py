@@ -89,35 +89,44 @@ def view_frames(num_frames: int) -> tuple[int, list[int], list[int]]:
 
 class FrameImages:
     """The view's images of ``video``'s frames as another stage decodes them (the detector, through its
-    ``observe``), so that the report need not decode the video again: each wanted frame scaled at once to at
-    most :data:`IMAGE_WIDTH` wide, then JPEG-encoded in one thread beside. ``result()``: {frame: base64 JPEG}
-    when every wanted frame was offered, else None (the view then decodes them itself)."""
+    ``observe``, beside it: :class:`monocap.video.Beside`), so that the report need not decode the video again:
+    each wanted frame scaled to at most :data:`IMAGE_WIDTH` wide and JPEG-encoded as it is offered.
+    ``result()``: {frame: base64 JPEG} when every wanted frame was offered, else None (the view then decodes
+    them itself)."""
 
     def __init__(self, video) -> None:
-        from concurrent.futures import ThreadPoolExecutor
-
         _, frames, kept = view_frames(video.num_frames)
         self.wanted = {frames[k] for k in kept}
-        self._pool = ThreadPoolExecutor(1)
-        self._done: dict = {}
+        self._done: dict[int, str] = {}
 
     def offer(self, t: int, frame: np.ndarray) -> None:
         if t in self.wanted and t not in self._done:
-            self._done[t] = self._pool.submit(_jpeg, _scaled(frame))  # only the small image waits in the queue
+            self._done[t] = _jpeg(_scaled(frame))
 
     def result(self) -> dict[int, str] | None:
-        self._pool.shutdown(wait=True)
-        return {t: f.result() for t, f in self._done.items()} if set(self._done) == self.wanted else None
+        return dict(self._done) if set(self._done) == self.wanted else None
 
 
 def _scaled(frame: np.ndarray) -> np.ndarray:
-    """(H, W, 3) -> at most :data:`IMAGE_WIDTH` wide, the aspect kept."""
+    """(H, W, 3) -> at most :data:`IMAGE_WIDTH` wide, the aspect kept.
+
+    Averaged down by the largest whole factor k with W / k >= IMAGE_WIDTH (OpenCV's area average is 4 times
+    faster at a whole factor; the last k - 1 rows and columns at most are left out to make one), then linearly
+    to the width: 0.75 ms a 720p frame against 2.8 ms for one area average at 1280/480, the same image to
+    51 dB."""
     import cv2
 
     h, w = frame.shape[:2]
     if w <= IMAGE_WIDTH:
         return frame
-    return cv2.resize(frame, (IMAGE_WIDTH, max(1, round(h * IMAGE_WIDTH / w))), interpolation=cv2.INTER_AREA)
+    size = (IMAGE_WIDTH, max(1, round(h * IMAGE_WIDTH / w)))
+    k = min(w // IMAGE_WIDTH, h)
+    if k >= 2:
+        frame = cv2.resize(frame[: h - h % k, : w - w % k], ((w - w % k) // k, (h - h % k) // k),
+                           interpolation=cv2.INTER_AREA)  # fmt: skip
+        if frame.shape[1] == IMAGE_WIDTH and frame.shape[0] == size[1]:
+            return frame
+    return cv2.resize(frame, size, interpolation=cv2.INTER_LINEAR if k >= 2 else cv2.INTER_AREA)
 
 
 def _jpeg(image: np.ndarray) -> str:
