@@ -544,3 +544,28 @@ def test_people_config_rejects_an_alone_cadence_off_the_find_cadence():
         PeopleConfig(find_every=2, alone_every=5)
     with pytest.raises(ValueError, match="at least 1"):
         PeopleConfig(alone_after=0)
+
+
+def test_the_reports_thumbnails_taken_from_the_detectors_frames_are_the_decoded_ones(crossing, monkeypatch):
+    """Each person's thumbnail (their tallest box) kept as the detector goes equals the one decoded from the
+    video afterwards, and then no frame is decoded again; without them the video is decoded."""
+    import monocap.video
+    from monocap.detect.people import detect_people
+    from monocap.export.report import TallestCrops, people_summary
+    from monocap.video import open_video
+
+    video = open_video(crossing / "frames.mp4")
+    crops = TallestCrops()
+    tracks = detect_people(video, progress=False, observe=crops.offer)
+    decoded = people_summary(video, tracks, {0})
+    assert len(decoded) == 2 and all(row["thumbnail"] for row in decoded)
+    real = monocap.video.read_frames
+    asked: list[set] = []
+
+    def counted(v, wanted):
+        asked.append(set(wanted))
+        return real(v, wanted)
+
+    monkeypatch.setattr(monocap.video, "read_frames", counted)
+    assert people_summary(video, tracks, {0}, crops=crops) == decoded and asked == []
+    assert people_summary(video, tracks, {0}, crops=TallestCrops()) == decoded and len(asked) == 1

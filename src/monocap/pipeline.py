@@ -372,15 +372,17 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
 
         check = CameraMotionCheck(v.image_size, v.num_frames)
 
-    shots = None  # the 3D view's images, taken from the frames the detector decodes
+    shots = crops = None  # the 3D view's images and the people's thumbnails, from the frames the detector decodes
     if "report" not in config.skip:
+        from monocap.export.report import TallestCrops
         from monocap.export.view import FrameImages
 
-        shots = FrameImages(v)
+        shots, crops = FrameImages(v), TallestCrops()
 
     def observe(t: int, frame, found) -> None:
         if shots is not None:
             shots.offer(t, frame)
+            crops.offer(t, frame, found)
         if check is not None and check.wants(t):
             from monocap.detect.people import people_in_frame
 
@@ -596,7 +598,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
                 metrics,
                 camera,
                 track,
-                people=people_summary(v, tracks, set(people) or {main_id}),
+                people=people_summary(v, tracks, set(people) or {main_id}, crops=crops),
                 trajectory_png=out / "trajectory.png" if "trajectory" not in skip else None,
                 view=view_section(out, model, shots.result()),
             ),

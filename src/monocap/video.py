@@ -270,12 +270,14 @@ class Beside:
 
 
 def write_video(
-    path: str | Path, frames: Iterable[np.ndarray], fps: float, crf: int = 20, preset: str = "veryfast"
-) -> int:
+    path: str | Path, frames: Iterable[np.ndarray], fps: float, crf: int = 20, preset: str = "veryfast",
+    x264_params: str = "",
+) -> int:  # fmt: skip
     """Encode (H, W, 3) uint8 RGB frames to an H.264 mp4 (yuv420p; odd sizes are padded by one pixel).
     Written atomically: the file appears only when complete. Returns the number of frames written.
     preset: x264's speed preset (``superfast`` encodes 720p in 9 ms a frame here against 14 ms, the file 1.6
-    times larger at the same quality)."""
+    times larger at the same quality); x264_params: more of x264's options (``key=value:...``), after the
+    preset's."""
     import av
     import cv2
 
@@ -301,7 +303,8 @@ def write_video(
                     stream.options = {
                         "crf": str(crf),
                         "preset": preset,
-                        "x264-params": "threads=1:lookahead-threads=1:sliced-threads=0:mbtree=0",
+                        "x264-params": "threads=1:lookahead-threads=1:sliced-threads=0:mbtree=0"
+                        + (f":{x264_params}" if x264_params else ""),
                     }
                     stream.codec_context.thread_count = 1
                     stream.codec_context.time_base = 1 / rate

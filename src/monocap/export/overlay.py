@@ -174,7 +174,10 @@ def write_overlay(video: Video, motion: Motion | Sequence[Motion], camera, out: 
             yield img
         bar.close()
 
-    return write_video(out, prefetched(frames()), video.fps, preset="superfast")
+    # No adaptive quantisation, and B-frames placed without trying others: on the sample's overlay (200
+    # frames) x264 takes 8.5-11 ms a frame instead of 13-14, for a 4% smaller file, 48.3 dB PSNR against 47.8
+    # and SSIM 0.9917 against 0.9911 (the overlay's flat colours gain nothing from either).
+    return write_video(out, prefetched(frames()), video.fps, preset="superfast", x264_params="aq-mode=0:b-adapt=0")
 
 
 def _tag(img: np.ndarray, skeleton: np.ndarray, text: str, color) -> np.ndarray:

@@ -174,32 +174,83 @@ def _reconstruct_section(rec: dict, fps: float) -> list[str]:
     return parts
 
 
-def people_summary(video, tracks, fitted: set[int], size: int = 96) -> list[dict]:
+def people_summary(video, tracks, fitted: set[int], size: int = 96, crops: "TallestCrops | None" = None) -> list[dict]:
     """Per person found (a :class:`~monocap.types.Tracks`' rows): the :meth:`~monocap.types.Tracks.summary`
     row, whether they were ``fitted``, and ``thumbnail``, a JPEG (bytes) of their box in the frame where it is
-    tallest, ``size`` pixels high (the video decoded up to the last of those frames, only they converted)."""
-    import cv2
-
+    tallest, ``size`` pixels high: taken from ``crops`` (what the detector's frames gave, :class:`TallestCrops`)
+    where it holds that frame and box, else from the video, decoded up to the last frame still wanted (only
+    those frames converted)."""
     from monocap.video import read_frames
 
     rows = tracks.summary()
     heights = tracks.boxes[..., 3] - tracks.boxes[..., 1]
     best = {i: int(np.nanargmax(heights[i])) for i in range(len(rows)) if np.isfinite(heights[i]).any()}
-    wanted = {f: [i for i, g in best.items() if g == f] for f in set(best.values())}
     thumbs: dict[int, bytes] = {}
-    for t, frame in read_frames(video, set(wanted)):
+    if crops is not None and crops.size == size:
+        for i, t in best.items():
+            found = crops.get(t, tracks.boxes[i, t])
+            if found is not None:
+                thumbs[i] = found
+    wanted: dict[int, list[int]] = {}
+    for i, t in best.items():
+        if i not in thumbs:
+            wanted.setdefault(t, []).append(i)
+    for t, frame in read_frames(video, set(wanted)) if wanted else ():
         for i in wanted[t]:
-            x0, y0, x1, y1 = tracks.boxes[i, t]
-            pad = 0.1 * (y1 - y0)
-            h, w = frame.shape[:2]
-            xa, xb = int(max(x0 - pad, 0)), int(min(x1 + pad + 1, w))
-            ya, yb = int(max(y0 - pad, 0)), int(min(y1 + pad + 1, h))
-            crop = frame[ya:yb, xa:xb]
-            if crop.size:
-                scale = size / crop.shape[0]
-                crop = cv2.resize(crop, (max(1, round(crop.shape[1] * scale)), size), interpolation=cv2.INTER_AREA)
-                thumbs[i] = cv2.imencode(".jpg", cv2.cvtColor(crop, cv2.COLOR_RGB2BGR))[1].tobytes()
+            jpeg = _thumbnail(frame, tracks.boxes[i, t], size)
+            if jpeg is not None:
+                thumbs[i] = jpeg
     return [{**row, "fitted": row["id"] in fitted, "thumbnail": thumbs.get(i)} for i, row in enumerate(rows)]
+
+
+def _thumbnail(frame: np.ndarray, box: np.ndarray, size: int) -> bytes | None:
+    """A JPEG of ``box`` (x0 y0 x1 y1) of an RGB frame, padded by a tenth of its height, ``size`` pixels high;
+    None when the box holds no pixel of the frame."""
+    import cv2
+
+    x0, y0, x1, y1 = box
+    pad = 0.1 * (y1 - y0)
+    h, w = frame.shape[:2]
+    xa, xb = int(max(x0 - pad, 0)), int(min(x1 + pad + 1, w))
+    ya, yb = int(max(y0 - pad, 0)), int(min(y1 + pad + 1, h))
+    crop = frame[ya:yb, xa:xb]
+    if not crop.size:
+        return None
+    scale = size / crop.shape[0]
+    crop = cv2.resize(crop, (max(1, round(crop.shape[1] * scale)), size), interpolation=cv2.INTER_AREA)
+    return cv2.imencode(".jpg", cv2.cvtColor(crop, cv2.COLOR_RGB2BGR))[1].tobytes()
+
+
+class TallestCrops:
+    """Each person's thumbnail (:func:`people_summary`'s), taken as another stage decodes the frames (the
+    detector, through its ``observe``) so that the report need not decode the video again: per track as the
+    detector numbers them, its box in the frame where it has been tallest so far (the first of equals), a JPEG
+    ``size`` pixels high. :meth:`get` gives the one of a frame and box, if held: the final tracks join and
+    renumber the detector's, but each keeps its keypoints, so the tallest box of a final track is one of
+    these (the boxes from :func:`~monocap.detect.identity.person_box`, as the tracks' are)."""
+
+    def __init__(self, size: int = 96) -> None:
+        self.size = size
+        self._best: dict[int, tuple[float, int, np.ndarray, bytes | None]] = {}
+
+    def offer(self, t: int, frame: np.ndarray, found: dict) -> None:
+        """Frame ``t`` (H, W, 3) RGB and what the detector found there ({track id: Seen})."""
+        from monocap.detect.identity import person_box
+
+        for track_id, seen in found.items():
+            box = person_box(np.asarray(seen.keypoints, np.float32))  # the tracks keep float32 keypoints
+            if box is None:
+                continue
+            box = np.array(box, np.float32)  # as the tracks store it
+            height = float(box[3] - box[1])
+            if track_id not in self._best or height > self._best[track_id][0]:
+                self._best[track_id] = (height, t, box, _thumbnail(frame, box, self.size))
+
+    def get(self, t: int, box: np.ndarray) -> bytes | None:
+        for _, frame, held, jpeg in self._best.values():
+            if frame == t and np.array_equal(held, np.asarray(box, np.float32)):
+                return jpeg
+        return None
 
 
 def _people_section(people: list[dict], fps: float) -> list[str]:
