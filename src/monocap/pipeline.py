@@ -401,7 +401,7 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
         from monocap.video import Beside
 
         v.save(out / "video")
-        with Beside(observe) as beside:  # the view's images and the camera check, in a thread beside
+        with Beside(observe) as beside:  # the view's images, thumbnails and camera check, in a thread beside
             found = detect_people(v, observe=None if shots is None and check is None else beside.submit)
         found.save(out / "tracks")  # before choosing: a wrong --person ID can be looked up (`monocap tracks`)
         choose(found)

@@ -398,7 +398,8 @@ def linear_blend_skinning(vertices: torch.Tensor, weights: torch.Tensor, transfo
     """Rest vertices (B or 1, V, 3), dense skinning weights (V, N), bone transforms (B, N, 4, 4) -> (B, V, 3)
     the skinned vertices ``sum_b w_vb T_b [r_v; 1]``. The transforms are blended per vertex by one
     (V, N) @ (B, N, 12) product (each vertex has at most 9 bones, but a dense product is 10x faster on a CPU
-    than gathering them), then applied once. Anny's Warp kernel is the reference."""
+    than gathering them in PyTorch), then applied once. Anny's Warp kernel is the reference. Without a
+    gradient, :func:`monocap.body.skinning.skin_from_lists` gathers them in a numba kernel, faster still."""
     batch, n = transforms.shape[0], transforms.shape[1]
     blended = (weights @ transforms[..., :3, :].reshape(batch, n, 12)).unflatten(-1, (3, 4))  # (B, V, 3, 4)
     return (blended[..., :3] @ vertices[..., None])[..., 0] + blended[..., 3]

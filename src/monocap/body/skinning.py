@@ -51,10 +51,9 @@ def skin_from_lists(
                          f"{tuple(bone_weight.shape)}")  # fmt: skip
     if vertices.shape[0] not in (1, transforms.shape[0]):
         raise ShapeError(f"{vertices.shape[0]} rest meshes for {transforms.shape[0]} frames")
-    dtype = transforms.dtype
     rest = np.ascontiguousarray(vertices.detach().numpy())
     steps = np.ascontiguousarray(transforms.detach()[..., :3, :].numpy())
     out = np.empty((transforms.shape[0], vertices.shape[1], 3), steps.dtype)
     _skin(rest, np.ascontiguousarray(bone_index.numpy(), np.int64), np.ascontiguousarray(bone_weight.numpy()),
           steps, out)  # fmt: skip
-    return torch.from_numpy(out).to(dtype)
+    return torch.from_numpy(out)

@@ -231,7 +231,7 @@ class TallestCrops:
 
     def __init__(self, size: int = 96) -> None:
         self.size = size
-        self._best: dict[int, tuple[float, int, np.ndarray, bytes | None]] = {}
+        self._best: dict[int, tuple[int, np.ndarray, bytes | None]] = {}  # track id -> frame, box, JPEG
 
     def offer(self, t: int, frame: np.ndarray, found: dict) -> None:
         """Frame ``t`` (H, W, 3) RGB and what the detector found there ({track id: Seen})."""
@@ -242,12 +242,12 @@ class TallestCrops:
             if box is None:
                 continue
             box = np.array(box, np.float32)  # as the tracks store it
-            height = float(box[3] - box[1])
-            if track_id not in self._best or height > self._best[track_id][0]:
-                self._best[track_id] = (height, t, box, _thumbnail(frame, box, self.size))
+            held = self._best.get(track_id)
+            if held is None or box[3] - box[1] > held[1][3] - held[1][1]:
+                self._best[track_id] = (t, box, _thumbnail(frame, box, self.size))
 
     def get(self, t: int, box: np.ndarray) -> bytes | None:
-        for _, frame, held, jpeg in self._best.values():
+        for frame, held, jpeg in self._best.values():
             if frame == t and np.array_equal(held, np.asarray(box, np.float32)):
                 return jpeg
         return None
