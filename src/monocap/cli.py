@@ -23,6 +23,7 @@ Pos = tyro.conf.Positional
 
 
 Suite = Literal["smoke", "static", "moving", "occlusion", "distant"]
+SynthSuite = Literal["smoke", "static", "moving", "occlusion", "distant", "crowd"]
 
 
 def _print_json(report: dict, out: Path | None = None) -> None:
@@ -180,7 +181,7 @@ def bench_body(
 
 
 def synth(
-    suite: Suite = "smoke",
+    suite: SynthSuite = "smoke",
     seed: int = 0,
     out: Path = Path("out/synth"),
     only: tuple[str, ...] = (),
@@ -196,7 +197,7 @@ def synth(
 
     Args:
         suite: smoke (2 tiny sequences), static, moving or occlusion (6 sequences of 150 frames, 640x480),
-            distant (4 sequences with small, far people).
+            distant (4 sequences with small, far people), crowd (4 sequences with 2-4 people).
         seed: Seed; the same seed gives the same suite.
         out: Output folder.
         only: Render only the sequences with these names.
@@ -924,8 +925,9 @@ def track_camera(
     fps: float | None = None,
 ) -> None:
     """Track a moving camera alone: VIDEO -> OUT/ camera.npz/.json and camera_tum.txt (a pose per frame, world =
-    the first frame's camera, translations in the tracker's unit: `monocap run` gives them metres from the
-    person), camera_track.json (its figures), and the detections it masked the person with.
+    the first tracked frame's camera, translations in the tracker's unit: `monocap run` gives them metres from
+    the person), camera_track.json (its figures, with the frames a break left untracked), and the detections it
+    masked the person with.
 
     Args:
         video: Video file, folder of images, or one image.
@@ -951,6 +953,8 @@ def bench_camera(
     intrinsics: Literal["guessed", "true"] = "guessed",
     no_colmap: bool = False,
     colmap_stride: int = 3,
+    gap: tuple[int, int] | None = None,
+    gap_kind: Literal["blur", "blank", "motion"] = "blur",
     out: Path = Path("out/bench_camera"),
 ) -> None:
     """Score camera tracking on a synthetic suite (rendered first if missing): monocap's tracker (ATE with a
@@ -965,11 +969,17 @@ def bench_camera(
         intrinsics: guessed (the default focal length, refined by the tracker: the main figure) or true (held).
         no_colmap: Skip COLMAP.
         colmap_stride: COLMAP gets every COLMAP_STRIDE-th frame (on every frame it takes over 15 minutes a clip).
+        gap: START LENGTH: break those frames of every clip before tracking it (a copy under OUT/broken), to
+            measure tracking through a break.
+        gap_kind: How the gap's frames are broken: blur (a defocus), blank (uniform grey) or motion (a
+            whip-pan's smear).
         out: Report folder.
     """
     from monocap.evaluate.camera_bench import benchmark_camera, write_camera_report
 
-    report = benchmark_camera(suite, seed, synth_dir, source, intrinsics, not no_colmap, colmap_stride)
+    report = benchmark_camera(
+        suite, seed, synth_dir, source, intrinsics, not no_colmap, colmap_stride, gap, gap_kind, out
+    )
     print(write_camera_report(report, out).read_text())
     print(f"wrote {out / 'report.json'}")
 

@@ -464,6 +464,12 @@ def run_video(video: Path, out: Path, config: RunConfig | None = None, resume: b
             write_track_record(path, track)  # rewritten in metres once the fit has scaled the path
             camera_decision += f"; {track.describe()}"
             notes.append(f"camera track: {track.describe()}")
+            if track.untracked_spans:
+                notes.append(
+                    f"warning: the camera could not be tracked on {int((~track.registered).sum())} frames "
+                    f"({track.describe_untracked()}): there the camera's path is not measured, and in held frames "
+                    "its motion is in the person's world trajectory"
+                )
             if not track.focal_constrained:
                 notes.append(
                     f"warning: the camera's motion barely fixes the focal length (+-{100 * track.focal_sigma:.1f}%; "

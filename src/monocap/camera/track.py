@@ -2,8 +2,9 @@
 keyframes with the focal length refined, then every frame's pose.
 
 Conventions: OpenCV camera; poses are world-to-camera, ``x_cam = R @ x_world + t``; the world frame is the
-first frame's camera; translations are in the tracker's own unit (the median depth of the first keyframe's
-points is 1) until the person fixes the metric scale (the moving-camera fit, :mod:`monocap.fit.pipeline`).
+first tracked frame's camera (frame 0's unless the clip starts untracked, see **Breaks**); translations are in
+the tracker's own unit (the median depth of the first keyframe's points is 1) until the person fixes the metric
+scale (the moving-camera fit, :mod:`monocap.fit.pipeline`).
 
 1. **Tracks** (:func:`track_features`): frames downscaled to at most ``width`` pixels, grey; corners away from the
    person (their mask and keypoint box, dilated: the person moves and would bias the camera) tracked frame to
@@ -24,8 +25,17 @@ points is 1) until the person fixes the metric scale (the moving-camera fit, :mo
 
 A camera whose path stays under ``rotation_only_share`` of the scene's median depth is reported as rotating
 only, its translation set to zero (a tripod's pan: the path is then rotation, and no scale is needed).
-Raises :class:`TrackingError` when the background cannot be tracked (too few corners: a blank wall, strong
-blur, the person filling the frame); the message names the frame.
+
+**Breaks**: where under ``min_tracks`` tracks go on from one frame to the next (a blurred or blank stretch, the
+person filling the frame), the points of the last frame before it are looked for again in each frame after it
+(Lucas-Kanade over a deeper pyramid, then again from where a homography of those found puts the rest), and
+those found go on under their own ids, so the bundle adjustment joins both sides in one world and one scale.
+The frames of the break are not keyframes; their poses are interpolated between the keyframes on either side
+and they are not registered. Where the points are not found again, the clip's tracked part is the longest run
+of keyframes joined by shared points, and the frames outside it are held at its nearest pose, not registered
+(:attr:`CameraTrack.untracked_spans` names them), never chained by a guess. Raises :class:`TrackingError`
+when no such run spans ``min_tracked_frames`` (too few corners: a blank wall, strong blur, the person filling
+the frame); the message names the frame.
 """
 
 import time
@@ -62,7 +72,14 @@ class TrackConfig:
     (a residual in pixels: 3 means a 10% change costs as much as 0.3 px on one point); depth_prior: weight of
     each point's inverse depth against its start value (the scale gauge); rotation_only_share: a camera path
     under this share of the median scene depth counts as rotation only; local_iterations / global_iterations:
-    the most residual evaluations of each windowed adjustment / of the final one."""
+    the most residual evaluations of each windowed adjustment / of the final one; segment / overlap: a long
+    clip's segments and the frames they share (:func:`track_camera`); reacquire_frames: after a break (under
+    ``min_tracks`` tracks survive from one frame to the next: a blurred, blank or covered stretch), for how
+    many frames the points of the last frame before it are looked for again; reacquire_share: the share of
+    them that must be found again (and at least ``min_tracks``) for the tracks to go on across the break;
+    link_points: points two keyframes must share to be solved in one world (fewer: the clip's tracked part
+    is the longest run so joined, the other frames are not tracked); min_tracked_frames: the least frames
+    that run must span, else :class:`TrackingError`."""
 
     width: int = 640
     corners: int = 400
@@ -80,6 +97,10 @@ class TrackConfig:
     global_iterations: int = 60
     segment: int = 600
     overlap: int = 30
+    reacquire_frames: int = 150
+    reacquire_share: float = 0.1
+    link_points: int = 12
+    min_tracked_frames: int = 10
 
 
 @dataclass(frozen=True)
@@ -96,13 +117,14 @@ class Tracks:
 
 @dataclass(frozen=True)
 class CameraTrack(Record):
-    """A tracked camera. rotation (T, 3, 3), translation (T, 3): world-to-camera, world = the first frame's
-    camera, translation in the tracker's unit (median depth of the first keyframe's points = 1);
+    """A tracked camera. rotation (T, 3, 3), translation (T, 3): world-to-camera, world = the first tracked
+    frame's camera, translation in the tracker's unit (median depth of the first keyframe's points = 1);
     K (3, 3): the intrinsics used (focal refined when ``focal_estimated``); focal_initial: the focal length it
-    started from; keyframes (K,) frame indices; registered (T,) bool: frames with a pose from enough tracks;
-    tracked (T,) int: background points seen per frame; reprojection_px (T,) median reprojection error per
-    frame (NaN where not registered); rotation_only: the path counted as rotation only (translation zero);
-    path_share: the camera path's extent over the median scene depth; points (P, 3): the finite points, world
+    started from; keyframes (K,) frame indices; registered (T,) bool: frames with a pose from enough tracks
+    (the others: :attr:`untracked_spans`); tracked (T,) int: background points seen per frame;
+    reprojection_px (T,) median reprojection error per frame (NaN where not registered); rotation_only: the
+    path counted as rotation only (translation zero); path_share: the camera path's extent over the median
+    scene depth; points (P, 3): the finite points, world
     frame (for plots); seconds: the time it took; cost: the global adjustment's final robust cost per
     observation (half the squared pixels, soft-L1); focal_sigma: how well the camera's motion fixes the
     focal length, the standard deviation of log f from the data alone (NaN when it was given): over
@@ -136,6 +158,16 @@ class CameraTrack(Record):
         return len(self.rotation)
 
     @property
+    def untracked_spans(self) -> list[tuple[int, int]]:
+        """The runs of frames not registered, as (first, last) frame indices: a break in the tracks (a blurred,
+        blank or covered stretch; the camera interpolated between the tracked frames on either side) or, at the
+        clip's start or end, frames the tracks never reached or that a break cut off (held at the nearest
+        tracked pose)."""
+        edges = np.diff(np.concatenate([[0], (~self.registered).astype(np.int8), [0]]))
+        starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        return [(int(a), int(b) - 1) for a, b in zip(starts, stops, strict=True)]
+
+    @property
     def focal_constrained(self) -> bool:
         """Whether the estimated focal length is fixed by the camera's motion (always True when it was given)."""
         return not self.focal_estimated or bool(self.focal_sigma < FOCAL_LOOSE)
@@ -155,6 +187,7 @@ class CameraTrack(Record):
             "rotation_only": self.rotation_only,
             "path_share_of_depth": round(self.path_share, 5),
             "median_reprojection_px": round(float(np.median(finite)), 4) if len(finite) else None,
+            "untracked_frames": [list(span) for span in self.untracked_spans],
             "median_tracked_points": int(np.median(self.tracked)),
             "points": len(self.points),
             "seconds": round(self.seconds, 3),
@@ -168,10 +201,20 @@ class CameraTrack(Record):
             if self.focal_estimated
             else " (given)"
         )
-        return (
+        line = (
             f"tracked {int(self.registered.sum())} of {self.num_frames} frames ({kind}, {focal}, "
             f"{len(self.keyframes)} keyframes, median {int(np.median(self.tracked))} background points a frame)"
         )
+        return line + (f"; not tracked: {self.describe_untracked()}" if self.untracked_spans else "")
+
+    def describe_untracked(self) -> str:
+        """The untracked frames in words (empty when every frame was tracked)."""
+        said = []
+        for a, b in self.untracked_spans:
+            frames = f"frame {a}" if a == b else f"frames {a}-{b}"
+            inside = self.keyframes[0] < a and b < self.keyframes[-1]
+            said.append(f"{frames} ({'interpolated' if inside else 'held at the nearest tracked pose'})")
+        return ", ".join(said)
 
 
 def iter_corner_tracks(video: Video, detections: Detections | None, config: TrackConfig):
@@ -184,29 +227,38 @@ def iter_corner_tracks(video: Video, detections: Detections | None, config: Trac
     scale = min(1.0, config.width / video.width)
     size = (max(1, round(video.width * scale)), max(1, round(video.height * scale)))
     w, h = size
-    lk = {"winSize": (21, 21), "maxLevel": 3, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
     prev = None
     pts = np.zeros((0, 2), np.float32)
     ids = np.zeros(0, np.int64)
     next_id = 0
+    lost = None  # after a break: (frame, grey image, pixels, ids) of the last frame before it
     for t, frame in enumerate(iter_frames(video)):
         grey = cv2.cvtColor(cv2.resize(frame, size, interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
         allowed = _person_mask(detections, t, (h, w), scale, config.margin)
         if prev is not None and len(pts):
-            fwd, ok, _ = cv2.calcOpticalFlowPyrLK(prev, grey, pts[:, None], None, **lk)
-            back, ok_back, _ = cv2.calcOpticalFlowPyrLK(grey, prev, fwd, None, **lk)
-            fwd, back = fwd[:, 0], back[:, 0]
-            inside = (fwd[:, 0] >= 0) & (fwd[:, 0] <= w - 1) & (fwd[:, 1] >= 0) & (fwd[:, 1] <= h - 1)
-            good = (ok[:, 0] == 1) & (ok_back[:, 0] == 1) & inside & (np.linalg.norm(back - pts, axis=1) < 0.5)
-            xi = np.clip(np.round(fwd[:, 0]).astype(int), 0, w - 1)
-            yi = np.clip(np.round(fwd[:, 1]).astype(int), 0, h - 1)
-            good &= allowed[yi, xi] > 0
-            if good.sum() >= 15:
-                _, inliers = cv2.findFundamentalMat(pts[good], fwd[good], cv2.FM_RANSAC, 1.5, 0.999)
-                if inliers is not None:
-                    idx = np.flatnonzero(good)
-                    good[idx[inliers[:, 0] == 0]] = False
+            good, fwd = _follow(prev, grey, pts, allowed, levels=3, window=21, back_px=0.5)
+            if good.sum() < config.min_tracks and len(pts) >= config.min_tracks and lost is None:
+                lost = (t - 1, prev, pts, ids)
             pts, ids = fwd[good].astype(np.float32), ids[good]
+        if lost is not None and lost[0] < t - 1:
+            # look for the points of the frame before the break again, over the frames since (wider search)
+            good, fwd = _follow(lost[1], grey, lost[2], allowed, levels=5, window=31, back_px=1.0)
+            if good.sum() >= 8:  # again from where a homography of those found puts every point
+                hom, _ = cv2.findHomography(lost[2][good], fwd[good], cv2.RANSAC, 3.0)
+                if hom is not None:
+                    guess = cv2.perspectiveTransform(lost[2][:, None], hom)[:, 0].astype(np.float32)
+                    again, fwd2 = _follow(lost[1], grey, lost[2], allowed, 3, 21, 1.0, guess)
+                    if again.sum() > good.sum():
+                        good, fwd = again, fwd2
+            if good.sum() >= max(config.min_tracks, config.reacquire_share * len(lost[2])):
+                found = fwd[good].astype(np.float32)
+                far = np.ones(len(pts), bool)
+                for x, y in found:  # the gap's own corners give way to the points found again
+                    far &= np.hypot(pts[:, 0] - x, pts[:, 1] - y) >= config.min_distance
+                pts, ids = np.concatenate([found, pts[far]]), np.concatenate([lost[3][good], ids[far]])
+                lost = None
+            elif t - lost[0] > config.reacquire_frames:
+                lost = None
         if len(pts) < config.corners:
             mask = allowed.copy()
             for x, y in pts:
@@ -219,6 +271,39 @@ def iter_corner_tracks(video: Video, detections: Detections | None, config: Trac
                 next_id += len(new)
         yield ids.copy(), (pts / scale).astype(np.float64)
         prev = grey
+
+
+def _follow(prev, grey, pts, allowed, levels: int, window: int, back_px: float, guess=None):
+    """Pyramidal Lucas-Kanade from ``prev`` to ``grey`` (uint8 images) of ``pts`` (N, 2) float32 (started from
+    ``guess`` (N, 2) when given), checked forward and backward within ``back_px``, inside the image and the
+    ``allowed`` mask, and against a RANSAC fundamental matrix (1.5 px): (good (N,) bool, the pixels in
+    ``grey`` (N, 2))."""
+    import cv2
+
+    h, w = grey.shape
+    lk = {
+        "winSize": (window, window),
+        "maxLevel": levels,
+        "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+    }
+    if guess is None:
+        fwd, ok, _ = cv2.calcOpticalFlowPyrLK(prev, grey, pts[:, None], None, **lk)
+    else:
+        start = guess[:, None].copy()
+        fwd, ok, _ = cv2.calcOpticalFlowPyrLK(prev, grey, pts[:, None], start, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+    back, ok_back, _ = cv2.calcOpticalFlowPyrLK(grey, prev, fwd, None, **lk)
+    fwd, back = fwd[:, 0], back[:, 0]
+    inside = (fwd[:, 0] >= 0) & (fwd[:, 0] <= w - 1) & (fwd[:, 1] >= 0) & (fwd[:, 1] <= h - 1)
+    good = (ok[:, 0] == 1) & (ok_back[:, 0] == 1) & inside & (np.linalg.norm(back - pts, axis=1) < back_px)
+    xi = np.clip(np.round(fwd[:, 0]).astype(int), 0, w - 1)
+    yi = np.clip(np.round(fwd[:, 1]).astype(int), 0, h - 1)
+    good &= allowed[yi, xi] > 0
+    if good.sum() >= 15:
+        _, inliers = cv2.findFundamentalMat(pts[good], fwd[good], cv2.FM_RANSAC, 1.5, 0.999)
+        if inliers is not None:
+            idx = np.flatnonzero(good)
+            good[idx[inliers[:, 0] == 0]] = False
+    return good, fwd
 
 
 def tracks_from_frames(frames: list[tuple[np.ndarray, np.ndarray]]) -> Tracks:
@@ -480,13 +565,17 @@ def _world_points(m: _Map, points: np.ndarray) -> np.ndarray:
     return np.einsum("mji,mj->mi", r_a, cam - m.transl[a])
 
 
-def _compose_velocity(w1, t1, w0, t0):
-    """Constant-velocity prediction of the next world-to-camera pose from the last two (w0, t0 then w1, t1)."""
+def _compose_velocity(w1, t1, w0, t0, step: float = 1.0):
+    """Constant-velocity prediction of the next world-to-camera pose from the last two (w0, t0 then w1, t1),
+    ``step`` times as far on as they are apart (the relative motion's rotation scaled by its angle, its
+    translation linearly)."""
     r0, r1 = _rotations(w0[None])[0], _rotations(w1[None])[0]
     r_rel = r1 @ r0.T
     t_rel = t1 - r_rel @ t0
+    if step != 1.0:
+        r_rel = _rotations(step * Rotation.from_matrix(r_rel).as_rotvec()[None])[0]
     r2 = r_rel @ r1
-    return Rotation.from_matrix(r2).as_rotvec(), r_rel @ t1 + t_rel
+    return Rotation.from_matrix(r2).as_rotvec(), r_rel @ t1 + step * t_rel
 
 
 def track_camera(
@@ -649,18 +738,76 @@ class _Chain:
         )
 
 
+def _linked(tracks: Tracks) -> np.ndarray:
+    """(T,) per frame, the most of its tracks seen in an earlier frame or in a later one."""
+    n = int(tracks.track.max()) + 1 if len(tracks.track) else 0
+    first, last = np.full(n, tracks.num_frames), np.full(n, -1)
+    np.minimum.at(first, tracks.track, tracks.frame)
+    np.maximum.at(last, tracks.track, tracks.frame)
+    before = np.bincount(tracks.frame[first[tracks.track] < tracks.frame], minlength=tracks.num_frames)
+    after = np.bincount(tracks.frame[last[tracks.track] > tracks.frame], minlength=tracks.num_frames)
+    return np.maximum(before, after)
+
+
+def _keyframes(tracks: Tracks, config: TrackConfig, offset: int) -> np.ndarray:
+    """The keyframes (frame indices) of a segment: every ``keyframe_gap``-th frame of those whose tracks go on
+    from an earlier frame (a break, where under ``min_tracks`` do, starts a gap: its frames are not keyframes),
+    with the last frame before and the first after each gap; then only the longest run of keyframes joined by
+    shared points (at least ``link_points`` between two of them; :class:`TrackConfig`). Raises
+    :class:`TrackingError` when that run spans under ``min_tracked_frames`` frames."""
+    t_frames = tracks.num_frames
+    good = _linked(tracks) >= config.min_tracks
+    frames = np.flatnonzero(good)
+    if len(frames) < 2:
+        low = int(np.flatnonzero(~good)[0]) if (~good).any() else 0
+        raise TrackingError(
+            f"too few background corners to track the camera from frame {offset + low} on "
+            f"({int(tracks.corners[low])} < {config.min_tracks}: a blank or blurred background, or the person "
+            "fills the frame)"
+        )
+    # runs of consecutive good frames: every keyframe_gap-th of each, and its first and last
+    cuts = np.flatnonzero(np.diff(frames) > 1) + 1
+    picks = []
+    for run in np.split(frames, cuts):
+        picks += [run[:: config.keyframe_gap], run[-1:]]
+    keyframes = np.unique(np.concatenate(picks))
+    # keyframes joined by the points they share: a union over each track's consecutive keyframe sightings
+    kf_of_frame = np.full(t_frames, -1)
+    kf_of_frame[keyframes] = np.arange(len(keyframes))
+    sel = kf_of_frame[tracks.frame] >= 0
+    kf, trk = kf_of_frame[tracks.frame[sel]], tracks.track[sel]
+    order = np.lexsort((kf, trk))
+    kf, trk = kf[order], trk[order]
+    same = trk[1:] == trk[:-1]
+    pairs, counts = np.unique(np.stack([kf[:-1][same], kf[1:][same]], axis=1), axis=0, return_counts=True)
+    parent = np.arange(len(keyframes))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for (a, b), c in zip(pairs, counts, strict=True):
+        if c >= config.link_points:
+            parent[root(int(a))] = root(int(b))
+    roots = np.array([root(i) for i in range(len(keyframes))])
+    spans = {r: keyframes[roots == r].max() - keyframes[roots == r].min() + 1 for r in np.unique(roots)}
+    best = max(spans, key=lambda r: (spans[r], -keyframes[roots == r].min()))
+    if spans[best] < config.min_tracked_frames:
+        raise TrackingError(
+            f"the camera's tracks break too often to track it: the longest stretch tracked as one spans "
+            f"{spans[best]} frames (under {config.min_tracked_frames}; a blank or blurred background, or the person "
+            "fills the frame)"
+        )
+    return keyframes[roots == best]
+
+
 def _solve_segment(tracks: Tracks, K: np.ndarray, focal0: float, refine: bool, config: TrackConfig, offset: int):
     """One segment's :class:`_Segment` from its corner tracks (frames numbered from 0; ``offset``: its first
     frame in the clip, for messages), starting from ``K``; ``focal0`` anchors the focal length's prior."""
     t_frames = tracks.num_frames
-    low = np.flatnonzero(tracks.corners < config.min_tracks)
-    if len(low):
-        raise TrackingError(
-            f"too few background corners to track the camera from frame {offset + int(low[0])} on "
-            f"({int(tracks.corners[low[0]])} < {config.min_tracks}: a blank or blurred background, or the person "
-            "fills the frame)"
-        )
-    keyframes = np.unique(np.concatenate([np.arange(0, t_frames, config.keyframe_gap), [t_frames - 1]]))
+    keyframes = _keyframes(tracks, config, offset)
     kf_of_frame = np.full(t_frames, -1)
     kf_of_frame[keyframes] = np.arange(len(keyframes))
     in_kf = kf_of_frame[tracks.frame] >= 0
@@ -697,8 +844,9 @@ def _solve_segment(tracks: Tracks, K: np.ndarray, focal0: float, refine: bool, c
     )
     for k in range(1, len(keyframes)):
         if k >= 2:
+            step = (keyframes[k] - keyframes[k - 1]) / (keyframes[k - 1] - keyframes[k - 2])
             m.rotvec[k], m.transl[k] = _compose_velocity(
-                m.rotvec[k - 1], m.transl[k - 1], m.rotvec[k - 2], m.transl[k - 2]
+                m.rotvec[k - 1], m.transl[k - 1], m.rotvec[k - 2], m.transl[k - 2], float(step)
             )
         else:
             m.rotvec[k], m.transl[k] = m.rotvec[k - 1], m.transl[k - 1]
@@ -744,6 +892,10 @@ def _solve_segment(tracks: Tracks, K: np.ndarray, focal0: float, refine: bool, c
         ok = pts >= 0
         pts, uv = pts[ok], tracks.uv[sel][ok]
         tracked[f] = len(pts)
+        if f < keyframes[0] or f > keyframes[-1]:  # outside the tracked stretch: held at its end, not tracked
+            end = 0 if f < keyframes[0] else -1
+            rotation[f], translation[f] = rot_kf[end], m.transl[end]
+            continue
         if kf_of_frame[f] < 0:
             i = np.searchsorted(keyframes, f)
             a, b = keyframes[i - 1], keyframes[i]

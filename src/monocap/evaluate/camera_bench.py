@@ -56,8 +56,13 @@ def benchmark_camera(
     intrinsics: str = "guessed",
     colmap: bool = True,
     colmap_stride: int = 3,
+    gap: tuple[int, int] | None = None,
+    gap_kind: str = "blur",
+    work: Path | None = None,
 ) -> dict:
-    """The report (module docstring): per sequence and the means."""
+    """The report (module docstring): per sequence and the means. ``gap``: (start, length) frames of every clip
+    broken by ``gap_kind`` (:mod:`monocap.synth.breaks`; the broken copies written under ``work``) before it
+    is tracked, to measure tracking through a break; the untracked frames are listed per sequence."""
     from monocap.body import load_body_model
     from monocap.camera.track import TrackingError, track_camera
     from monocap.evaluate.fit_bench import camera_intrinsics, suite_detections
@@ -78,6 +83,11 @@ def benchmark_camera(
         gt = np.load(seq / "gt.npz")
         true = Camera.load(seq / "camera")
         video = open_video(seq / "frames.mp4")
+        if gap is not None:
+            from monocap.synth.breaks import break_video
+
+            broken = (work or Path("out/bench_camera")) / "broken" / f"{name}_{gap_kind}_{gap[0]}_{gap[1]}.mp4"
+            video = open_video(break_video(video, broken, gap[0], gap[1], gap_kind))
         det = suite_detections(seq, source)
         K = camera_intrinsics(gt, intrinsics)
         row: dict = {"camera": info["sequences"][name]["spec"]["camera"]}
@@ -98,6 +108,7 @@ def benchmark_camera(
         row["monocap_focal_error_percent"] = 100 * (track.K[0, 0] / true.K[0, 0] - 1)
         row["monocap_focal_sigma_percent"] = 100 * track.focal_sigma
         row["monocap_registered"] = int(track.registered.sum())
+        row["monocap_untracked"] = track.describe_untracked() or "none"
         row["monocap_rotation_only"] = track.rotation_only
         row["frames"] = track.num_frames
         if colmap:
@@ -121,6 +132,7 @@ def benchmark_camera(
         "seed": seed,
         "source": source,
         "intrinsics": intrinsics,
+        "gap": None if gap is None else {"start": gap[0], "length": gap[1], "kind": gap_kind},
         "colmap_stride": colmap_stride if colmap else None,
         "failed": failed,
         "mean": mean,
@@ -143,6 +155,7 @@ def write_camera_report(report: dict, out: Path) -> Path:
         ("focal err (%)", "monocap_focal_error_percent"),
         ("focal sigma (%)", "monocap_focal_sigma_percent"),
         ("registered", "monocap_registered"),
+        *([("untracked", "monocap_untracked")] if report.get("gap") else []),
         ("track (s)", "track_seconds"),
         ("COLMAP ATE sim (%)", "colmap_ate_sim_percent"),
         ("COLMAP focal err (%)", "colmap_focal_error_percent"),
@@ -151,7 +164,13 @@ def write_camera_report(report: dict, out: Path) -> Path:
     ]
     lines = [
         f"# monocap bench camera: suite {report['suite']} (seed {report['seed']}), {report['source']} detections, "
-        f"{report['intrinsics']} intrinsics",
+        f"{report['intrinsics']} intrinsics"
+        + (
+            f"; frames {report['gap']['start']}-{report['gap']['start'] + report['gap']['length'] - 1} of every clip "
+            f"broken ({report['gap']['kind']})"
+            if report.get("gap")
+            else ""
+        ),
         "",
         "| sequence | " + " | ".join(c for c, _ in cols) + " |",
         "|---" * (len(cols) + 1) + "|",
