@@ -302,3 +302,71 @@ def test_a_clip_tracked_in_segments_matches_one_tracked_whole(orbit_clip):
     assert errors[1] < 0.03 and rot[1] < 0.3
     with pytest.raises(Exception, match="overlap"):
         track_camera(video, det, true.K, TrackConfig(segment=16, overlap=2))
+
+
+def test_tracking_goes_on_through_a_break(orbit_clip, tmp_path):
+    """Frames 15-22 of the orbit clip blurred (a defocus, or a whip-pan): the points of frame 14 are found
+    again after it, so both sides are one world in one scale and the gap's frames are interpolated and said to
+    be untracked. Before, the tracks restarted after the blur on new corners joined to nothing, and the path
+    came out silently wrong (on the moving suite's orbit, 11% ATE against 0.07% without the break)."""
+    from monocap.synth.breaks import break_video
+    from monocap.video import open_video
+
+    clean = open_video(orbit_clip / "frames.mp4")
+    det = Detections.load(orbit_clip / "detections_noisy")
+    true = Camera.load(orbit_clip / "camera")
+    gc = camera_centres(true.rotation, true.translation)
+    length = np.linalg.norm(np.diff(gc, axis=0), axis=1).sum()
+    for kind in ("blur", "blank"):
+        video = open_video(break_video(clean, tmp_path / f"{kind}.mp4", 15, 8, kind))
+        track = track_camera(video, det, true.K, refine_focal=False)
+        assert track.untracked_spans == [(15, 22)], kind
+        assert "frames 15-22 (interpolated)" in track.describe()
+        ate = ate_m(camera_centres(track.rotation, track.translation), gc, with_scale=True)["rmse"] / length
+        rel = rpe(track.rotation[23:], track.translation[23:], true.rotation[23:], true.translation[23:], True)
+        print(f"{kind}: ATE {100 * ate:.2f}% over all 40 frames, RPE after the break {rel['rot_deg']:.3f} deg")
+        # measured: 2.5% (blur) and 2.1% (blank) against 0.23% without the break, and the code before this
+        # gave 16.8% on the blurred clip (every frame "registered") and failed on the blank one
+        assert ate < 0.04 and rel["rot_deg"] < 0.3
+        assert json.loads(json.dumps(track.as_dict()))["untracked_frames"] == [[15, 22]]
+
+
+def test_run_says_which_frames_were_not_tracked(orbit_clip, tmp_path, capsys):
+    from monocap.cli import main
+    from monocap.synth.breaks import break_video
+    from monocap.video import open_video
+
+    broken = break_video(open_video(orbit_clip / "frames.mp4"), tmp_path / "broken.mp4", 15, 8, "blank")
+    out = tmp_path / "run"
+    args = ["run", str(broken), "--out", str(out), "--camera", "moving", "--skip", "overlay", "glb", "bvh"]
+    assert main(args) == 0
+    record = json.loads((out / "camera_track.json").read_text())
+    assert record["registered"] == 32 and record["untracked_frames"] == [[15, 22]]
+    assert "could not be tracked on 8 frames (frames 15-22 (interpolated))" in capsys.readouterr().out
+    assert "not tracked: frames 15-22 (interpolated)" in (out / "report.html").read_text()
+
+
+def test_frames_a_break_cuts_off_are_held_and_said(orbit_clip, tmp_path):
+    """A clip whose last 12 frames cannot be tracked (blank) keeps its tracked part; the rest is held at the
+    last tracked pose and named; a clip with nothing trackable in any stretch of 10 frames is an error."""
+    from monocap.camera.track import TrackConfig
+    from monocap.synth.breaks import break_video
+    from monocap.video import open_video
+
+    clean = open_video(orbit_clip / "frames.mp4")
+    det = Detections.load(orbit_clip / "detections_noisy")
+    true = Camera.load(orbit_clip / "camera")
+    video = open_video(break_video(clean, tmp_path / "tail.mp4", 28, 12, "blank"))
+    track = track_camera(video, det, true.K, refine_focal=False)
+    assert track.untracked_spans == [(28, 39)] and track.keyframes[-1] == 27
+    assert "frames 28-39 (held at the nearest tracked pose)" in track.describe()
+    np.testing.assert_allclose(track.rotation[28:], np.broadcast_to(track.rotation[27], (12, 3, 3)))
+    np.testing.assert_allclose(track.translation[28:], np.broadcast_to(track.translation[27], (12, 3)))
+    r = track.registered
+    gc = camera_centres(true.rotation[r], true.translation[r])
+    ate = ate_m(camera_centres(track.rotation[r], track.translation[r]), gc, with_scale=True)["rmse"]
+    assert ate / np.linalg.norm(np.diff(gc, axis=0), axis=1).sum() < 0.03
+    with pytest.raises(TrackingError, match="longest stretch tracked as one spans"):
+        track_camera(video, det, true.K, TrackConfig(min_tracked_frames=30), refine_focal=False)
+    with pytest.raises(Exception, match="does not fit"):
+        break_video(clean, tmp_path / "x.mp4", 35, 10, "blank")
