@@ -72,7 +72,11 @@ class TrackConfig:
     (a residual in pixels: 3 means a 10% change costs as much as 0.3 px on one point); depth_prior: weight of
     each point's inverse depth against its start value (the scale gauge); rotation_only_share: a camera path
     under this share of the median scene depth counts as rotation only; local_iterations / global_iterations:
-    the most residual evaluations of each windowed adjustment / of the final one; segment / overlap: a long
+    the most residual evaluations of each windowed adjustment / of the final one; focal_rounds /
+    focal_round_iterations / focal_settled: with the focal length refined, at most this many more rounds of
+    the final adjustment of that many evaluations, until a round moves the focal length by less than this
+    (in log f: 0.002 is 0.2%; the walk with the shaking camera took 200 evaluations to reach it, from +22%
+    error after 60 to +2%); segment / overlap: a long
     clip's segments and the frames they share (:func:`track_camera`); reacquire_frames: after a break (under
     ``min_tracks`` tracks survive from one frame to the next: a blurred, blank or covered stretch), for how
     many frames the points of the last frame before it are looked for again; reacquire_share: the share of
@@ -95,6 +99,9 @@ class TrackConfig:
     rotation_only_share: float = 0.005
     local_iterations: int = 15
     global_iterations: int = 60
+    focal_rounds: int = 7
+    focal_round_iterations: int = 20
+    focal_settled: float = 0.002
     segment: int = 600
     overlap: int = 30
     reacquire_frames: int = 150
@@ -870,6 +877,11 @@ def _solve_segment(tracks: Tracks, K: np.ndarray, focal0: float, refine: bool, c
     all_kf = np.arange(1, len(keyframes))
     every = np.ones(len(m.obs_kf), bool)
     cost = _adjust(m, all_kf, np.arange(n_points), every, config, refine, config.global_iterations)
+    for _ in range(config.focal_rounds if refine else 0):  # on while the focal length still moves
+        before = m.focal
+        cost = _adjust(m, all_kf, np.arange(n_points), every, config, True, config.focal_round_iterations)
+        if abs(np.log(m.focal / before)) < config.focal_settled:
+            break
     # the tracker's unit: the median depth of the first keyframe's points is 1
     first = np.flatnonzero(m.anchor == 0)
     if len(first):
