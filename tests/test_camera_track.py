@@ -96,8 +96,8 @@ def test_tracker_recovers_a_moving_camera(orbit_clip):
           f"{rel['rot_deg']:.3f} deg, focal {100 * focal_error:+.1f}% (guess {100 * guess_error:+.1f}%)")  # fmt: skip
     assert ate / length < 0.02
     assert rel["rot_deg"] < 0.2
-    # -4.6% against +21% for the guess (this 40-frame 320x240 clip is short for it; before the encoder was
-    # made bit-exact, renders of it differed and gave -12.6% to +1.4%, once -30.8%)
+    # +1.2% against +21% for the guess (-4.6% before the final adjustment went on while the focal length
+    # moved; before the encoder was made bit-exact, renders of it differed and gave -12.6% to +1.4%)
     assert abs(focal_error) < 0.15 < abs(guess_error)
     assert track.focal_constrained and 0 < track.focal_sigma < 0.02  # the orbit turns: the motion fixes it
     held = track_camera(video, det, true.K, refine_focal=False, tracks=None)

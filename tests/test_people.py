@@ -569,3 +569,15 @@ def test_the_reports_thumbnails_taken_from_the_detectors_frames_are_the_decoded_
     monkeypatch.setattr(monocap.video, "read_frames", counted)
     assert people_summary(video, tracks, {0}, crops=crops) == decoded and asked == []
     assert people_summary(video, tracks, {0}, crops=TallestCrops()) == decoded and len(asked) == 1
+
+
+def test_synth_command_renders_the_crowd_suite(tmp_path):
+    """`monocap synth --suite crowd` (the README's command; the option once refused it): one sequence, 3
+    frames, with every person's ground truth."""
+    from monocap.cli import main
+
+    out = tmp_path / "synth"
+    args = ["synth", "--suite", "crowd", "--only", "00_2people_wave", "--frames", "3", "--jobs", "1"]
+    assert main([*args, "--out", str(out)]) == 0
+    gt = np.load(out / "crowd" / "00_2people_wave" / "gt.npz")
+    assert gt["keypoints2d"].shape[:2] == (2, 3) and (out / "crowd" / "suite.json").is_file()

@@ -53,7 +53,7 @@ from monocap.geometry import slerp_rotvecs
 from monocap.types import Detections, Record, Video
 
 #: A focal length estimate whose standard deviation (of log f, from the data alone) exceeds this is flagged:
-#: on the moving suite the four clips whose focal length was found had 0.09-0.26%, the two it was not 3.3% and
+#: on the moving suite the four clips whose focal length was found had 0.07-0.27%, the two it was not 2.2% and
 #: 7.3% (a camera that turns 0 degrees; one that slides sideways, where focal length and depth trade off).
 FOCAL_LOOSE = 0.02
 
