@@ -370,3 +370,22 @@ def test_frames_a_break_cuts_off_are_held_and_said(orbit_clip, tmp_path):
         track_camera(video, det, true.K, TrackConfig(min_tracked_frames=30), refine_focal=False)
     with pytest.raises(Exception, match="does not fit"):
         break_video(clean, tmp_path / "x.mp4", 35, 10, "blank")
+
+
+def test_a_break_at_the_seam_of_two_segments_is_chained_past(orbit_clip, tmp_path):
+    """A long clip's segments are chained at a frame both track; a break (frames 14-18, blank) over the first
+    frames of the second segment's overlap (15-23) moves the seam to a later frame of the overlap instead of
+    failing (measured: 0.20% ATE, against 0.33% tracked whole and 0.24% for the clean clip in segments)."""
+    from monocap.camera.track import TrackConfig
+    from monocap.synth.breaks import break_video
+    from monocap.video import open_video
+
+    det = Detections.load(orbit_clip / "detections_noisy")
+    true = Camera.load(orbit_clip / "camera")
+    video = open_video(break_video(open_video(orbit_clip / "frames.mp4"), tmp_path / "seam.mp4", 14, 5, "blank"))
+    cut = track_camera(video, det, true.K, TrackConfig(segment=24, overlap=9), refine_focal=False)
+    assert cut.untracked_spans == [(14, 18)]
+    gc = camera_centres(true.rotation, true.translation)
+    ate = ate_m(camera_centres(cut.rotation, cut.translation), gc, with_scale=True)["rmse"]
+    assert ate / np.linalg.norm(np.diff(gc, axis=0), axis=1).sum() < 0.02
+    assert rpe(cut.rotation, cut.translation, true.rotation, true.translation, True)["rot_deg"] < 0.2

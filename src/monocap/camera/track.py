@@ -685,20 +685,33 @@ class _Chain:
         self.max_points = max_points
 
     def add(self, first: int, seg: _Segment) -> None:
-        """Chain ``seg``, whose local frame 0 is the clip's frame ``first``."""
+        """Chain ``seg``, whose local frame 0 is the clip's frame ``first``: at that frame, or, when under
+        ``min_tracks`` points both segments place are seen there (a break at the seam), at the frame of the
+        overlap that has the most."""
         config = self.config
+        r_s, t_s = np.eye(3), np.zeros(3)  # the new segment's own pose at the frame it is chained at
         if self.prev is None:
-            r0, t0 = np.eye(3), np.zeros(3)
+            r_c, t_c = np.eye(3), np.zeros(3)
             self.focal, self.focal_sigma = seg.focal, seg.m.focal_sigma
         else:
             p_first, p_seg = self.prev
-            r0, t0 = self.rotation[first], self.translation[first]
-            ids = np.intersect1d(p_seg.points_seen(first - p_first), seg.points_seen(0))
-            d_prev = 1 / p_seg.inverse_depth(first - p_first, ids)
-            d_new = 1 / seg.inverse_depth(0, ids)
-            ok = np.isfinite(d_prev) & np.isfinite(d_new)
-            if ok.sum() >= 5:
-                self.scale *= float(np.median(d_prev[ok] / d_new[ok]))
+
+            def depths(j: int) -> tuple[np.ndarray, np.ndarray]:
+                ids = np.intersect1d(p_seg.points_seen(first + j - p_first), seg.points_seen(j))
+                d_prev, d_new = 1 / p_seg.inverse_depth(first + j - p_first, ids), 1 / seg.inverse_depth(j, ids)
+                ok = np.isfinite(d_prev) & np.isfinite(d_new)
+                return d_prev[ok], d_new[ok]
+
+            j = 0
+            d_prev, d_new = depths(0)
+            if len(d_prev) < config.min_tracks:
+                counts = [len(depths(k)[0]) for k in range(config.overlap)]
+                j = int(np.argmax(counts))
+                d_prev, d_new = depths(j)
+            r_c, t_c = self.rotation[first + j], self.translation[first + j]
+            r_s, t_s = seg.rotation[j], seg.translation[j]
+            if len(d_prev) >= 5:
+                self.scale *= float(np.median(d_prev / d_new))
             elif np.linalg.norm(seg.translation, axis=1).max() > config.rotation_only_share:
                 raise TrackingError(
                     f"the camera's tracks break at frame {first}: too few points seen on both sides to chain on"
@@ -706,13 +719,17 @@ class _Chain:
         n = len(seg.rotation)
         own = slice(0 if self.prev is None else config.overlap, n)  # the overlap keeps the previous poses
         frames = np.arange(first, first + n)[own]
-        self.rotation[frames] = (seg.rotation @ r0)[own]
-        self.translation[frames] = (np.einsum("tij,j->ti", seg.rotation, t0) + self.scale * seg.translation)[own]
+        # the segment's world to the chain's: X_c = R_c^T (s (R_s X + t_s) - t_c)
+        turn = r_s.T @ r_c
+        shift = r_s.T @ (t_c - self.scale * t_s)
+        self.rotation[frames] = (seg.rotation @ turn)[own]
+        self.translation[frames] = (np.einsum("tij,j->ti", seg.rotation, shift) + self.scale * seg.translation)[own]
         self.registered[frames], self.tracked[frames] = seg.registered[own], seg.tracked[own]
         self.reproj[frames] = seg.reproj[own]
         self.keyframes.append(first + seg.keyframes[seg.keyframes >= own.start])
         finite = np.flatnonzero(seg.m.rho > 1e-3)[: self.max_points]
-        self.points.append((self.scale * _world_points(seg.m, finite) - t0) @ r0)  # R0^T (s x - t0)
+        world = _world_points(seg.m, finite) @ r_s.T + t_s  # in the new segment's camera at the chained frame
+        self.points.append((self.scale * world - t_c) @ r_c)  # R_c^T (s x - t_c)
         self.costs.append(seg.cost)
         self.prev = (first, seg)
 
