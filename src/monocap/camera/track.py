@@ -258,11 +258,9 @@ def iter_corner_tracks(video: Video, detections: Detections | None, config: Trac
                     if again.sum() > good.sum():
                         good, fwd = again, fwd2
             if good.sum() >= max(config.min_tracks, config.reacquire_share * len(lost[2])):
-                found = fwd[good].astype(np.float32)
-                far = np.ones(len(pts), bool)
-                for x, y in found:  # the gap's own corners give way to the points found again
-                    far &= np.hypot(pts[:, 0] - x, pts[:, 1] - y) >= config.min_distance
-                pts, ids = np.concatenate([found, pts[far]]), np.concatenate([lost[3][good], ids[far]])
+                # the points found again go on; the break's own corners end here, so that frames the break's
+                # tracks joined are never tied into the world through the frames after it alone
+                pts, ids = fwd[good].astype(np.float32), lost[3][good]
                 lost = None
             elif t - lost[0] > config.reacquire_frames:
                 lost = None
