@@ -76,8 +76,8 @@ class TrackConfig:
     focal_round_iterations / focal_settled: with the focal length refined, at most this many more rounds of
     the final adjustment of that many evaluations, until a round moves the focal length by less than this
     (in log f: 0.002 is 0.2%; the walk with the shaking camera took 200 evaluations to reach it, from +22%
-    error after 60 to +2%); segment / overlap: a long
-    clip's segments and the frames they share (:func:`track_camera`); reacquire_frames: after a break (under
+    error after 60 to +2%); segment / overlap: a long clip's segments and the frames they share
+    (:func:`track_camera`); reacquire_frames: after a break (under
     ``min_tracks`` tracks survive from one frame to the next: a blurred, blank or covered stretch), for how
     many frames the points of the last frame before it are looked for again; reacquire_share: the share of
     them that must be found again (and at least ``min_tracks``) for the tracks to go on across the break;

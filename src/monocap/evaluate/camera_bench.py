@@ -58,7 +58,7 @@ def benchmark_camera(
     colmap_stride: int = 3,
     gap: tuple[int, int] | None = None,
     gap_kind: str = "blur",
-    work: Path | None = None,
+    work: Path = Path("out/bench_camera"),
 ) -> dict:
     """The report (module docstring): per sequence and the means. ``gap``: (start, length) frames of every clip
     broken by ``gap_kind`` (:mod:`monocap.synth.breaks`; the broken copies written under ``work``) before it
@@ -86,7 +86,7 @@ def benchmark_camera(
         if gap is not None:
             from monocap.synth.breaks import break_video
 
-            broken = (work or Path("out/bench_camera")) / "broken" / f"{name}_{gap_kind}_{gap[0]}_{gap[1]}.mp4"
+            broken = work / "broken" / f"{name}_{gap_kind}_{gap[0]}_{gap[1]}.mp4"
             video = open_video(break_video(video, broken, gap[0], gap[1], gap_kind))
         det = suite_detections(seq, source)
         K = camera_intrinsics(gt, intrinsics)
