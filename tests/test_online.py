@@ -131,6 +131,35 @@ def test_losses_by_hand_values():
     assert int(label[0].argmax()) in (0, 1) and float(label[0, 2]) < 1e-6
 
 
+def test_disparity_term_by_hand_and_through_the_renderer():
+    """Tracking's disparity term on hand values, and through the rasterizer: a wall of Gaussians 3 m ahead seen
+    from a camera pulled back 0.5 m, its depth estimate 3 m: descending the term alone brings the camera back."""
+    from monocap.online.losses import disparity_loss
+    from monocap.splat.project import project_gaussians
+    from monocap.splat.raster import composite
+
+    depth = torch.tensor([[2.0, 4.0], [1.0, 0.01]])
+    target = torch.tensor([[4.0, 4.0], [2.0, 1.0]])
+    cover = torch.tensor([[1.0, 1.0], [1.0, 0.0]])
+    assert float(disparity_loss(depth, target, cover)) == pytest.approx((0.25 + 0 + 0.5 + 0) / 4)
+    xs, ys = np.meshgrid(np.linspace(-1.5, 1.5, 31), np.linspace(-1.1, 1.1, 23))
+    means = torch.tensor(np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, 3.0)], 1), dtype=torch.float32)
+    n = len(means)
+    quats, scales = torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1), torch.full((n, 3), 0.06)
+    K = torch.tensor([[60.0, 0, 40], [0, 60.0, 30], [0, 0, 1]])
+    tz = torch.tensor(0.5, requires_grad=True)
+    opt = torch.optim.Adam([tz], lr=0.05)
+    for _ in range(60):
+        view = torch.eye(4).index_put((torch.tensor(2), torch.tensor(3)), tz)
+        out = composite(project_gaussians(means, quats, scales, view, K, 80, 60), torch.full((n,), 0.9),
+                        torch.ones(n, 3), 80, 60)  # fmt: skip
+        loss = disparity_loss(out.expected_depth(), torch.full((60, 80), 3.0), (out.alpha > 0.5).float())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert abs(float(tz.detach())) < 0.05
+
+
 def _kf(frame, centre, joints=0.0, ids=(1, 2, 3)):
     return Keyframe(frame, frame / 30, np.asarray(centre, float), np.full((3, 3), joints), np.asarray(ids))
 

@@ -1106,7 +1106,7 @@ def reconstruct(
         fov: Horizontal field of view in degrees (when VIDEO is a video and --intrinsics is not given).
         size: Working size WIDTHxHEIGHT (the video's intrinsics scaled to it); "full" for the video's own.
         no_final_refine: Skip the final refinement over every keyframe.
-        ablate: Ablations: human_masked, no_ao, no_deform, no_pose, no_time, no_pretrain, floor_depth.
+        ablate: Ablations: human_masked, no_ao, no_deform, no_pose, no_time, no_pretrain, floor_depth, no_disp.
         settings: The reconstruction's settings.
     """
     from dataclasses import replace
@@ -1164,7 +1164,7 @@ def bench_reconstruct(
         frames: Frames per sequence.
         sequences: Only these sequences (default: all).
         ablations: Also these ablations (human_masked, no_ao, no_deform, no_pose, no_time, no_pretrain,
-            floor_depth).
+            floor_depth, no_disp).
         no_colmap: Skip pycolmap.
         colmap_stride: Give pycolmap every N-th frame (1: all; short clips need them all).
         settings: The reconstruction's settings.

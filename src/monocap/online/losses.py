@@ -10,6 +10,9 @@ Neighbours come from a k-d tree over the canonical rest mesh (scipy; 001 uses Py
   R^T the Gaussian's covariance; the ratios ``w_i / w`` are a softmax of the exponents (stable where every
   ``w_i`` underflows). ``W~`` is a label: no gradient flows into it.
 - ``center_loss`` (20): mean of ``ReLU(|mu + d_mu - v_init|_2 - |mu + d_mu - v_NN|_2)``.
+- ``disparity_loss`` (tracking's ``lambda_disp`` term): mean over the image of ``|1 / D - 1 / D*| * cover``, the
+  rendered depth D against a depth estimate D* (both clamped to ``near``), where ``cover`` (no gradient) says
+  which pixels count.
 """
 
 import numpy as np
@@ -54,3 +57,10 @@ def lbs_loss(weights: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
 def center_loss(centres: torch.Tensor, init_vertices: torch.Tensor, nearest: torch.Tensor) -> torch.Tensor:
     """Eq. 20 for centres (G, 3) = mu + d_mu, their initial vertices (G, 3) and nearest vertices (G, 3)."""
     return torch.relu((centres - init_vertices).norm(dim=-1) - (centres - nearest).norm(dim=-1)).mean()
+
+
+def disparity_loss(depth: torch.Tensor, target: torch.Tensor, cover: torch.Tensor, near: float = 0.05) -> torch.Tensor:
+    """Tracking's disparity term: depth (H, W) rendered, target (H, W) the depth estimate, cover (H, W) 0/1
+    (or weights) of the pixels that count -> the mean over all H x W pixels of ``|1/depth - 1/target| * cover``
+    (depths clamped to ``near`` metres)."""
+    return ((1.0 / depth.clamp_min(near) - 1.0 / target.clamp_min(near)).abs() * cover.detach()).mean()

@@ -13,12 +13,14 @@ the video's, scaled), and writes into ``out``:
 - ``render.mp4`` (every frame rendered from its tracked camera at the working size), ``keyframes.json``,
   ``render_sheet.png`` (four frames that were not keyframes: the input beside the rendering) and
   ``report.html`` (with the reconstruction's section: PSNR / SSIM per frame and the sheet);
-- ``reconstruct.json``: settings, seconds per part, throughput, and per frame PSNR / SSIM of the rendering
-  against the input, whole and human-only (inside the person mask, the rest of both images black), with
-  their means over the frames that were not keyframes.
+- ``reconstruct.json``: settings, seconds per part, throughput, the keyframes whose images were kept for the
+  final refinement (``keyframes_kept``), the process's peak memory (``peak_rss_mb``), and per frame PSNR /
+  SSIM of the rendering against the input, whole and human-only (inside the person mask, the rest of both
+  images black), with their means over the frames that were not keyframes.
 """
 
 import json
+import resource
 import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -302,6 +304,8 @@ def reconstruct_run(run_dir: Path, out: Path | None = None, options: Reconstruct
         "psnr": mean("psnr"), "ssim": mean("ssim"), "psnr_human": mean("psnr_human"), "ssim_human": mean("ssim_human"),
         "online_frames_per_second": round(recon.num_frames / max(seconds["online"], 1e-9), 4),
         "seconds": seconds,
+        "keyframes_kept": len(recon.kf_data),
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "per_frame": [{k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()} for r in rows],
     }  # fmt: skip
     import cv2

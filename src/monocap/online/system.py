@@ -41,11 +41,14 @@ fit gave the camera's path from the person's body: :func:`tracked_points_world`)
 30 of its points are seen, from a floor and a wall: the world's ground plane (y = 0, from the fit's feet)
 where a pixel's ray meets it nearer than ``far`` (the person's distance plus ``wall_margin``), else a wall
 facing the camera at ``far``. It seeds the scene's new Gaussians and is the mapping's depth target (weight
-0.001). Tracking's disparity term (``w_disp``) needs a per-frame depth estimate and is left out.
+0.001). Tracking's disparity term (``w_disp``, 0.001) compares the rendered disparity with the same depth
+made for every tracked frame, seen from the frame's initial camera (the last tracked pose moved by the
+moving-camera pipeline's step), on the background pixels the map covers.
 
 Ablations (``ablate``): ``human_masked`` (no avatar: the person's pixels left out of every loss, as 001's
 Table 5), ``no_ao``, ``no_deform``, ``no_pose``, ``no_time``, ``no_pretrain`` (Table 7), ``floor_depth``
-(the floor-and-wall depth everywhere, not the triangulated points).
+(the floor-and-wall depth everywhere, not the triangulated points), ``no_disp`` (tracking without the
+disparity term).
 """
 
 import math
@@ -60,11 +63,11 @@ from monocap.errors import MonocapError
 from monocap.geometry import rotvec_to_matrix
 from monocap.online.avatar import Avatar, AvatarConfig, Rig, pose_state
 from monocap.online.keyframes import Keyframe, KeyframeConfig, KeyframeWindow
-from monocap.online.losses import center_loss, deform_loss, lbs_label, lbs_loss, nearest_vertices
+from monocap.online.losses import center_loss, deform_loss, disparity_loss, lbs_label, lbs_loss, nearest_vertices
 from monocap.splat.project import project_gaussians, quat_to_matrix
 from monocap.splat.raster import composite
 
-ABLATIONS = ("human_masked", "no_ao", "no_deform", "no_pose", "no_time", "no_pretrain", "floor_depth")
+ABLATIONS = ("human_masked", "no_ao", "no_deform", "no_pose", "no_time", "no_pretrain", "floor_depth", "no_disp")
 
 
 class ReconstructError(MonocapError):
@@ -563,12 +566,17 @@ class OnlineReconstruction:
         flow_from = self._previous_means2d(t, m) if flow_cv is not None else None
         flow_t = None if flow_cv is None else torch.tensor(flow_cv)
         keep = torch.ones_like(mask, dtype=torch.float32) if self.human else (~mask).float()
+        target = None
+        if c.w_disp > 0 and "no_disp" not in c.ablate:
+            target = torch.from_numpy(self.depth_target(cam.matrix(), mask.numpy())[0])
         value = float("nan")
         for _ in range(c.track_iters):
             view = cam.viewmat()
             posed = pose_state(self.avatar.rig, state, pp.pose(), pp.transl) if self.human else None
-            rgb, _, alpha, sil, flow, _, _ = self.render(view, posed, flow_from, scene=m.scene)
+            rgb, depth, alpha, sil, flow, _, _ = self.render(view, posed, flow_from, scene=m.scene)
             loss = c.w_rgb * ((rgb - image).abs().sum(-1) * keep).mean()
+            if target is not None:  # the background the map covers
+                loss = loss + c.w_disp * disparity_loss(depth, target, (alpha > 0.5).float() * (~mask).float())
             if self.human:
                 loss = loss + c.w_sil * (sil - mask.float()).abs().mean()
                 loss = loss + c.w_kp * self._keypoint_loss(pp.pose(), pp.transl, view, kp)
@@ -793,17 +801,25 @@ class OnlineReconstruction:
         self.keyframes.add(Keyframe(t, t / self.inputs.fps, centre, joints, visible), reason)
         return NewKeyframe(t, image, mask, img_t, mask_t, kp_t, camera, [k.frame for k in self.keyframes.window])
 
+    def depth_target(self, world_to_cam: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, str]:
+        """The depth that stands in for 001's monocular depth network in a view (4, 4) world-to-camera with the
+        person's (H, W) bool ``mask``: (H, W) float32 metres and its source, ``points`` (the tracker's
+        triangulated points, :func:`points_depth`) or ``floor`` (too few of them, none, or the ``floor_depth``
+        ablation: :func:`floor_wall_depth`). The mapping's depth target and seed of a new keyframe, and
+        tracking's disparity target."""
+        depth = None
+        if self.inputs.points is not None and "floor_depth" not in self.config.ablate:
+            depth = points_depth(self.inputs.points, self.inputs.K, world_to_cam, self.width, self.height, mask,
+                                 self.far)  # fmt: skip
+        if depth is not None:
+            return depth, "points"
+        return floor_wall_depth(self.inputs.K, world_to_cam, self.width, self.height, self.far), "floor"
+
     def _map_keyframe(self, item: "NewKeyframe") -> None:
         """Seed the scene where the new keyframe's view is uncovered, then map the window."""
         start = _time.perf_counter()
         t = item.frame
-        depth = None
-        if self.inputs.points is not None and "floor_depth" not in self.config.ablate:
-            depth = points_depth(self.inputs.points, self.inputs.K, item.camera, self.width, self.height, item.mask,
-                                 self.far)  # fmt: skip
-        self.depth_sources[t] = "points" if depth is not None else "floor"
-        if depth is None:
-            depth = floor_wall_depth(self.inputs.K, item.camera, self.width, self.height, self.far)
+        depth, self.depth_sources[t] = self.depth_target(item.camera, item.mask)
         covered = None
         if self.kf_data:
             with torch.no_grad():
