@@ -203,9 +203,9 @@ def moving_run(tmp_path_factory, anny_body):
     return out
 
 
-@pytest.mark.parametrize("mode", ["sequential", "concurrent"])
+@pytest.mark.parametrize("mode", ["none", "threads", "processes"])
 def test_reconstruct_writes_every_output(moving_run, tmp_path, mode):
-    """Every output, in one thread and with mapping in a second thread (001's design)."""
+    """Every output, in one thread and with mapping in a second thread or process (001's design)."""
     from monocap.cli import main
     from monocap.online.avatar import load_avatar_net
     from monocap.splat.ply import load_ply
@@ -214,8 +214,11 @@ def test_reconstruct_writes_every_output(moving_run, tmp_path, mode):
     out = tmp_path / "rec"
     args = ["reconstruct", str(moving_run / "run"), "--out", str(out), "--size", "160x120", "--track-iters", "3",
             "--map-iters", "4", "--final-epochs", "1", "--pretrain-iters", "3", "--replicas", "1"]  # fmt: skip
-    assert main(args + (["--concurrent"] if mode == "concurrent" else [])) == 0
+    assert main(args + ["--concurrency", mode]) == 0
     record = json.loads((out / "reconstruct.json").read_text())
+    assert record["settings"]["concurrency"] == mode
+    assert (record["peak_rss_mb_mapping_process"] is not None) == (mode == "processes")
+    assert len(record["keyframes"]) > 1 and record["keyframes_kept"] == len(record["keyframes"])  # mapped ones back
     assert record["frames"] == 10 and record["size"] == [160, 120]
     assert record["keyframes"][0] == 0 and json.loads((out / "keyframes.json").read_text())["keyframes"]
     assert np.isfinite(record["psnr"]) and record["psnr"] > 10 and 0 < record["ssim"] <= 1
@@ -300,3 +303,28 @@ def test_keyframes_kept_for_the_final_refinement_are_bounded():
     assert sorted(stub.kf_data) == [3, 9, 15, 21, 24, 27]  # every other one outside the window let go
     OnlineReconstruction._thin_keyframes(stub, {24, 27})
     assert sorted(stub.kf_data) == [9, 21, 24, 27]
+
+
+def test_a_mapping_process_that_fails_or_dies_is_named():
+    """``processes`` concurrency: tracking raises the mapping process's traceback, or its exit code when it ended
+    without handing back the map; a published map is adopted only when it is the latest."""
+    import pickle
+    import queue
+    from types import SimpleNamespace
+
+    from monocap.online.system import OnlineReconstruction, ReconstructError
+
+    views: queue.Queue = queue.Queue()
+    views.put(("error", "Traceback ...\nValueError: the keyframe's depth is empty"))
+    alive = SimpleNamespace(is_alive=lambda: True, exitcode=None)
+    with pytest.raises(ReconstructError, match="(?s)mapping process failed.*depth is empty"):
+        OnlineReconstruction._receive(SimpleNamespace(), views, alive, until_done=True)
+    dead = SimpleNamespace(is_alive=lambda: False, exitcode=-9)
+    with pytest.raises(ReconstructError, match=r"ended \(exit code -9\) without handing back the map"):
+        OnlineReconstruction._receive(SimpleNamespace(), views, dead, until_done=True)
+    adopted, ticks = [], []
+    stub = SimpleNamespace(_adopt_map=adopted.append, progress=lambda *a: ticks.append(a))
+    for k in range(3):
+        views.put(("view", pickle.dumps({"k": k, "progress": ("mapping", k, 10, 0.5)})))
+    OnlineReconstruction._receive(stub, views, alive, until_done=False)
+    assert [a["k"] for a in adopted] == [2] and ticks == [("mapping", 2, 10, 0.5)] and views.empty()

@@ -1056,9 +1056,10 @@ class ReconstructFlags:
     """Pretraining steps of the deformation network (001: 5000)."""
     replicas: int | None = None
     """Avatar Gaussians per body-model vertex (001: 3 to 5; default 3)."""
-    concurrent: bool = False
-    """Run mapping in a second thread beside tracking (001's design), synchronised every 20 mapping steps;
-    default: one thread, each keyframe mapped before the next frame is tracked."""
+    concurrency: Literal["none", "threads", "processes"] = "none"
+    """Mapping beside tracking (001's design), synchronised every 20 mapping steps: in a second thread, or in a
+    second process (one PyTorch thread each); none: one thread, each keyframe mapped before the next frame is
+    tracked."""
 
     def config(self, ablate: tuple[str, ...] = ()):
         """The :class:`monocap.online.system.ReconstructConfig` these flags ask for."""
@@ -1066,7 +1067,7 @@ class ReconstructFlags:
 
         from monocap.online.system import ReconstructConfig
 
-        config = ReconstructConfig(ablate=tuple(ablate), concurrent=self.concurrent)
+        config = ReconstructConfig(ablate=tuple(ablate), concurrency=self.concurrency)
         for name in ("track_iters", "map_iters", "final_epochs", "pretrain_iters"):
             value = getattr(self, name)
             if value is not None:

@@ -287,6 +287,12 @@ class Avatar(nn.Module):
     def __len__(self) -> int:
         return len(self.means)
 
+    def __getstate__(self) -> dict:
+        """Pickled (the mapping process's map) without the hash plans: rebuilt on first use."""
+        state = self.__dict__.copy()
+        state["_plans"] = None
+        return state
+
     def snapshot(self) -> "Avatar":
         """A frozen copy (no gradients) sharing the hash plans: what the tracking thread reads while the mapping
         thread goes on optimising this one."""

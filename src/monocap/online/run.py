@@ -14,7 +14,8 @@ the video's, scaled), and writes into ``out``:
   ``render_sheet.png`` (four frames that were not keyframes: the input beside the rendering) and
   ``report.html`` (with the reconstruction's section: PSNR / SSIM per frame and the sheet);
 - ``reconstruct.json``: settings, seconds per part, throughput, the keyframes whose images were kept for the
-  final refinement (``keyframes_kept``), the process's peak memory (``peak_rss_mb``), and per frame PSNR /
+  final refinement (``keyframes_kept``), the process's peak memory (``peak_rss_mb``; with mapping in a
+  second process, that one's in ``peak_rss_mb_mapping_process``: the largest child's), and per frame PSNR /
   SSIM of the rendering against the input, whole and human-only (inside the person mask, the rest of both
   images black), with their means over the frames that were not keyframes.
 """
@@ -285,6 +286,9 @@ def reconstruct_run(run_dir: Path, out: Path | None = None, options: Reconstruct
         return round(float(np.mean(vals)), 3) if vals else None
 
     cfg = options.config
+    child_rss = None
+    if cfg.concurrency == "processes":
+        child_rss = round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024, 1)
     seconds = {k: round(v, 2) for k, v in seconds.items()}
     seconds["total"] = round(time.perf_counter() - t0, 2)
     record = {
@@ -306,6 +310,7 @@ def reconstruct_run(run_dir: Path, out: Path | None = None, options: Reconstruct
         "seconds": seconds,
         "keyframes_kept": len(recon.kf_data),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "peak_rss_mb_mapping_process": child_rss,
         "per_frame": [{k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()} for r in rows],
     }  # fmt: skip
     import cv2

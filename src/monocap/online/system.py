@@ -30,9 +30,14 @@ Per frame t (after the first):
    (G.1), in two stages.
 
 Tracking and mapping run in one thread, interleaved (a new keyframe mapped before the next frame is tracked),
-or with ``concurrent`` as 001 runs them: mapping in a second thread, which hands tracking a frozen copy of the
-map (:class:`MapView`) every ``sync_every`` (20) of its iterations and after each keyframe's mapping; the
-first keyframe is mapped before tracking starts.
+or with ``concurrency`` as 001 runs them: mapping beside tracking, which it hands a frozen copy of the map
+(:class:`MapView`) every ``sync_every`` (20) of its iterations and after each keyframe's mapping; the first
+keyframe is mapped before tracking starts. ``threads``: mapping in a second thread of this process (the two
+share the interpreter's lock and PyTorch's thread pool). ``processes``: mapping in a second process (spawned,
+so no OpenMP runtime is forked), each of the two with one PyTorch and one rasterizer thread; new keyframes go
+to it and the map (scene, avatar, the keyframes' cameras and poses) comes back pickled through
+``multiprocessing`` queues, and when tracking ends the mapping process hands back its whole state (the scene,
+the avatar and its optimiser, every keyframe) for the final refinement here.
 
 Depth (what replaces ODHSR's monocular depth network, which cannot be had here): a new keyframe's depth comes
 from the moving-camera tracker's triangulated background points, put in the run's metric world (the scale the
@@ -52,9 +57,11 @@ disparity term).
 """
 
 import math
+import pickle
+import queue
 import threading
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -67,6 +74,7 @@ from monocap.online.losses import center_loss, deform_loss, disparity_loss, lbs_
 from monocap.splat.project import project_gaussians, quat_to_matrix
 from monocap.splat.raster import composite
 
+CONCURRENCY = ("none", "threads", "processes")
 ABLATIONS = ("human_masked", "no_ao", "no_deform", "no_pose", "no_time", "no_pretrain", "floor_depth", "no_disp")
 
 
@@ -132,11 +140,13 @@ class ReconstructConfig:
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     avatar: AvatarConfig = field(default_factory=AvatarConfig)
     ablate: tuple[str, ...] = ()
-    concurrent: bool = False
+    concurrency: str = "none"
     sync_every: int = 20
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.concurrency not in CONCURRENCY:
+            raise ReconstructError(f"unknown concurrency {self.concurrency!r}; choose from {', '.join(CONCURRENCY)}")
         unknown = [a for a in self.ablate if a not in ABLATIONS]
         if unknown:
             raise ReconstructError(f"unknown ablation {unknown}; choose from {', '.join(ABLATIONS)}")
@@ -204,7 +214,7 @@ class Scene:
 @dataclass
 class MapView:
     """The map as tracking reads it: the scene and the avatar, either the live ones (one thread) or a copy the
-    mapping thread publishes every ``sync_every`` of its iterations (concurrent)."""
+    mapping thread or process publishes every ``sync_every`` of its iterations (``concurrency``)."""
 
     scene: "Scene"
     avatar: Avatar
@@ -263,7 +273,7 @@ class PoseParam:
 @dataclass
 class NewKeyframe:
     """A frame tracking made a keyframe, handed to mapping: its images (uint8 and tensors), keypoints, the
-    tracked camera (4, 4) and the window's frames after it joined."""
+    tracked camera (4, 4), pose (J, 3) and translation (3,), and the window's frames after it joined."""
 
     frame: int
     image: np.ndarray
@@ -272,6 +282,8 @@ class NewKeyframe:
     mask_t: torch.Tensor
     keypoints: torch.Tensor
     camera: np.ndarray
+    pose: np.ndarray
+    translation: np.ndarray
     window: list[int]
 
 
@@ -398,9 +410,10 @@ class OnlineReconstruction:
         self.depth_sources: dict[int, str] = {}
         self.prior = prior
         self.stage_two = False  # the deformation network joins after the first mapping's first stage
-        self.concurrent = config.concurrent
         self._lock = threading.Lock()
         self._published: MapView | None = None
+        self._sink = None  # in the mapping process (``processes``): sends the map to tracking
+        self._view_avatar: Avatar | None = None
         self.seconds = {"pretrain": 0.0, "tracking": 0.0, "mapping": 0.0, "final": 0.0}
         self.losses: dict[str, list[float]] = {"tracking": [], "mapping": [], "final": []}
         self._prev_gray = None
@@ -513,8 +526,11 @@ class OnlineReconstruction:
             return self._published or MapView(self.scene, self.avatar, self.stage_two)
 
     def _publish(self) -> None:
-        """Concurrent mode: copy the live map for the tracking thread."""
-        if not self.concurrent:
+        """Concurrent modes: copy the live map for the tracking thread, or send it to the tracking process."""
+        if self._sink is not None:
+            self._sink()
+            return
+        if self.config.concurrency != "threads":
             return
         view = MapView(snapshot_scene(self.scene), self.avatar.snapshot(), self.stage_two)
         with self._lock:
@@ -755,12 +771,14 @@ class OnlineReconstruction:
 
     def run(self) -> None:
         """Pretraining, then every frame tracked and every keyframe mapped: in one thread (a keyframe's mapping
-        between two frames' tracking) or, with ``concurrent``, mapping in a second thread that publishes its
-        map to tracking every ``sync_every`` iterations (001's design)."""
+        between two frames' tracking) or, with ``concurrency``, mapping in a second thread or process that
+        publishes its map to tracking every ``sync_every`` iterations (001's design)."""
         self.pretrain()
         start = _time.perf_counter()
-        if self.concurrent:
-            self._run_concurrent()
+        if self.config.concurrency == "threads":
+            self._run_threads()
+        elif self.config.concurrency == "processes":
+            self._run_processes()
         else:
             for t in range(self.num_frames):
                 item = self._track_frame(t)
@@ -799,7 +817,8 @@ class OnlineReconstruction:
         if reason is None:
             return None
         self.keyframes.add(Keyframe(t, t / self.inputs.fps, centre, joints, visible), reason)
-        return NewKeyframe(t, image, mask, img_t, mask_t, kp_t, camera, [k.frame for k in self.keyframes.window])
+        return NewKeyframe(t, image, mask, img_t, mask_t, kp_t, camera, self.poses[t].copy(),
+                           self.translations[t].copy(), [k.frame for k in self.keyframes.window])  # fmt: skip
 
     def depth_target(self, world_to_cam: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, str]:
         """The depth that stands in for 001's monocular depth network in a view (4, 4) world-to-camera with the
@@ -826,7 +845,7 @@ class OnlineReconstruction:
                 _, _, alpha, *_ = self.render(torch.tensor(item.camera, dtype=torch.float32), None)
             covered = alpha.numpy() > 0.5
         self._seed_scene(t, item.image, item.mask, depth, item.camera, covered)
-        pose = PoseParam(self.poses[t], self.translations[t])
+        pose = PoseParam(item.pose, item.translation)
         self.kf_data[t] = KeyframeData(t, torch.from_numpy(item.image.copy()), item.mask_t, item.keypoints,
                                        torch.tensor(depth),
                                        CameraParam(item.camera), pose)  # fmt: skip
@@ -843,7 +862,7 @@ class OnlineReconstruction:
         for k in [k for k in kept if k not in window][::2]:
             del self.kf_data[k]
 
-    def _run_concurrent(self) -> None:
+    def _run_threads(self) -> None:
         import queue
         import threading
 
@@ -876,6 +895,129 @@ class OnlineReconstruction:
         if errors:
             raise errors[0]
 
+    # ---------------------------------------------------------------- two processes
+    def __getstate__(self) -> dict:
+        """What the mapping process gets (pickled): everything but the body model, the frames and masks
+        (decoded on demand here; a keyframe brings its own), the pose prior, the progress callback and the
+        lock; the avatar drops its hash plans (rebuilt on first use)."""
+        state = self.__dict__.copy()
+        for name in ("model", "prior", "progress", "_lock", "_published", "_sink", "_prev_gray", "_view_avatar"):
+            state[name] = None
+        state["inputs"] = replace(self.inputs, frames=None, masks=None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+        self.progress = lambda *a, **k: None
+
+    def _view_state(self) -> dict:
+        """The map as the mapping process sends it to tracking: the scene's tensors and ids, the avatar's
+        parameters, the stage, every held keyframe's camera (4, 4), pose and translation as mapping left them."""
+        return {
+            "scene": [x.detach() for x in self.scene.tensors()], "ids": self.scene.ids,
+            "avatar": self.avatar.state_dict(), "stage_two": self.stage_two,
+            "views": {f: (kf.camera.matrix(), *kf.pose.arrays()) for f, kf in self.kf_data.items()},
+        }  # fmt: skip
+
+    def _final_state(self) -> dict:
+        """All the mapping process hands back when tracking ends (for the final refinement and the outputs)."""
+        return {
+            "scene": self.scene, "avatar": self.avatar, "optimizer": self._opt_avatar.state_dict(),
+            "avatar_grad": self.avatar_grad, "kf_data": self.kf_data, "depth_sources": self.depth_sources,
+            "losses": self.losses["mapping"], "seconds": self.seconds["mapping"], "stage_two": self.stage_two,
+            "views": {f: (kf.camera.matrix(), *kf.pose.arrays()) for f, kf in self.kf_data.items()},
+        }  # fmt: skip
+
+    def _adopt_views(self, state: dict) -> None:
+        with self._lock:
+            for f, (camera, pose, translation) in state["views"].items():
+                self.cameras[f], self.poses[f], self.translations[f] = camera, pose, translation
+
+    def _adopt_map(self, state: dict) -> None:
+        """Tracking's side: the map the mapping process sent (see :meth:`_view_state`) becomes what it reads."""
+        scene = Scene()
+        scene.means, scene.log_scales, scene.quats, scene.colors, scene.logits = state["scene"]
+        scene.ids = state["ids"]
+        if self._view_avatar is None:
+            self._view_avatar = self.avatar.snapshot()
+        self._view_avatar.load_state_dict(state["avatar"])
+        self._adopt_views(state)
+        self.stage_two = state["stage_two"]
+        with self._lock:
+            self._published = MapView(scene, self._view_avatar, state["stage_two"])
+
+    def _adopt_final(self, state: dict) -> None:
+        self.scene, self.avatar, self.avatar_grad = state["scene"], state["avatar"], state["avatar_grad"]
+        self._opt_avatar = self._avatar_optimizer()
+        self._opt_avatar.load_state_dict(state["optimizer"])
+        self.kf_data, self.stage_two = state["kf_data"], state["stage_two"]
+        self.depth_sources.update(state["depth_sources"])
+        self.losses["mapping"] = state["losses"]
+        self.seconds["mapping"] = state["seconds"]
+        self._adopt_views(state)
+        self.avatar_neighbours = None
+        self._published = self._view_avatar = None
+
+    def _receive(self, views, process, until_done: bool) -> None:
+        """Read what the mapping process sent: adopt its latest map (and pass its progress on); with
+        ``until_done``, wait for its final state and adopt that. A failure there, or its end without one, is
+        raised here."""
+        latest = None
+        while True:
+            try:
+                kind, payload = views.get(timeout=1.0) if until_done else views.get_nowait()
+            except queue.Empty:
+                if not until_done:
+                    break
+                if not process.is_alive():
+                    raise ReconstructError(f"the mapping process ended (exit code {process.exitcode}) without "
+                                           "handing back the map") from None  # fmt: skip
+                continue
+            if kind == "error":
+                raise ReconstructError(f"the mapping process failed:\n{payload}")
+            if kind == "done":
+                self._adopt_final(pickle.loads(payload))
+                return
+            latest = payload
+        if latest is not None:
+            state = pickle.loads(latest)
+            self._adopt_map(state)
+            if state["progress"] is not None:
+                self.progress(*state["progress"])
+
+    def _run_processes(self) -> None:
+        """Mapping in a spawned process (see the module docstring); one PyTorch and one rasterizer thread each."""
+        import multiprocessing
+
+        import numba
+
+        first = self._track_frame(0)  # the map exists before tracking starts
+        self._map_keyframe(first)
+        ctx = multiprocessing.get_context("spawn")
+        todo, views = ctx.Queue(), ctx.Queue()
+        process = ctx.Process(target=_mapping_process, args=(pickle.dumps(self, protocol=5), todo, views),
+                              name="monocap-mapping", daemon=True)  # fmt: skip
+        threads = torch.get_num_threads(), numba.get_num_threads()
+        process.start()
+        torch.set_num_threads(1)
+        numba.set_num_threads(1)
+        try:
+            for t in range(1, self.num_frames):
+                self._receive(views, process, until_done=False)
+                item = self._track_frame(t)
+                if item is not None:
+                    todo.put(pickle.dumps(item, protocol=5))
+            todo.put(None)
+            self._receive(views, process, until_done=True)
+            process.join()
+        finally:
+            torch.set_num_threads(threads[0])
+            numba.set_num_threads(threads[1])
+            if process.is_alive():
+                process.terminate()
+                process.join()
+
     def final_refine(self) -> None:
         """G.1: ``final_epochs`` passes over every keyframe, Gaussians and network only, two stages."""
         c = self.config
@@ -896,6 +1038,35 @@ class OnlineReconstruction:
             rgb, _, _, sil, *_ = self.render(torch.tensor(self.cameras[t], dtype=torch.float32), posed)
         img = (rgb.clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8)
         return img, (np.zeros(img.shape[:2]) if sil is None else sil.numpy())
+
+
+def _mapping_process(state: bytes, todo, views) -> None:
+    """The mapping process of ``concurrency="processes"``: the reconstruction as pickled after its first
+    keyframe, then every new keyframe from ``todo`` (pickled :class:`NewKeyframe`, None at the end) mapped;
+    ``views`` gets ("view", the map) at every publication, ("done", the final state) or ("error", the
+    traceback)."""
+    import traceback
+
+    import numba
+
+    torch.set_num_threads(1)
+    numba.set_num_threads(1)
+    try:
+        recon: OnlineReconstruction = pickle.loads(state)
+        last = [None]
+        recon.progress = lambda *a, **k: last.__setitem__(0, a)
+
+        def send() -> None:
+            view = recon._view_state()
+            view["progress"] = last[0]
+            views.put(("view", pickle.dumps(view, protocol=5)))
+
+        recon._sink = send
+        while (item := todo.get()) is not None:
+            recon._map_keyframe(pickle.loads(item))
+        views.put(("done", pickle.dumps(recon._final_state(), protocol=5)))
+    except Exception:  # handed to the tracking process, which raises it as a ReconstructError
+        views.put(("error", traceback.format_exc()))
 
 
 def _dilate(mask: np.ndarray, radius: int) -> np.ndarray:
