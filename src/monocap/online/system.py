@@ -863,9 +863,6 @@ class OnlineReconstruction:
             del self.kf_data[k]
 
     def _run_threads(self) -> None:
-        import queue
-        import threading
-
         todo: queue.Queue = queue.Queue()
         errors: list[BaseException] = []
 
@@ -916,8 +913,7 @@ class OnlineReconstruction:
         parameters, the stage, every held keyframe's camera (4, 4), pose and translation as mapping left them."""
         return {
             "scene": [x.detach() for x in self.scene.tensors()], "ids": self.scene.ids,
-            "avatar": self.avatar.state_dict(), "stage_two": self.stage_two,
-            "views": {f: (kf.camera.matrix(), *kf.pose.arrays()) for f, kf in self.kf_data.items()},
+            "avatar": self.avatar.state_dict(), "stage_two": self.stage_two, "views": self._keyframe_views(),
         }  # fmt: skip
 
     def _final_state(self) -> dict:
@@ -926,12 +922,15 @@ class OnlineReconstruction:
             "scene": self.scene, "avatar": self.avatar, "optimizer": self._opt_avatar.state_dict(),
             "avatar_grad": self.avatar_grad, "kf_data": self.kf_data, "depth_sources": self.depth_sources,
             "losses": self.losses["mapping"], "seconds": self.seconds["mapping"], "stage_two": self.stage_two,
-            "views": {f: (kf.camera.matrix(), *kf.pose.arrays()) for f, kf in self.kf_data.items()},
         }  # fmt: skip
 
-    def _adopt_views(self, state: dict) -> None:
+    def _keyframe_views(self) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Every held keyframe's camera (4, 4), pose (J, 3) and translation (3,) as mapping left them."""
+        return {f: (kf.camera.matrix(), *kf.pose.arrays()) for f, kf in self.kf_data.items()}
+
+    def _adopt_views(self, views: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]) -> None:
         with self._lock:
-            for f, (camera, pose, translation) in state["views"].items():
+            for f, (camera, pose, translation) in views.items():
                 self.cameras[f], self.poses[f], self.translations[f] = camera, pose, translation
 
     def _adopt_map(self, state: dict) -> None:
@@ -942,7 +941,7 @@ class OnlineReconstruction:
         if self._view_avatar is None:
             self._view_avatar = self.avatar.snapshot()
         self._view_avatar.load_state_dict(state["avatar"])
-        self._adopt_views(state)
+        self._adopt_views(state["views"])
         self.stage_two = state["stage_two"]
         with self._lock:
             self._published = MapView(scene, self._view_avatar, state["stage_two"])
@@ -955,7 +954,7 @@ class OnlineReconstruction:
         self.depth_sources.update(state["depth_sources"])
         self.losses["mapping"] = state["losses"]
         self.seconds["mapping"] = state["seconds"]
-        self._adopt_views(state)
+        self._adopt_views(self._keyframe_views())
         self.avatar_neighbours = None
         self._published = self._view_avatar = None
 
